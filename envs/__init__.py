@@ -1,0 +1,2 @@
+def register_envs() -> None:
+    """Placeholder until the env lands."""
