@@ -1,0 +1,76 @@
+"""Action bounds and the one map between policy space ``[-1, 1]^2`` and physical units.
+
+An action is ``a = (v, w)``: linear velocity ``v`` in m/s (robot frame, forward positive) and
+angular velocity ``w`` in rad/s (counter-clockwise positive). Policies may act in the normalised
+square ``u in [-1, 1]^2``; :meth:`ActionBounds.to_physical` is the single affine map used
+everywhere::
+
+    a = low + (u + 1) / 2 * (high - low)        (u = -1 -> low, u = +1 -> high)
+
+and :meth:`ActionBounds.to_normalized` is its inverse.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ActionBounds:
+    """Box ``[v_min, v_max] x [w_min, w_max]`` of admissible physical actions (m/s, rad/s)."""
+
+    v_min: float = 0.0
+    v_max: float = 1.0
+    w_min: float = -1.5
+    w_max: float = 1.5
+
+    def __post_init__(self) -> None:
+        values = (self.v_min, self.v_max, self.w_min, self.w_max)
+        if not all(np.isfinite(x) for x in values):
+            raise ValueError(f"ActionBounds must be finite, got {values}")
+        if self.v_min > self.v_max or self.w_min > self.w_max:
+            raise ValueError(f"ActionBounds need min <= max, got {values}")
+
+    @property
+    def low(self) -> np.ndarray:
+        """``[v_min, w_min]`` as float64 [2]."""
+        return np.array([self.v_min, self.w_min], dtype=np.float64)
+
+    @property
+    def high(self) -> np.ndarray:
+        """``[v_max, w_max]`` as float64 [2]."""
+        return np.array([self.v_max, self.w_max], dtype=np.float64)
+
+    @property
+    def v_abs_max(self) -> float:
+        """Largest speed ``|v|`` in the box (m/s)."""
+        return max(abs(self.v_min), abs(self.v_max))
+
+    def clip(self, action: np.ndarray) -> np.ndarray:
+        """Project physical actions ``[..., 2]`` onto the box."""
+        return np.clip(np.asarray(action, dtype=np.float64), self.low, self.high)
+
+    def contains(self, action: np.ndarray, tol: float = 0.0) -> np.ndarray:
+        """Bool ``[...]``: whether each action ``[..., 2]`` lies in the box (within ``tol``)."""
+        a = np.asarray(action, dtype=np.float64)
+        return np.all((a >= self.low - tol) & (a <= self.high + tol), axis=-1)
+
+    def to_physical(self, u: np.ndarray, *, clip: bool = True) -> np.ndarray:
+        """Map normalised actions ``u [..., 2]`` in ``[-1, 1]^2`` to physical ``(v, w)``.
+
+        ``a = low + (u + 1) / 2 * (high - low)``; with ``clip`` (default) ``u`` is first clipped
+        to ``[-1, 1]`` so the result always lies in the box.
+        """
+        u = np.asarray(u, dtype=np.float64)
+        if clip:
+            u = np.clip(u, -1.0, 1.0)
+        return self.low + 0.5 * (u + 1.0) * (self.high - self.low)
+
+    def to_normalized(self, a: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`to_physical` (no clipping); an axis with min == max gives 0."""
+        a = np.asarray(a, dtype=np.float64)
+        span = self.high - self.low
+        safe = np.where(span > 0, span, 1.0)
+        return np.where(span > 0, 2.0 * (a - self.low) / safe - 1.0, 0.0)

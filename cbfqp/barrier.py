@@ -1,0 +1,157 @@
+r"""The costmap control barrier function (paper eq. 6), numpy and torch.
+
+For cell ``(i, j)`` with centre ``d_ij = (x, y)`` in the robot frame (metres, x forward, y left)
+and the robot's velocity vector ``s_v = (v, 0)`` in its own frame (unicycle: the linear velocity
+points along x; ``w`` does not enter)::
+
+    r_ij = |d_ij|,    v_ij = s_v . d_ij / r_ij = v * x / r_ij      (m/s, > 0 when closing in)
+    h_ij = min(r_ij - v_ij * t_h - r_min, r_max)   if the cell is occupied
+    h_ij = r_max                                   if it is free
+
+Units: metres. Sign convention: ``h >= 0`` is safe, ``h < 0`` means the obstacle in that cell
+is (or, keeping the current velocity for ``t_h`` seconds, will be) closer than ``r_min``.
+Moving towards an obstacle lowers ``h``; moving away raises it. The cap at ``r_max`` makes
+far obstacles look like free space.
+
+Occupancy: a cell is occupied when its costmap value exceeds ``config.occupancy_threshold``
+(hard mode, the default). ``soft=True`` blends instead, ``h = p * min(f, r_max) + (1 - p) * r_max``
+with ``p`` the value clipped to [0, 1] (for learned models predicting occupancy probabilities,
+where a threshold would kill the derivative); both modes agree on binary maps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cbfqp.config import FilterConfig
+
+if TYPE_CHECKING:
+    import torch
+    from matplotlib.figure import Figure
+
+
+def barrier_at_points(
+    x: np.ndarray, y: np.ndarray, v: np.ndarray, t_h: float, r_min: float
+) -> np.ndarray:
+    """Uncapped eq. 6, ``r - v * t_h * x / r - r_min``, at robot-frame points (broadcasting)."""
+    r = np.hypot(x, y)
+    return r - v * t_h * (x / r) - r_min
+
+
+class CostmapBarrier:
+    """Eq. 6 on a whole grid for a batch of robots; see the module docstring for the math."""
+
+    def __init__(self, config: FilterConfig | None = None) -> None:
+        self.config = config if config is not None else FilterConfig()
+        x, y = self.config.grid.cell_centers()
+        self.x = x  # [H, W] m
+        self.y = y
+        self.r = np.hypot(x, y)  # [H, W] m, never 0 (the robot sits on a cell corner)
+        self.cos = x / self.r  # [H, W] cosine of the bearing of each cell
+        # [H * W, 4] (x, y, r, cos) per flat cell index i * W + j, for sparse gathers
+        self.cell_table = np.stack([a.ravel() for a in (x, y, self.r, self.cos)], axis=1)
+        self._torch_cache: dict[tuple[Any, Any], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def _check_shapes(
+        self, occupancy_shape: tuple[int, ...], velocity_shape: tuple[int, ...]
+    ) -> None:
+        grid = self.config.grid.shape
+        if tuple(occupancy_shape[-2:]) != grid:
+            raise ValueError(f"occupancy must end in {grid}, got shape {tuple(occupancy_shape)}")
+        if len(velocity_shape) == 0 or velocity_shape[-1] != 2:
+            raise ValueError(f"velocity must end in 2 (v, w), got shape {tuple(velocity_shape)}")
+
+    def values(
+        self, occupancy: np.ndarray, velocity: np.ndarray, *, soft: bool = False
+    ) -> np.ndarray:
+        """Barrier ``h [..., H, W]`` (m) of occupancy ``[..., H, W]`` and velocity ``[..., 2]``."""
+        occupancy = np.asarray(occupancy)
+        velocity = np.asarray(velocity, dtype=np.float64)
+        self._check_shapes(occupancy.shape, velocity.shape)
+        c = self.config
+        v = velocity[..., 0][..., None, None]
+        f = np.minimum(self.r - v * c.t_h * self.cos - c.r_min, c.r_max)
+        if soft:
+            p = np.clip(occupancy.astype(np.float64), 0.0, 1.0)
+            return p * f + (1.0 - p) * c.r_max
+        return np.where(occupancy > c.occupancy_threshold, f, c.r_max)
+
+    def values_torch(
+        self, occupancy: torch.Tensor, velocity: torch.Tensor, *, soft: bool = False
+    ) -> torch.Tensor:
+        """Torch twin of :meth:`values` (same values; differentiable in ``velocity``, and in
+        ``occupancy`` when ``soft``). Computes in the dtype of ``velocity`` (float)."""
+        import torch
+
+        self._check_shapes(tuple(occupancy.shape), tuple(velocity.shape))
+        c = self.config
+        key = (velocity.dtype, velocity.device)
+        if key not in self._torch_cache:
+            self._torch_cache[key] = (
+                torch.as_tensor(self.r, dtype=velocity.dtype, device=velocity.device),
+                torch.as_tensor(self.cos, dtype=velocity.dtype, device=velocity.device),
+            )
+        r, cos = self._torch_cache[key]
+        v = velocity[..., 0][..., None, None]
+        f = torch.clamp(r - v * c.t_h * cos - c.r_min, max=c.r_max)
+        if soft:
+            p = torch.clamp(occupancy.to(velocity.dtype), 0.0, 1.0)
+            return p * f + (1.0 - p) * c.r_max
+        return torch.where(occupancy > c.occupancy_threshold, f, torch.full_like(f, c.r_max))
+
+
+def plot_barrier(
+    costmap: np.ndarray,
+    velocities: Sequence[Sequence[float]] = ((0.0, 0.0), (1.0, 0.0)),
+    path: str | Path | None = None,
+    *,
+    config: FilterConfig | None = None,
+) -> Figure:
+    """The paper's Fig. 3: ``h`` over one obstacle map for several velocities, side by side.
+
+    ``costmap`` is ``[H, W]`` or ``[K, H, W]`` (the last frame is used); ``velocities`` a list
+    of ``(v, w)`` pairs (m/s, rad/s). Brighter cells are more dangerous (lower ``h``), as in
+    the paper. Axes are robot-frame metres with forward up and the robot's left on the left.
+    Saves to ``path`` when given (Agg backend, no display needed) and returns the figure.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    barrier = CostmapBarrier(config)
+    c = barrier.config
+    occupancy = np.asarray(costmap)
+    if occupancy.ndim == 3:
+        occupancy = occupancy[-1]
+    if not velocities:
+        raise ValueError("plot_barrier needs at least one (v, w) velocity")
+    half_h = c.grid.height / 2 * c.grid.resolution
+    half_w = c.grid.width / 2 * c.grid.resolution
+    width = 4.4 * len(velocities) + 1.0
+    fig, axes = plt.subplots(
+        1, len(velocities), figsize=(width, 4.0), squeeze=False, layout="constrained"
+    )
+    image = None
+    for ax, vel in zip(axes[0], velocities, strict=True):
+        h = barrier.values(occupancy, np.asarray(vel, dtype=np.float64))
+        image = ax.imshow(
+            h,
+            cmap="inferno_r",
+            vmin=-c.r_min - c.bounds.v_abs_max * c.t_h,
+            vmax=c.r_max,
+            extent=(half_w, -half_w, -half_h, half_h),
+            interpolation="nearest",
+        )
+        ax.plot(0.0, 0.0, marker="^", color="tab:cyan", markersize=8)
+        ax.set_title(f"v = {vel[0]:.2f} m/s, w = {vel[1]:.2f} rad/s")
+        ax.set_xlabel("y (m, left positive)")
+        ax.set_ylabel("x (m, forward)")
+    fig.colorbar(image, ax=axes[0].tolist(), label="h (m), brighter = more dangerous")
+    if path is not None:
+        fig.savefig(path, dpi=120)
+    return fig

@@ -1,0 +1,234 @@
+"""The ``cbfqp`` command line: ``cbfqp evaluate`` (Table I) and ``cbfqp demo`` (one GIF).
+
+``cbfqp evaluate`` with no arguments runs the SPEC protocol (20 rounds, seeds 0..19) for the
+go-to-goal baseline, ORCA and go-to-goal + CBF safety filter on ``sparse_4``, ``dense_4`` and
+``empty_8``, prints a Table I-style markdown table and writes under ``results/``:
+
+* ``<method>/<scenario>/`` per setup: ``summary.json``, ``robots.csv`` and ``episodes/`` (one
+  file per finished round: rerunning the command resumes instead of starting over);
+* ``results.json`` and ``results.csv`` (one row per method and scenario) and ``table.md``;
+* a GIF and a trajectory plot (paper Fig. 4 style) of go-to-goal + filter on dense_4, seed 0.
+
+This module imports only the standard library at import time: ``envs`` and ``models`` (which
+need the simulator) are imported inside the commands, so ``cbfqp`` itself stays simulator-free.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DEFAULT_SCENARIOS", "METHODS", "main"]
+
+DEFAULT_SCENARIOS = ("sparse_4", "dense_4", "empty_8")
+"""The paper's three evaluation scenarios."""
+
+METHODS = ("goal", "orca", "goal+cbf")
+"""Method names: go-to-goal, ORCA (privileged), go-to-goal through the CBF safety filter."""
+
+_GIF_SETUP = ("goal+cbf", "dense_4", 0)
+"""(method, scenario, seed) of the episode recorded as a GIF and a trajectory plot."""
+
+
+def _safety_filter_wrapper() -> Callable[[Any], Any]:
+    """``env -> SafetyFilterWrapper(env)`` with the default filter configuration."""
+    from cbfqp.wrappers import SafetyFilterWrapper
+
+    return SafetyFilterWrapper
+
+
+def _build_method(name: str) -> tuple[Any, Callable[[Any], Any] | None]:
+    """(policy, env wrapper or None) of a method name in :data:`METHODS`."""
+    from models.baselines import GoToGoalPolicy, ORCAPolicy
+
+    if name == "goal":
+        return GoToGoalPolicy(), None
+    if name == "orca":
+        return ORCAPolicy(), None
+    if name == "goal+cbf":
+        return GoToGoalPolicy(), _safety_filter_wrapper()
+    raise ValueError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")
+
+
+def _results_csv(summaries: Sequence[dict[str, Any]]) -> str:
+    columns = [
+        "method",
+        "scenario",
+        "success_rate",
+        "collision_rate",
+        "timeout_rate",
+        "done_time_s",
+        "success_time_s",
+        "path_length_m",
+        "mean_min_clearance_m",
+        "min_clearance_m",
+        "interventions_per_robot_episode",
+        "intervention_rate",
+        "num_robot_episodes",
+        "wall_time_s",
+    ]
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
+    writer.writeheader()
+    for summary in summaries:
+        writer.writerow(summary)
+    return buffer.getvalue()
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from models.evaluation import EvaluationResult, evaluate, format_table, write_text_atomic
+
+    out = Path(args.out)
+    seeds = range(args.seeds)
+    results: dict[str, list[EvaluationResult]] = {}
+    skipped: list[str] = []
+    start = time.perf_counter()
+    for name in args.methods:
+        try:
+            policy, wrapper = _build_method(name)
+        except ImportError as exc:
+            print(f"cbfqp evaluate: skipping {name}: {exc}", file=sys.stderr)
+            skipped.append(name)
+            continue
+        for scenario in args.scenarios:
+            gif_seed = None
+            if not args.no_gif and (name, scenario) == _GIF_SETUP[:2] and _GIF_SETUP[2] in seeds:
+                gif_seed = _GIF_SETUP[2]
+            result = evaluate(
+                policy,
+                scenario,
+                seeds,
+                env_wrapper=wrapper,
+                out_dir=out / name / scenario,
+                record_gif_seed=gif_seed,
+                progress=not args.no_progress,
+                method=name,
+                resume=not args.fresh,
+            )
+            results.setdefault(name, []).append(result)
+            s = result.summary()
+            print(
+                f"{name:>9} {scenario:>10}: success {100 * s['success_rate']:6.2f}%  "
+                f"collision {100 * s['collision_rate']:6.2f}%  time {s['done_time_s']:5.1f} s  "
+                f"({s['wall_time_s']:.1f} s wall)",
+                file=sys.stderr,
+            )
+    elapsed = time.perf_counter() - start
+    if not results:
+        print("cbfqp evaluate: no method could be run", file=sys.stderr)
+        return 1
+    table = format_table(results, details=True)
+    summaries = [r.summary() for rs in results.values() for r in rs]
+    write_text_atomic(out / "table.md", table + "\n")
+    write_text_atomic(
+        out / "results.json",
+        json.dumps(
+            {"seeds": list(seeds), "skipped_methods": skipped, "results": summaries},
+            indent=2,
+            default=str,
+        )
+        + "\n",
+    )
+    write_text_atomic(out / "results.csv", _results_csv(summaries))
+    print(table)
+    method, scenario, seed = _GIF_SETUP
+    gif = out / method / scenario / f"episode_seed{seed}.gif"
+    if gif.exists():
+        print(
+            f"\nepisode GIF: {gif}\ntrajectories: {gif.with_name(f'trajectories_seed{seed}.png')}"
+        )
+    print(f"results: {out}/results.json, {out}/results.csv ({elapsed:.1f} s)")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from envs.render import plot_core, save_episode
+    from models.evaluation import make_env, run_episode
+
+    policy, wrapper = _build_method(args.method)
+    env = make_env(args.scenario, wrapper)
+    frames: list[Any] = []
+    try:
+        episode = run_episode(env, policy, args.seed, frames=frames)
+        out = Path(args.out)
+        save_episode(frames, out, fps=args.fps)
+        plot_core(
+            env.unwrapped.core,
+            out.with_suffix(".png"),
+            title=f"{args.method} on {args.scenario}, seed {args.seed}",
+        )
+    finally:
+        env.close()
+    outcomes = ", ".join(
+        "success"
+        if r.success
+        else (f"collision ({r.collision_kind})" if r.collision else "timeout")
+        for r in episode.robots
+    )
+    print(f"{out} ({len(frames)} frames, {episode.duration_s:.1f} s simulated): {outcomes}")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cbfqp", description="CBF-QP safety filter for multi-robot navigation"
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    ev = sub.add_parser(
+        "evaluate",
+        help="run the SPEC evaluation protocol and print a Table I-style table",
+        description="Evaluate methods on scenarios (seeds 0..N-1, every robot an episode).",
+    )
+    ev.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=list(DEFAULT_SCENARIOS),
+        metavar="NAME",
+        help="built-in scenario names or TOML paths (default: %(default)s)",
+    )
+    ev.add_argument(
+        "--methods",
+        nargs="+",
+        default=list(METHODS),
+        choices=METHODS,
+        help="goal: go-to-goal; orca: ORCA (privileged state); goal+cbf: go-to-goal through "
+        "the safety filter (default: all)",
+    )
+    ev.add_argument("--seeds", type=int, default=20, metavar="N", help="rounds: seeds 0..N-1")
+    ev.add_argument("--out", default="results", help="results directory (resumable)")
+    ev.add_argument("--no-gif", action="store_true", help="skip the episode GIF and plot")
+    ev.add_argument(
+        "--fresh", action="store_true", help="rerun every round instead of resuming from --out"
+    )
+    ev.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ev.set_defaults(func=_cmd_evaluate)
+
+    demo = sub.add_parser("demo", help="record one episode as a GIF (or .mp4) and a plot")
+    demo.add_argument("--scenario", default="dense_4")
+    demo.add_argument("--method", default="goal+cbf", choices=METHODS)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", default="results/demo.gif", help=".gif or .mp4 path")
+    demo.add_argument("--fps", type=float, default=10.0, help="frames per second")
+    demo.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``cbfqp`` console script; returns the exit status."""
+    args = _parser().parse_args(argv)
+    if getattr(args, "seeds", 1) < 1:
+        print("cbfqp evaluate: --seeds must be >= 1", file=sys.stderr)
+        return 2
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

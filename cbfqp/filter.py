@@ -1,0 +1,386 @@
+r"""The safety filter: ``cbfqp.filter(obs, action)`` and the reusable :class:`SafetyFilter`.
+
+Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)`` (m/s, rad/s):
+
+1. ``a_nom`` is projected onto the action box (``projected`` flags it).
+2. The world model predicts ``h_next(a_nom)`` on the current grid; the nonlinear condition
+   ``h_next_ij - h_ij >= -alpha h_ij`` (paper eq. 8 with ``eps = 0``) is checked on every
+   considered cell. If it holds everywhere the action is returned unchanged (status
+   ``"unchanged"``, no QP: minimal intervention).
+3. Otherwise the condition is linearised at ``a_nom`` (:func:`cbfqp.qp.build_qp`), rows that
+   hold over the whole box are pruned exactly, and the QP is solved by ``config.solver``, then
+   each of ``config.fallback_solvers`` in turn if one raises or finds nothing. Status
+   ``"optimal"`` (slack ``<= feasibility_tol``) or ``"relaxed"``. With
+   ``config.relinearize_rounds > 0`` the conditions are re-linearised at the solution and the QP
+   re-solved that many times.
+4. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
+   ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
+   keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
+   for every cell the robot was not moving away from; turning in place moves nothing for a
+   round robot. (It need not satisfy every CBF row: a cell that was *receding* loses its
+   bonus ``v t_h |x| / r``; it is the action that brings no obstacle closer.)
+
+Sign convention: ``h >= 0`` safe; ``margin = h_next - (1 - alpha) h >= 0`` means the cell's
+condition holds. The result is never NaN and the safe action always lies in the box.
+
+Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, minus the initial value of the
+augmented Lagrangian (eq. 9) at the nominal action, with ``C_ij = min(dh_ij + alpha h_ij, 0)``
+over considered cells (at the box-projected nominal action), the dynamics terms
+``C_up = min(a_max - a_nom, 0)``, ``C_low = min(a_nom - a_min, 0)`` on the raw nominal action,
+``lambda = config.alm_lambda0`` for every multiplier, ``sigma = config.alm_sigma0`` and
+``gamma = config.alm_gamma``::
+
+    L0 = 0 - lambda (sum C_ij + gamma ||C_up|| + gamma ||C_low||)
+           + sigma / 2 (sum C_ij^2 + (gamma ||C_up||)^2 + (gamma ||C_low||)^2)
+
+``L0 >= 0`` and is 0 iff the nominal action is safe and in the box; the reward is its negative
+so that ``r = r_g + r_c`` penalises unsafe nominal actions.
+
+Batch rule: an observation whose ``costmap`` is ``[K, H, W]`` (one robot) gives an unbatched
+:class:`FilterResult` (no leading axis, ``status`` a str); ``[N, K, H, W]`` gives arrays with a
+leading ``N`` and lists of length ``N``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cbfqp.barrier import CostmapBarrier
+from cbfqp.config import FilterConfig
+from cbfqp.exceptions import InputError, SolverError, SolverNotFoundError
+from cbfqp.qp import CBFQP, build_qp
+from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, WorldModel
+
+if TYPE_CHECKING:
+    from cbfqp.solvers import Solution
+
+STATUSES = ("unchanged", "optimal", "relaxed", "fallback")
+
+
+def _solvers() -> ModuleType:
+    """:mod:`cbfqp.solvers`, imported on first use (it loads every backend, cvxpy included)."""
+    return importlib.import_module("cbfqp.solvers")
+
+_FD_STEP = 1e-5  # (m/s, rad/s) central-difference step for models that return no Jacobian
+_ACTIVE_TOL = 1e-7  # m, a row within this of equality (scaled by 1 + |b|) counts as active
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """Output of the filter. Leading axis ``N`` when the input was batched, none otherwise.
+
+    Grids are ``[N, H, W]`` on the current costmap grid, metres unless stated.
+    """
+
+    action: np.ndarray  # [N, 2] safe action (v m/s, w rad/s), always inside the box
+    nominal: np.ndarray  # [N, 2] nominal action as given (before projection)
+    projected: np.ndarray  # [N] bool: the nominal action was outside the box and was projected
+    status: list[str]  # [N] "unchanged" | "optimal" | "relaxed" | "fallback"
+    slack: np.ndarray  # [N] eps of the QP solution (m), 0 when unchanged or fallback
+    h: np.ndarray  # [N, H, W] current barrier
+    h_next: np.ndarray  # [N, H, W] predicted barrier at the safe action (current grid)
+    margin: np.ndarray  # [N, H, W] h_next - (1 - alpha) h at the safe action (>= 0: holds)
+    considered: np.ndarray  # [N, H, W] bool: cells whose condition enters the problem
+    active: np.ndarray  # [N, H, W] bool: cells whose QP row is tight at the solution
+    duals: np.ndarray  # [N, H, W] QP multipliers of the rows (0 elsewhere)
+    objective: np.ndarray  # [N] ||W (a - a_nom)||^2 + rho eps + mu eps^2 at the safe action
+    r_c: np.ndarray  # [N] CBF reward, -L_sigma at the nominal action (<= 0)
+    solver: list[str]  # [N] backend that produced the action ("" when no QP was solved)
+    solve_time_s: np.ndarray  # [N] backend wall time, all rounds and attempts
+    iterations: np.ndarray  # [N] int, backend iterations summed over rounds (-1 unknown)
+    primal_residual: np.ndarray  # [N] of the last QP (m), 0 when no QP was solved
+    dual_residual: np.ndarray  # [N] of the last QP, 0 when no QP was solved (NaN unknown)
+    num_rows: np.ndarray  # [N] int, QP rows after pruning (last round)
+    filter_time_s: float  # wall time of the whole call, all robots
+
+    @property
+    def intervened(self) -> np.ndarray | bool:
+        """Whether the filter changed the (projected) nominal action: status != "unchanged"."""
+        if isinstance(self.status, str):
+            return self.status != "unchanged"
+        return np.array([s != "unchanged" for s in self.status], dtype=bool)
+
+
+def _as_numeric(name: str, value: Any) -> np.ndarray:
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} is not an array of numbers: {exc}") from exc
+    if array.dtype.kind not in "biuf":
+        raise InputError(f"{name} must be numeric (bool, int or float), got dtype {array.dtype}")
+    if not np.all(np.isfinite(array)):
+        raise InputError(f"{name} contains NaN or inf")
+    return array
+
+
+def _check_shape(name: str, array: np.ndarray, expected: tuple[int, ...], what: str) -> None:
+    if array.shape != expected:
+        raise InputError(
+            f"{name} has the wrong shape: expected {expected} {what}, got {array.shape}"
+        )
+
+
+def _validate(
+    obs: Any, action: Any, config: FilterConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """``(costmap [N,K,H,W], velocity [N,2], action [N,2], batched)`` or :class:`InputError`."""
+    if not isinstance(obs, Mapping):
+        raise InputError(
+            f"obs must be a dict with 'costmap' and 'velocity', got {type(obs).__name__}"
+        )
+    for key in ("costmap", "velocity"):
+        if key not in obs:
+            raise InputError(f"obs is missing key {key!r} (has {sorted(obs)})")
+    costmap = _as_numeric("obs['costmap']", obs["costmap"])
+    grid = config.grid.shape
+    if costmap.ndim not in (3, 4) or costmap.shape[-2:] != grid or costmap.shape[-3] < 1:
+        raise InputError(
+            f"obs['costmap'] has the wrong shape: expected (K, {grid[0]}, {grid[1]}) or "
+            f"(N, K, {grid[0]}, {grid[1]}), got {costmap.shape}"
+        )
+    batched = costmap.ndim == 4
+    if not batched:
+        costmap = costmap[None]
+    n = costmap.shape[0]
+    lead = (n,) if batched else ()
+    what = "(N, 2)" if batched else "(2,)"
+    velocity = _as_numeric("obs['velocity']", obs["velocity"])
+    _check_shape("obs['velocity']", velocity, (*lead, 2), what)
+    if "goal" in obs:
+        _check_shape("obs['goal']", _as_numeric("obs['goal']", obs["goal"]), (*lead, 2), what)
+    act = _as_numeric("action", action)
+    _check_shape("action", act, (*lead, 2), what)
+    velocity = velocity.astype(np.float64).reshape(n, 2)
+    return costmap, velocity, act.astype(np.float64).reshape(n, 2), batched
+
+
+def augmented_lagrangian0(
+    margin: np.ndarray, considered: np.ndarray, nominal: np.ndarray, config: FilterConfig
+) -> np.ndarray:
+    """``L_sigma`` of paper eq. 9 at the nominal action, per robot ``[N]`` (module docstring).
+
+    ``margin [N, H, W]`` is ``dh + alpha h`` at the projected nominal action and ``nominal
+    [N, 2]`` the raw nominal action.
+    """
+    lam, sigma, gamma = config.alm_lambda0, config.alm_sigma0, config.alm_gamma
+    c = np.minimum(margin, 0.0).reshape(margin.shape[0], -1)
+    c *= considered.reshape(c.shape)
+    b = config.bounds
+    out = np.minimum(np.concatenate([b.high - nominal, nominal - b.low], axis=1), 0.0)
+    out *= out
+    up = gamma * np.sqrt(out[:, 0] + out[:, 1])  # gamma ||min(a_max - a, 0)||
+    low = gamma * np.sqrt(out[:, 2] + out[:, 3])  # gamma ||min(a - a_min, 0)||
+    return -lam * (c.sum(axis=1) - up - low) + 0.5 * sigma * ((c * c).sum(axis=1) + up**2 + low**2)
+
+
+class SafetyFilter:
+    """Costmap CBF safety filter with a persistent workspace (see the module docstring).
+
+    Args:
+        config: parameters (default :class:`FilterConfig`).
+        world_model: any :class:`WorldModel` (default ``QuasiStaticModel(config.dt)``).
+        solver: backend name overriding ``config.solver`` (the fallbacks still follow).
+
+    Raises:
+        SolverNotFoundError: (a ValueError) a solver name is unknown; the message lists the
+            available ones.
+    """
+
+    def __init__(
+        self,
+        config: FilterConfig | None = None,
+        world_model: WorldModel | None = None,
+        solver: str | None = None,
+    ) -> None:
+        self.config = config if config is not None else FilterConfig()
+        if solver is not None:
+            self.config = dataclasses.replace(self.config, solver=solver)
+        self._solvers = _solvers()
+        for name in self.config.solver_chain:
+            if name not in self._solvers.SOLVERS:
+                raise SolverNotFoundError(name, self._solvers.available())
+        self.world_model: WorldModel = (
+            world_model if world_model is not None else QuasiStaticModel(self.config.dt)
+        )
+        self.barrier = CostmapBarrier(self.config)
+        self._low, self._high = self.config.bounds.low, self.config.bounds.high
+        self._weights = np.asarray(self.config.action_weights)
+        self._cheap_jacobian = isinstance(self.world_model, QuasiStaticModel)
+
+    def __call__(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
+        return self.filter(obs, action)
+
+    def _predict(self, prepared: Any, action: np.ndarray, jacobian: bool) -> BarrierPrediction:
+        pred = self.world_model.predict(prepared, action, jacobian=jacobian)
+        if not jacobian or pred.jacobian is not None:
+            return pred
+        cols = []
+        for k in range(2):
+            step = np.zeros(2)
+            step[k] = _FD_STEP
+            plus = self.world_model.predict(prepared, action + step, jacobian=False).h_next
+            minus = self.world_model.predict(prepared, action - step, jacobian=False).h_next
+            cols.append((plus - minus) / (2.0 * _FD_STEP))
+        return dataclasses.replace(pred, jacobian=np.stack(cols, axis=-1))
+
+    def _solve(self, problem: CBFQP) -> tuple[Solution | None, float, int]:
+        """First solution of the chain; also the summed time and iterations of all attempts."""
+        spent, iterations = 0.0, 0
+        for name in self.config.solver_chain:
+            try:
+                sol = self._solvers.solve(problem, name)
+            except SolverError:
+                continue
+            spent += sol.solve_time_s
+            iterations += max(sol.iterations, 0)
+            if sol.found and sol.x is not None and np.all(np.isfinite(sol.x)):
+                return sol, spent, iterations
+        return None, spent, iterations
+
+    def filter(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
+        """Filter nominal action(s) ``[2]`` or ``[N, 2]`` given SPEC observation(s)."""
+        start = time.perf_counter()
+        cfg = self.config
+        costmap, velocity, raw, batched = _validate(obs, action, cfg)
+        n = raw.shape[0]
+        low, high = self._low, self._high
+        nominal = np.clip(raw, low, high)
+        projected = np.any(nominal != raw, axis=1)
+
+        prepared = self.world_model.prepare(costmap, velocity, self.barrier)
+        pred = self._predict(prepared, nominal, self._cheap_jacobian)
+        considered = pred.considered
+        keep = 1.0 - cfg.alpha
+        margin0 = pred.h_next - keep * pred.h
+        violated = np.any(considered & (margin0 < 0.0), axis=(1, 2))
+        r_c = 0.0 - augmented_lagrangian0(margin0, considered, raw, cfg)
+
+        safe = nominal.copy()
+        status = ["unchanged"] * n
+        solver_name = [""] * n
+        slack = np.zeros(n)
+        solve_time = np.zeros(n)
+        iterations = np.zeros(n, dtype=np.int64)
+        primal = np.zeros(n)
+        dual = np.zeros(n)
+        num_rows = np.zeros(n, dtype=np.int64)
+        hw = considered.shape[1] * considered.shape[2]
+        duals = np.zeros((n, hw))
+        active = np.zeros((n, hw), dtype=bool)
+
+        todo = np.flatnonzero(violated)
+        if todo.size and pred.jacobian is None:
+            pred = self._predict(prepared, nominal, True)
+        a_lin = nominal.copy()
+        for round_ in range(cfg.relinearize_rounds + 1):
+            if round_ > 0:
+                pred = self._predict(prepared, a_lin, True)
+            for k in todo:
+                problem = build_qp(pred, int(k), nominal[k], cfg, a_lin=a_lin[k], prune=cfg.prune)
+                num_rows[k] = problem.num_rows
+                sol, spent, its = self._solve(problem) if problem.num_rows else (None, 0.0, 0)
+                solve_time[k] += spent
+                iterations[k] += its
+                duals[k] = 0.0
+                active[k] = False
+                if sol is None and problem.num_rows:
+                    safe[k] = [np.clip(0.0, low[0], high[0]), nominal[k, 1]]
+                    status[k], slack[k], solver_name[k] = "fallback", 0.0, ""
+                    continue
+                if sol is None:  # no row can bind: the projected nominal action is optimal
+                    x = np.array([nominal[k, 0], nominal[k, 1], 0.0])
+                    solver_name[k], primal[k], dual[k] = "", 0.0, 0.0
+                else:
+                    x = sol.x
+                    solver_name[k], primal[k], dual[k] = (
+                        sol.solver,
+                        sol.primal_residual,
+                        sol.dual_residual,
+                    )
+                    if sol.duals_G is not None:
+                        duals[k, problem.cells] = np.maximum(sol.duals_G, 0.0)
+                safe[k] = np.clip(x[:2], low, high)
+                slack[k] = max(float(x[2]), 0.0)
+                status[k] = "relaxed" if slack[k] > cfg.feasibility_tol else "optimal"
+                if problem.num_rows:
+                    resid = problem.h - problem.G @ np.array([*safe[k], slack[k]])
+                    active[k, problem.cells] = resid <= _ACTIVE_TOL * (1.0 + np.abs(problem.h))
+            todo = np.array([k for k in todo if status[k] != "fallback"], dtype=np.int64)
+            a_lin[todo] = safe[todo]
+
+        if violated.any():
+            final = self._predict(prepared, safe, False)
+            margin = final.h_next - keep * final.h
+        else:
+            final, margin = pred, margin0
+        d = (safe - nominal) * self._weights
+        objective = (d * d).sum(axis=1) + (cfg.slack_weight + cfg.slack_quadratic * slack) * slack
+        shape = considered.shape
+        result = FilterResult(
+            action=safe,
+            nominal=raw,
+            projected=projected,
+            status=status,
+            slack=slack,
+            h=final.h,
+            h_next=final.h_next,
+            margin=margin,
+            considered=considered,
+            active=active.reshape(shape),
+            duals=duals.reshape(shape),
+            objective=objective,
+            r_c=r_c,
+            solver=solver_name,
+            solve_time_s=solve_time,
+            iterations=iterations,
+            primal_residual=primal,
+            dual_residual=dual,
+            num_rows=num_rows,
+            filter_time_s=time.perf_counter() - start,
+        )
+        return result if batched else _unbatch(result)
+
+
+def _unbatch(result: FilterResult) -> FilterResult:
+    fields = {}
+    for f in dataclasses.fields(result):
+        value = getattr(result, f.name)
+        fields[f.name] = value if f.name == "filter_time_s" else value[0]
+    return FilterResult(**fields)
+
+
+_DEFAULT_FILTERS: dict[tuple[FilterConfig, str | None, int], SafetyFilter] = {}
+
+
+def filter(
+    obs: Mapping[str, Any],
+    action: Any,
+    *,
+    solver: str | None = None,
+    world_model: WorldModel | None = None,
+    config: FilterConfig | None = None,
+) -> FilterResult:
+    """Filter one robot's (``costmap [K,H,W]``) or a batch's (``[N,K,H,W]``) nominal action.
+
+    ``obs`` is the SPEC observation dict (``costmap``, ``velocity``; ``goal`` and ``scan`` are
+    optional and not used). A :class:`SafetyFilter` is cached per (config, solver, world model).
+    See :class:`SafetyFilter` and the module docstring for the algorithm and :class:`FilterResult`
+    for the output.
+    """
+    cfg = config if config is not None else FilterConfig()
+    key = (cfg, solver, id(world_model))
+    flt = _DEFAULT_FILTERS.get(key)
+    if flt is None:  # the cache holds world_model, so its id stays unique while cached
+        flt = SafetyFilter(cfg, world_model, solver)
+        if len(_DEFAULT_FILTERS) > 16:
+            _DEFAULT_FILTERS.clear()
+        _DEFAULT_FILTERS[key] = flt
+    return flt(obs, action)

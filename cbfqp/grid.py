@@ -1,0 +1,58 @@
+"""Geometry of the robot-centric costmap grid (SPEC / contract, exact).
+
+Robot frame: x forward, y left, metres. The robot sits at the grid centre (the corner shared
+by four cells). Row 0 is the front-most row, column 0 the left-most (+y) column. Cell ``(i, j)``
+has its centre at::
+
+    x_i = (H / 2 - i - 0.5) * res,    y_j = (W / 2 - j - 0.5) * res
+
+and a robot-frame point ``(x, y)`` falls in cell ``i = floor(H / 2 - x / res)``,
+``j = floor(W / 2 - y / res)`` when ``0 <= i < H`` and ``0 <= j < W``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """Costmap size ``height x width`` cells of ``resolution`` metres."""
+
+    height: int = 64
+    width: int = 64
+    resolution: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.height < 1 or self.width < 1:
+            raise ValueError(f"grid must be at least 1 x 1, got {self.height} x {self.width}")
+        if not self.resolution > 0:
+            raise ValueError(f"grid resolution must be > 0 m, got {self.resolution}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.height, self.width)
+
+    def cell_x(self) -> np.ndarray:
+        """Robot-frame x (m) of every row's cell centres, float64 [H]."""
+        return (self.height / 2 - np.arange(self.height) - 0.5) * self.resolution
+
+    def cell_y(self) -> np.ndarray:
+        """Robot-frame y (m) of every column's cell centres, float64 [W]."""
+        return (self.width / 2 - np.arange(self.width) - 0.5) * self.resolution
+
+    def cell_centers(self) -> tuple[np.ndarray, np.ndarray]:
+        """Dense robot-frame centres ``(x [H, W], y [H, W])`` in metres."""
+        x, y = np.meshgrid(self.cell_x(), self.cell_y(), indexing="ij")
+        return x, y
+
+    def point_to_cell(
+        self, x: np.ndarray, y: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cell indices ``(i, j, inside)`` of robot-frame points; ``inside`` marks valid cells."""
+        i = np.floor(self.height / 2 - np.asarray(x) / self.resolution).astype(np.int64)
+        j = np.floor(self.width / 2 - np.asarray(y) / self.resolution).astype(np.int64)
+        inside = (i >= 0) & (i < self.height) & (j >= 0) & (j < self.width)
+        return i, j, inside

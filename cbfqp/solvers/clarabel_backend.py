@@ -1,0 +1,29 @@
+"""Clarabel backend: interior point, sparse matrices; the QP reference backend.
+
+Clarabel's default tolerances (1e-8 on the gap and feasibility) leave up to 1.7e-6 of error on
+the action on realistic problems (slack weight in q ~ 1e2..1e3); gap and feasibility tolerances
+1e-10 bring it to ~2e-8 (measured against daqp) at no measurable extra time (one or two more
+interior-point iterations)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cbfqp.solvers._qpsolvers import require, solve_via_qpsolvers
+from cbfqp.solvers.solution import Solution
+
+if TYPE_CHECKING:
+    from cbfqp.qp import CBFQP
+
+NAME = "clarabel"
+require(NAME)
+DEFAULTS: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+
+
+def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: Any) -> Solution:
+    """Solve a CBF QP with clarabel via qpsolvers (sparse); ``settings`` override DEFAULTS."""
+    return solve_via_qpsolvers(
+        problem, NAME, dense=False, defaults=DEFAULTS, warm_start=warm_start, settings=settings
+    )

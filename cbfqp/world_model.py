@@ -1,0 +1,237 @@
+r"""World-model interface and the analytic quasi-static model (paper IV-C).
+
+A world model predicts the barrier after one control period ``dt`` under an action, already
+brought back onto the *current* grid by the inverse affine transform ``T^-1`` (paper eq. 7),
+so that ``h_next_ij - h_ij`` compares the same obstacle cell. The filter only ever calls
+``prepare`` once per observation (action-independent work, e.g. one network pass) and
+``predict`` for one or a few actions. Any object with these two methods plugs in (a torch
+model computing ``jacobian`` by forward-mode autograd included).
+
+Quasi-static model: obstacles (the occupied cells of the LAST costmap frame) stay fixed in
+the world; the robot moves along the exact unicycle arc under ``a = (v, w)`` for ``dt``::
+
+    phi = w dt,   p = (v sin(phi) / w, v (1 - cos(phi)) / w)
+                    = v dt (sin(phi) / phi, (1 - cos(phi)) / phi)
+
+(Taylor series near ``phi = 0``), turns by ``phi`` and its next velocity is ``a``. An
+obstacle point ``d_ij`` is then at ``d' = R(-phi) (d_ij - p)`` in the new robot frame, and::
+
+    f_ij(a) = |d'| - v t_h d'_x / |d'| - r_min,     h_next_ij = min(f_ij, r_max)
+
+Because the cell is tracked through ``T^-1``, ``h_next`` lives on the current grid.
+``jacobian`` is the analytic derivative of the smooth ``f`` (not of the cap): the condition
+``min(f, r_max) >= (1 - alpha) h`` holds iff ``f >= (1 - alpha) h``, because ``h <= r_max``,
+so the cap can be dropped inside the condition exactly. A cell where ``f > r_max`` reports
+``h_next = r_max <= f``, so a row linearised there is conservative. The degenerate point
+``d' ~ 0`` (robot centre on the obstacle point) is handled with a floored norm: finite values,
+``f ~ -r_min``, never NaN.
+
+Everything is computed on occupied cells only (flat index lists over the whole batch); the
+dense ``[N, H, W]`` arrays of :class:`BarrierPrediction` are filled from them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from cbfqp.barrier import CostmapBarrier
+
+_TAYLOR_PHI = 1e-2  # below this |w dt| the arc uses its Taylor series
+_SCALAR_BATCH = 32  # robots; up to this many the arc is computed with math, not numpy
+_RHO_FLOOR = 1e-9  # m, floor of |d'| in the degenerate cell
+
+
+@dataclass(frozen=True)
+class BarrierPrediction:
+    """Barrier now and after ``dt`` under one action per robot (metres, on the current grid)."""
+
+    h: np.ndarray  # [N, H, W] current barrier (capped at r_max), metres
+    h_next: (
+        np.ndarray
+    )  # [N, H, W] predicted barrier after dt under `action`, current grid (T^-1 applied)
+    jacobian: np.ndarray | None  # [N, H, W, 2] d h_next / d(v, w): m per (m/s), m per (rad/s)
+    considered: np.ndarray  # [N, H, W] bool: cells whose CBF condition enters the problem
+
+
+@runtime_checkable
+class WorldModel(Protocol):
+    """What the filter needs from a world transition model."""
+
+    def prepare(self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier) -> Any:
+        """Action-independent work for a batch (costmap [N,K,H,W], velocity [N,2]).
+
+        E.g. one network pass."""
+        ...
+
+    def predict(
+        self, prepared: Any, action: np.ndarray, *, jacobian: bool = True
+    ) -> BarrierPrediction:
+        """Barrier prediction for action [N, 2] (physical units)."""
+        ...
+
+
+def _arc_scalar(v: float, w: float, dt: float) -> tuple[float, ...]:
+    """:func:`unicycle_arc` for one robot with ``math`` (no numpy call overhead)."""
+    phi = w * dt
+    q = phi * phi
+    if abs(phi) < _TAYLOR_PHI:
+        a = 1.0 - q / 6.0 * (1.0 - q / 20.0)
+        b = 0.5 * phi * (1.0 - q / 12.0 * (1.0 - q / 30.0))
+        da = -phi / 3.0 * (1.0 - q / 10.0 * (1.0 - q / 28.0))
+        db = 0.5 * (1.0 - q / 4.0 * (1.0 - q / 18.0))
+    else:
+        s, c = math.sin(phi), math.cos(phi)
+        a = s / phi
+        b = (1.0 - c) / phi
+        da = (c - a) / phi
+        db = a - b / phi
+    vdt = v * dt
+    return vdt * a, vdt * b, phi, dt * a, dt * b, vdt * dt * da, vdt * dt * db
+
+
+def unicycle_arc(v: np.ndarray, w: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
+    """Exact unicycle displacement over ``dt`` and its derivatives, stable at ``w -> 0``.
+
+    Returns ``(px, py, phi, dpx_dv, dpy_dv, dpx_dw, dpy_dw)`` (metres, radians; derivatives in
+    m per (m/s) and m per (rad/s)) for arrays ``v`` (m/s) and ``w`` (rad/s) of one shape. With
+    ``A = sin(phi) / phi`` and ``B = (1 - cos(phi)) / phi``: ``p = v dt (A, B)``,
+    ``A' = (cos(phi) - A) / phi``, ``B' = A - B / phi``; for ``|phi| < 1e-2`` their Taylor
+    series are used (truncation error below 3e-16).
+    """
+    v = np.asarray(v, dtype=np.float64)
+    phi = np.asarray(w, dtype=np.float64) * dt
+    s, c = np.sin(phi), np.cos(phi)
+    small = np.abs(phi) < _TAYLOR_PHI
+    p = np.where(small, 1.0, phi)
+    q = phi * phi
+    a = np.where(small, 1.0 - q / 6.0 * (1.0 - q / 20.0), s / p)
+    b = np.where(small, 0.5 * phi * (1.0 - q / 12.0 * (1.0 - q / 30.0)), (1.0 - c) / p)
+    da = np.where(small, -phi / 3.0 * (1.0 - q / 10.0 * (1.0 - q / 28.0)), (c - a) / p)
+    db = np.where(small, 0.5 * (1.0 - q / 4.0 * (1.0 - q / 18.0)), a - b / p)
+    vdt = v * dt
+    return vdt * a, vdt * b, phi, dt * a, dt * b, vdt * dt * da, vdt * dt * db
+
+
+def _constants_scalar(v: float, w: float, dt: float, t_h: float) -> tuple[float, ...]:
+    px, py, phi, px_v, py_v, px_w, py_w = _arc_scalar(v, w, dt)
+    cs, sn = math.cos(phi), math.sin(phi)
+    return (
+        cs, sn, cs * px + sn * py, cs * py - sn * px, v * t_h,
+        -(cs * px_v + sn * py_v), sn * px_v - cs * py_v,
+        cs * px_w + sn * py_w, cs * py_w - sn * px_w,
+    )  # fmt: skip
+
+
+def _robot_constants(action: np.ndarray, dt: float, t_h: float) -> np.ndarray:
+    """Per-robot ``[N, 9]``: cos, sin of ``phi``, ``R(-phi) p``, ``v t_h``, ``d d'/dv``
+    (= ``-R(-phi) dp/dv``, the same for every cell) and ``R(-phi) dp/dw``.
+
+    Up to ``_SCALAR_BATCH`` robots this runs on Python floats (a numpy call per scalar costs
+    more than the arithmetic); larger batches use :func:`unicycle_arc`. Both agree to round-off.
+    """
+    if action.shape[0] <= _SCALAR_BATCH:
+        rows = [_constants_scalar(v, w, dt, t_h) for v, w in action.tolist()]
+        return np.array(rows, dtype=np.float64).reshape(action.shape[0], 9)
+    px, py, phi, px_v, py_v, px_w, py_w = unicycle_arc(action[:, 0], action[:, 1], dt)
+    cs, sn = np.cos(phi), np.sin(phi)
+    cols = [
+        cs, sn, cs * px + sn * py, cs * py - sn * px, action[:, 0] * t_h,
+        -(cs * px_v + sn * py_v), sn * px_v - cs * py_v,
+        cs * px_w + sn * py_w, cs * py_w - sn * px_w,
+    ]  # fmt: skip
+    return np.stack(cols, axis=1)
+
+
+@dataclass(frozen=True)
+class QuasiStaticPrepared:
+    """Occupied cells of the last frame of a batch as flat lists (:class:`QuasiStaticModel`)."""
+
+    n: int  # number of robots
+    robot: np.ndarray  # [P] robot index of each occupied cell
+    cell: np.ndarray  # [P] flat cell index i * W + j
+    x: np.ndarray  # [P] robot-frame cell centre, m
+    y: np.ndarray  # [P]
+    h: np.ndarray  # [N, H, W] current barrier (dense)
+    considered: np.ndarray  # [N, H, W] bool
+    t_h: float  # s, barrier parameters of the config used by `prepare`
+    r_min: float  # m
+    r_max: float  # m
+
+
+class QuasiStaticModel:
+    """Analytic world model: static obstacles, exact unicycle ego-motion (module docstring).
+
+    ``considered`` marks the occupied cells whose condition can fail for SOME action in the
+    box, by an exact bound: the robot moves at most ``|v| dt`` and the velocity term is at most
+    ``|v| t_h``, so ``f >= r - v_abs_max (dt + t_h) - r_min``; a cell with that lower bound
+    ``>= (1 - alpha) h`` holds for every admissible action and is left out.
+    """
+
+    def __init__(self, dt: float = 0.1) -> None:
+        if not dt > 0:
+            raise ValueError(f"QuasiStaticModel: dt must be > 0 s, got {dt}")
+        self.dt = float(dt)
+
+    def prepare(
+        self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier
+    ) -> QuasiStaticPrepared:
+        c = barrier.config
+        n, _, height, width = costmap.shape
+        hw = height * width
+        flat = np.flatnonzero(costmap[:, -1].reshape(n, hw) > c.occupancy_threshold)
+        robot, cell = np.divmod(flat, hw)
+        x, y, r, cos = barrier.cell_table[cell].T
+        v0 = np.asarray(velocity, dtype=np.float64)[:, 0][robot]
+        h_cells = np.minimum(r - v0 * c.t_h * cos - c.r_min, c.r_max)
+        h = np.full((n, height, width), c.r_max)
+        h.ravel()[flat] = h_cells
+        lower = r - c.bounds.v_abs_max * (self.dt + c.t_h) - c.r_min
+        considered = np.zeros((n, height, width), dtype=bool)
+        considered.ravel()[flat[lower < (1.0 - c.alpha) * h_cells]] = True
+        return QuasiStaticPrepared(n, robot, cell, x, y, h, considered, c.t_h, c.r_min, c.r_max)
+
+    def predict(
+        self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
+    ) -> BarrierPrediction:
+        f, jac = self.barrier_next(prepared, action, jacobian=jacobian)
+        r_max = prepared.r_max
+        n, height, width = prepared.h.shape
+        flat = prepared.robot * (height * width) + prepared.cell
+        h_next = np.full((n, height, width), r_max)
+        h_next.ravel()[flat] = np.minimum(f, r_max)
+        dense_jac = None
+        if jac is not None:
+            dense_jac = np.zeros((n, height, width, 2))
+            dense_jac.reshape(-1, 2)[flat] = jac
+        return BarrierPrediction(prepared.h, h_next, dense_jac, prepared.considered)
+
+    def barrier_next(
+        self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Uncapped ``f`` [P] on the occupied cells and its Jacobian [P, 2] (or None)."""
+        a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
+        t_h, dt = prepared.t_h, self.dt
+        per_robot = _robot_constants(a, dt, t_h)[prepared.robot].T
+        c, s, qx, qy, vth, gxv, gyv, rwx, rwy = per_robot
+        x, y = prepared.x, prepared.y
+        dx = c * x + s * y - qx  # d' = R(-phi) (d - p)
+        dy = c * y - s * x - qy
+        rho = np.maximum(np.hypot(dx, dy), _RHO_FLOOR)
+        inv = 1.0 / rho
+        ux = dx * inv
+        f = rho - vth * ux - prepared.r_min
+        if not jacobian:
+            return f, None
+        uy = dy * inv
+        # d d'/dw = dt (d'_y, -d'_x) - R(-phi) dp/dw
+        gxw = dt * dy - rwx
+        gyw = -dt * dx - rwy
+        # d|d'| = u . g,   d(d'_x / |d'|) = u_y (u_y g_x - u_x g_y) / |d'|
+        jac = np.empty((f.shape[0], 2))
+        jac[:, 0] = ux * gxv + uy * gyv - t_h * ux - vth * uy * (uy * gxv - ux * gyv) * inv
+        jac[:, 1] = ux * gxw + uy * gyw - vth * uy * (uy * gxw - ux * gyw) * inv
+        return f, jac

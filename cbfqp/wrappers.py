@@ -1,0 +1,165 @@
+"""Environment wrappers that pass every robot's action through the safety filter.
+
+Both wrappers keep the last observation, filter the policy's nominal actions with it before the
+wrapped env steps, and report in ``info``:
+
+* ``cbf_interventions``: whether the filter changed the robot's action this step
+  (status != ``"unchanged"``; a mere box projection is not counted),
+* ``cbf_interventions_total``: the running count since the last reset,
+* ``cbf_status``: the filter status, ``cbf_r_c``: the CBF reward ``r_c`` (<= 0),
+* ``cbf_slack`` (m), ``cbf_nominal_action`` and ``cbf_action`` (v m/s, w rad/s).
+
+:class:`SafetyFilterWrapper` (Gymnasium) gives arrays with a leading robot axis ``N`` (and
+``cbf_status`` a list); :class:`SafetyFilterParallelWrapper` (PettingZoo) gives the same keys
+as per-agent scalars. ``cbf_reward_weight`` (default 0) adds ``weight * r_c`` to the reward,
+the paper's reward feedback ``r = r_g + r_c`` (IV-B) with weight 1.
+
+Nothing here imports the simulator: any env whose observations follow the SPEC works
+(Gymnasium: dict ``costmap [N, K, H, W]``, ``velocity [N, 2]``, ...; action ``[N, 2]``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from pettingzoo.utils import BaseParallelWrapper
+
+from cbfqp.config import FilterConfig
+from cbfqp.filter import FilterResult, SafetyFilter
+from cbfqp.world_model import WorldModel
+
+
+def _info(result: FilterResult, totals: np.ndarray) -> dict[str, Any]:
+    return {
+        "cbf_interventions": np.asarray(result.intervened, dtype=bool),
+        "cbf_interventions_total": totals.copy(),
+        "cbf_status": list(result.status),
+        "cbf_r_c": result.r_c.copy(),
+        "cbf_slack": result.slack.copy(),
+        "cbf_nominal_action": result.nominal.copy(),
+        "cbf_action": result.action.copy(),
+    }
+
+
+class SafetyFilterWrapper(gymnasium.Wrapper):
+    """Gymnasium wrapper for a team env (action ``[N, 2]``, SPEC observations with leading N).
+
+    Args:
+        env: the team env (e.g. ``envs.MultiRobotNavGymEnv``).
+        safety_filter: a ready filter; else one is built from ``config``, ``world_model``,
+            ``solver`` (see :class:`cbfqp.SafetyFilter`).
+        cbf_reward_weight: the reward gets ``cbf_reward_weight * sum(r_c)`` added.
+    """
+
+    def __init__(
+        self,
+        env: gymnasium.Env,
+        safety_filter: SafetyFilter | None = None,
+        *,
+        config: FilterConfig | None = None,
+        world_model: WorldModel | None = None,
+        solver: str | None = None,
+        cbf_reward_weight: float = 0.0,
+    ) -> None:
+        super().__init__(env)
+        self.safety_filter = safety_filter or SafetyFilter(config, world_model, solver)
+        self.cbf_reward_weight = float(cbf_reward_weight)
+        self.last_result: FilterResult | None = None
+        self._obs: dict[str, np.ndarray] | None = None
+        self._totals = np.zeros(0, dtype=np.int64)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._obs = obs
+        self._totals = np.zeros(np.asarray(obs["velocity"]).shape[0], dtype=np.int64)
+        self.last_result = None
+        info["cbf_interventions_total"] = self._totals.copy()
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        if self._obs is None:
+            raise RuntimeError("SafetyFilterWrapper.step called before reset")
+        result = self.safety_filter(self._obs, action)
+        self._totals += np.asarray(result.intervened, dtype=np.int64)
+        safe = result.action
+        if isinstance(self.action_space, gymnasium.spaces.Box):
+            safe = safe.astype(self.action_space.dtype)
+        obs, reward, terminated, truncated, info = self.env.step(safe)
+        self._obs = obs
+        self.last_result = result
+        info.update(_info(result, self._totals))
+        if self.cbf_reward_weight:
+            reward = float(reward) + self.cbf_reward_weight * float(result.r_c.sum())
+        return obs, reward, terminated, truncated, info
+
+
+class SafetyFilterParallelWrapper(BaseParallelWrapper):
+    """PettingZoo ``ParallelEnv`` wrapper: filters every acting agent's action in one batch.
+
+    Args as :class:`SafetyFilterWrapper`; ``cbf_reward_weight * r_c`` is added per agent.
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        safety_filter: SafetyFilter | None = None,
+        *,
+        config: FilterConfig | None = None,
+        world_model: WorldModel | None = None,
+        solver: str | None = None,
+        cbf_reward_weight: float = 0.0,
+    ) -> None:
+        super().__init__(env)
+        self.safety_filter = safety_filter or SafetyFilter(config, world_model, solver)
+        self.cbf_reward_weight = float(cbf_reward_weight)
+        self.last_result: FilterResult | None = None
+        self._obs: dict[Any, dict[str, np.ndarray]] = {}
+        self._totals: dict[Any, int] = {}
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[Any, Any], dict[Any, dict[str, Any]]]:
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self._obs = dict(obs)
+        self._totals = dict.fromkeys(obs, 0)
+        self.last_result = None
+        for info in infos.values():
+            info["cbf_interventions_total"] = 0
+        return obs, infos
+
+    def step(self, actions: dict[Any, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        agents = [a for a in actions if a in self._obs]
+        if len(agents) != len(actions):
+            missing = sorted(str(a) for a in actions if a not in self._obs)
+            raise RuntimeError(f"no observation for agent(s) {missing}; call reset first")
+        safe_actions = dict(actions)
+        per_agent: dict[Any, dict[str, Any]] = {}
+        if agents:
+            keys = ("costmap", "velocity")
+            batch = {k: np.stack([np.asarray(self._obs[a][k]) for a in agents]) for k in keys}
+            nominal = np.stack([np.asarray(actions[a], dtype=np.float64) for a in agents])
+            result = self.safety_filter(batch, nominal)
+            self.last_result = result
+            for k, agent in enumerate(agents):
+                self._totals[agent] = self._totals.get(agent, 0) + int(result.intervened[k])
+                safe_actions[agent] = result.action[k].astype(np.float32)
+                per_agent[agent] = {
+                    "cbf_interventions": bool(result.intervened[k]),
+                    "cbf_interventions_total": self._totals[agent],
+                    "cbf_status": result.status[k],
+                    "cbf_r_c": float(result.r_c[k]),
+                    "cbf_slack": float(result.slack[k]),
+                    "cbf_nominal_action": result.nominal[k].copy(),
+                    "cbf_action": result.action[k].copy(),
+                }
+        obs, rewards, terminations, truncations, infos = self.env.step(safe_actions)
+        self._obs.update(obs)
+        for agent, extra in per_agent.items():
+            infos.setdefault(agent, {}).update(extra)
+            if self.cbf_reward_weight and agent in rewards:
+                rewards[agent] = float(rewards[agent]) + self.cbf_reward_weight * extra["cbf_r_c"]
+        return obs, rewards, terminations, truncations, infos

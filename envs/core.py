@@ -1,0 +1,397 @@
+"""NavCore: the one physics + sensing core behind the PettingZoo and Gymnasium APIs.
+
+World frame: x east, y north, metres, angles CCW in radians; the arena spans
+``[0, w] x [0, h]`` with walls on its border. Robots are discs (radius 0.2 m by default) driven
+as unicycles: each step the commanded ``(v, w)`` (m/s, rad/s) is clipped to the bounds and the
+pose integrated exactly along the arc over ``dt = 0.1 s``.
+
+Ground-truth events come from exact geometry at the end of each step, never from the lidar:
+a robot collides when its disc touches (distance <= 0) another robot, an obstacle or a wall; it
+arrives when its centre is within ``goal_tolerance_m`` of its goal (a collision in the same step
+wins). At most 0.1 m is travelled per step, far below the 0.4 m a disc would need to pass through
+anything between two steps, so the end-of-step check cannot miss a contact. A robot that has
+arrived or collided stops (velocity 0) and stays in the world: others see it with the lidar and
+can hit it.
+
+A pymunk ``Space`` (static segment walls, static circle / polygon obstacles, one kinematic body
+with a circle shape per robot, robot ``i`` in shape-filter group ``i + 1``) mirrors the world for
+shape queries; :attr:`NavCore.space` syncs the robot bodies before returning it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pymunk
+
+from envs.costmap import CostmapStack, world_to_robot
+from envs.geometry import wall_distance, wall_segments
+from envs.lidar import add_noise, beam_angles, beam_directions, cast_rays
+from envs.reward import RewardConfig, compute_rewards
+from envs.scenario import (
+    CircleObstacle,
+    PolygonObstacle,
+    Scenario,
+    load_scenario,
+    sample_starts_goals,
+)
+
+DT = 0.1
+V_MIN, V_MAX = 0.0, 1.0
+W_MIN, W_MAX = -1.5, 1.5
+COLLISION_KINDS = ("robot", "obstacle", "wall")
+CORE_OPTIONS = frozenset(
+    {"lidar_noise_std", "num_beams", "max_range", "history", "grid_size", "resolution", "reward"}
+)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one :meth:`NavCore.step` did (arrays [N]).
+
+    Attributes:
+        rewards: per-robot reward.
+        reward_terms: ``progress``, ``arrival``, ``collision``, ``proximity`` -> [N].
+        arrived_now, collided_now: bool events of this step.
+        clipped: int, 1 where this robot's active command was clipped to the bounds this step.
+        terminated: every robot has arrived or collided.
+        truncated: the time limit was reached with some robot still active.
+    """
+
+    rewards: np.ndarray
+    reward_terms: dict[str, np.ndarray]
+    arrived_now: np.ndarray
+    collided_now: np.ndarray
+    clipped: np.ndarray
+    terminated: bool
+    truncated: bool
+
+
+class NavCore:
+    """Multi-robot navigation world.
+
+    Args:
+        scenario: a :class:`Scenario`, a built-in name or a path to a TOML file.
+        lidar_noise_std: Gaussian range noise std (m), drawn from the reset generator.
+        num_beams, max_range: lidar beams and range (m).
+        history: number K of stacked scans / costmaps.
+        grid_size, resolution: costmap side in cells and cell size (m).
+        reward: :class:`RewardConfig` or a mapping of overrides of the scenario's reward.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario | str | Path,
+        *,
+        lidar_noise_std: float = 0.0,
+        num_beams: int = 360,
+        max_range: float = 4.0,
+        history: int = 4,
+        grid_size: int = 64,
+        resolution: float = 0.1,
+        reward: RewardConfig | Mapping[str, Any] | None = None,
+    ) -> None:
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        if not np.isfinite(lidar_noise_std) or lidar_noise_std < 0:
+            raise ValueError(f"lidar_noise_std must be finite and >= 0, got {lidar_noise_std!r}")
+        for label, value in (
+            ("num_beams", num_beams),
+            ("history", history),
+            ("grid_size", grid_size),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{label} must be an integer >= 1, got {value!r}")
+        if not max_range > 0 or not resolution > 0:
+            raise ValueError(f"max_range and resolution must be > 0, got {max_range}, {resolution}")
+        self.num_robots = self.scenario.num_robots
+        self.radius = self.scenario.robot_radius
+        self.dt = DT
+        self.lidar_noise_std = float(lidar_noise_std)
+        self.num_beams, self.max_range, self.history = (
+            int(num_beams),
+            float(max_range),
+            int(history),
+        )
+        self.grid_size, self.resolution = int(grid_size), float(resolution)
+        self.reward_config = self.scenario.reward.updated(reward)
+        self.max_steps = self.scenario.max_steps
+        self.beam_angles = beam_angles(self.num_beams)
+        self._geometry = self.scenario.geometry
+        self._arena = self.scenario.arena_size
+        n = self.num_robots
+        self._exclude = np.zeros((n, n + len(self._geometry.circle_radii)), dtype=bool)
+        self._exclude[np.arange(n), np.arange(n)] = True
+        self._circle_radii = np.concatenate([np.full(n, self.radius), self._geometry.circle_radii])
+        self._stack = CostmapStack(
+            n,
+            self.num_beams,
+            k=self.history,
+            height=self.grid_size,
+            width=self.grid_size,
+            resolution=self.resolution,
+        )
+        self._space, self._bodies = self._build_space()
+        self._ready = False
+
+    # ------------------------------------------------------------------ setup
+    def _build_space(self) -> tuple[pymunk.Space, list[pymunk.Body]]:
+        space = pymunk.Space()
+        static = space.static_body
+        wa, wb = wall_segments(self._arena)
+        for a, b in zip(wa, wb, strict=True):
+            space.add(pymunk.Segment(static, tuple(a), tuple(b), 0.0))
+        for obstacle in self.scenario.obstacles:
+            if isinstance(obstacle, CircleObstacle):
+                space.add(pymunk.Circle(static, obstacle.radius, obstacle.center))
+            elif isinstance(obstacle, PolygonObstacle):
+                space.add(pymunk.Poly(static, list(obstacle.vertices)))
+        bodies = []
+        for i in range(self.num_robots):
+            body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            shape = pymunk.Circle(body, self.radius)
+            shape.filter = pymunk.ShapeFilter(group=i + 1)
+            space.add(body, shape)
+            bodies.append(body)
+        return space, bodies
+
+    @property
+    def space(self) -> pymunk.Space:
+        """The pymunk space with every robot body moved to its current pose."""
+        for body, p, th in zip(self._bodies, self.positions, self.headings, strict=True):
+            body.position = (float(p[0]), float(p[1]))
+            body.angle = float(th)
+            self._space.reindex_shapes_for_body(body)
+        return self._space
+
+    def _reset_state(self, starts: np.ndarray, headings: np.ndarray, goals: np.ndarray) -> None:
+        n = self.num_robots
+        self.positions = np.array(starts, dtype=float).reshape(n, 2)
+        self.headings = _wrap(np.array(headings, dtype=float).reshape(n))
+        self.goals = np.array(goals, dtype=float).reshape(n, 2)
+        self.velocities = np.zeros((n, 2))
+        self.active = np.ones(n, dtype=bool)
+        self.arrived = np.zeros(n, dtype=bool)
+        self.collided = np.zeros(n, dtype=bool)
+        self.collision_kind = [""] * n
+        self.done_time_s = np.full(n, np.nan)
+        self.path_length_m = np.zeros(n)
+        self.time_s = 0.0
+        self.step_count = 0
+        self.clipped_total = np.zeros(n, dtype=np.int64)
+        self._pos_hist = [self.positions.copy()]
+        self._head_hist = [self.headings.copy()]
+
+    def reset(
+        self,
+        rng: np.random.Generator,
+        *,
+        starts: np.ndarray | None = None,
+        headings: np.ndarray | None = None,
+        goals: np.ndarray | None = None,
+    ) -> None:
+        """Start an episode: sample starts, headings and goals from ``rng`` (or use those given).
+
+        ``rng`` is also the source of lidar noise during the episode. Explicit ``starts`` /
+        ``goals`` ([N, 2], world frame, m) and ``headings`` ([N], rad) replace the sampled ones.
+        """
+        self._rng = rng
+        s_start, s_head, s_goal = sample_starts_goals(self.scenario, rng)
+        n = self.num_robots
+        for label, value, shape in (
+            ("starts", starts, (n, 2)),
+            ("headings", headings, (n,)),
+            ("goals", goals, (n, 2)),
+        ):
+            if value is not None:
+                arr = np.asarray(value, dtype=float)
+                if arr.shape != shape or not np.all(np.isfinite(arr)):
+                    raise ValueError(
+                        f"{label}: expected finite array of shape {shape}, got {value!r}"
+                    )
+        self._reset_state(
+            s_start if starts is None else starts,
+            s_head if headings is None else headings,
+            s_goal if goals is None else goals,
+        )
+        self.min_clearance_m = self.clearances()
+        self._ready = True
+        self._scan()
+        self._stack.reset(self.last_scan_points, self._last_hits, self.last_scan_ranges)
+
+    def _require_reset(self) -> None:
+        if not self._ready:
+            raise RuntimeError("NavCore.reset(rng) must be called before step() or observe()")
+
+    # ------------------------------------------------------------------ queries
+    def _clearance_parts(self) -> np.ndarray:
+        """Surface distances [N, 3] to the nearest robot, obstacle and wall (m)."""
+        n = self.num_robots
+        p = self.positions
+        if n > 1:
+            d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+            np.fill_diagonal(d, np.inf)
+            robot = d.min(axis=1) - 2.0 * self.radius
+        else:
+            robot = np.full(n, np.inf)
+        obstacle = self._geometry.signed_distance(p) - self.radius
+        wall = wall_distance(p, self._arena) - self.radius
+        return np.stack([robot, obstacle, wall], axis=-1)
+
+    def clearances(self) -> np.ndarray:
+        """Current surface distance [N] (m) to the nearest obstacle, wall or other robot."""
+        return self._clearance_parts().min(axis=1)
+
+    def goal_distances(self) -> np.ndarray:
+        """Centre-to-goal distances [N] (m)."""
+        return np.linalg.norm(self.goals - self.positions, axis=1)
+
+    @property
+    def position_history(self) -> np.ndarray:
+        """Positions [T+1, N, 2] (world frame, m) from the reset to now."""
+        return np.stack(self._pos_hist)
+
+    @property
+    def heading_history(self) -> np.ndarray:
+        """Headings [T+1, N] (rad) from the reset to now."""
+        return np.stack(self._head_hist)
+
+    def _scan(self) -> None:
+        centers = np.concatenate([self.positions, self._geometry.circle_centers])
+        dx, dy = beam_directions(self.headings, self.beam_angles)
+        ranges = cast_rays(
+            self.positions,
+            self.headings,
+            (dx, dy),
+            self.max_range,
+            centers,
+            self._circle_radii,
+            self._geometry.seg_a,
+            self._geometry.seg_b,
+            exclude=self._exclude,
+            arena_size=self._arena,
+        )
+        ranges = add_noise(ranges, self.max_range, self.lidar_noise_std, self._rng)
+        self.last_scan_ranges = ranges
+        self.last_scan_points = self.positions[:, None, :] + ranges[..., None] * np.stack(
+            [dx, dy], axis=-1
+        )
+        self._last_hits = ranges < self.max_range
+
+    # ------------------------------------------------------------------ dynamics
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Advance dt = 0.1 s with commands ``actions`` [N, 2] = (v m/s, w rad/s) per robot.
+
+        Commands are clipped to v in [0, 1], w in [-1.5, 1.5]; rows of robots that are done are
+        ignored (still checked for finiteness).
+
+        Raises:
+            ValueError: wrong shape, or a NaN / infinite command (names the robot and value).
+        """
+        self._require_reset()
+        n = self.num_robots
+        try:
+            a = np.asarray(actions, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"actions must be numeric of shape ({n}, 2): {exc}") from None
+        if a.shape != (n, 2):
+            raise ValueError(f"actions must have shape ({n}, 2) = (robots, (v, w)), got {a.shape}")
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"robot_{i}: action {a[i].tolist()} is not finite")
+        v = np.clip(a[:, 0], V_MIN, V_MAX)
+        w = np.clip(a[:, 1], W_MIN, W_MAX)
+        was_active = self.active.copy()
+        clipped = (((v != a[:, 0]) | (w != a[:, 1])) & was_active).astype(np.int64)
+        self.clipped_total += clipped
+        v = np.where(was_active, v, 0.0)
+        w = np.where(was_active, w, 0.0)
+        prev_dist = self.goal_distances()
+
+        th0 = self.headings
+        th1 = th0 + w * self.dt
+        straight = np.abs(w) < 1e-9
+        safe_w = np.where(straight, 1.0, w)
+        dx = np.where(straight, v * self.dt * np.cos(th0), v / safe_w * (np.sin(th1) - np.sin(th0)))
+        dy = np.where(
+            straight, v * self.dt * np.sin(th0), -v / safe_w * (np.cos(th1) - np.cos(th0))
+        )
+        self.positions = self.positions + np.stack([dx, dy], axis=-1)
+        self.headings = _wrap(th1)
+        self.path_length_m = self.path_length_m + v * self.dt
+        self.velocities = np.stack([v, w], axis=-1)
+        self.step_count += 1
+        self.time_s = self.step_count * self.dt
+
+        parts = self._clearance_parts()
+        clearance = parts.min(axis=1)
+        collided_now = was_active & (clearance <= 0.0)
+        dist = self.goal_distances()
+        arrived_now = was_active & ~collided_now & (dist <= self.scenario.goal_tolerance_m)
+        for i in np.flatnonzero(collided_now):
+            self.collision_kind[i] = COLLISION_KINDS[int(np.argmin(parts[i]))]
+        self.collided |= collided_now
+        self.arrived |= arrived_now
+        newly_done = collided_now | arrived_now
+        self.done_time_s = np.where(newly_done, self.time_s, self.done_time_s)
+        self.active = was_active & ~newly_done
+        self.velocities[~self.active] = 0.0
+        self.min_clearance_m = np.where(
+            was_active, np.minimum(self.min_clearance_m, clearance), self.min_clearance_m
+        )
+        self._pos_hist.append(self.positions.copy())
+        self._head_hist.append(self.headings.copy())
+        self._scan()
+        self._stack.push(self.last_scan_points, self._last_hits, self.last_scan_ranges)
+
+        rewards, terms = compute_rewards(
+            self.reward_config, was_active, prev_dist, dist, arrived_now, collided_now, clearance
+        )
+        terminated = not self.active.any()
+        truncated = (not terminated) and self.step_count >= self.max_steps
+        return StepResult(rewards, terms, arrived_now, collided_now, clipped, terminated, truncated)
+
+    # ------------------------------------------------------------------ observation
+    def observe(self) -> dict[str, np.ndarray]:
+        """Batched observation (new arrays), float32, leading robot axis N.
+
+        ``costmap`` [N, K, H, W] in {0, 1} (oldest first, all in the current robot frame),
+        ``velocity`` [N, 2] current (v, w), ``goal`` [N, 2] goal in the robot frame (m),
+        ``scan`` [N, K, B] raw ranges (m, oldest first).
+        """
+        self._require_reset()
+        goal = world_to_robot(self.goals[:, None, :], self.positions, self.headings)[:, 0]
+        return {
+            "costmap": self._stack.costmaps(self.positions, self.headings),
+            "velocity": self.velocities.astype(np.float32),
+            "goal": goal.astype(np.float32),
+            "scan": self._stack.scans(),
+        }
+
+    def info(self, clipped: np.ndarray | None = None) -> dict[str, Any]:
+        """Per-robot bookkeeping for ``info`` dicts (arrays [N]; see the Gymnasium env).
+
+        ``done_time_s`` is ``+inf`` for robots that are not done (the core attribute keeps NaN),
+        so that equal episodes compare equal.
+        """
+        n = self.num_robots
+        return {
+            "arrived": self.arrived.copy(),
+            "collided": self.collided.copy(),
+            "collision_kind": list(self.collision_kind),
+            "done_time_s": np.where(np.isnan(self.done_time_s), np.inf, self.done_time_s),
+            "path_length_m": self.path_length_m.copy(),
+            "min_clearance_m": self.min_clearance_m.copy(),
+            "time_s": float(self.time_s),
+            "clipped_actions": np.zeros(n, np.int64) if clipped is None else clipped.copy(),
+            "clipped_actions_total": self.clipped_total.copy(),
+        }
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi

@@ -1,0 +1,131 @@
+"""Robot-centric occupancy costmaps from lidar returns, stacked over the last K scans.
+
+Grid (SPEC): ``H x W`` cells of ``resolution`` m, the robot at the centre (the corner shared by
+4 cells), row 0 front-most (+x), column 0 left-most (+y). A robot-frame point ``(x, y)`` (m) falls
+in cell ``i = floor(H/2 - x/res)``, ``j = floor(W/2 - y/res)`` when ``0 <= i < H`` and
+``0 <= j < W``; cell ``(i, j)`` has its centre at ``x = (H/2 - i - 0.5) res``,
+``y = (W/2 - j - 0.5) res``. A cell is 1 where a return falls in it, else 0.
+
+Stacking: every scan's returns are kept in the *world* frame and, at observation time, all K
+scans are re-projected into the robot's *current* frame (ego-motion compensation with the
+simulator's exact odometry), so a static obstacle keeps its cells across the K frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def world_to_robot(points: np.ndarray, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
+    """World-frame points [N, ..., 2] to each robot's frame (x forward, y left), metres.
+
+    ``positions`` [N, 2] (m) and ``headings`` [N] (rad) give each robot's pose.
+    """
+    extra = (1,) * (points.ndim - 2)
+    c = np.cos(headings).reshape(-1, *extra)
+    s = np.sin(headings).reshape(-1, *extra)
+    rx = points[..., 0] - positions[:, 0].reshape(-1, *extra)
+    ry = points[..., 1] - positions[:, 1].reshape(-1, *extra)
+    return np.stack([c * rx + s * ry, -s * rx + c * ry], axis=-1)
+
+
+def cell_indices(
+    x: np.ndarray, y: np.ndarray, height: int, width: int, resolution: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell indices ``(i, j)`` of robot-frame points and a mask of those inside the grid."""
+    i = np.floor(height / 2 - x / resolution).astype(np.int64)
+    j = np.floor(width / 2 - y / resolution).astype(np.int64)
+    inside = (i >= 0) & (i < height) & (j >= 0) & (j < width)
+    return i, j, inside
+
+
+def rasterize(
+    points: np.ndarray,
+    valid: np.ndarray,
+    height: int = 64,
+    width: int = 64,
+    resolution: float = 0.1,
+) -> np.ndarray:
+    """Occupancy grids [..., H, W] float32 from robot-frame points [..., P, 2] (m).
+
+    ``valid`` [..., P] marks the points that count (lidar returns below max range).
+    """
+    lead = points.shape[:-2]
+    i, j, inside = cell_indices(points[..., 0], points[..., 1], height, width, resolution)
+    keep = inside & valid
+    n_maps = int(np.prod(lead, dtype=np.int64))
+    grid = np.zeros(n_maps * height * width, dtype=np.float32)
+    base = (np.arange(n_maps, dtype=np.int64) * (height * width)).reshape(*lead, 1)
+    flat = base + i * width + j
+    grid[flat[keep]] = 1.0
+    return grid.reshape(*lead, height, width)
+
+
+class CostmapStack:
+    """The last ``k`` scans of N robots, oldest first.
+
+    Each frame keeps the world-frame end points of its returns only (beams with range below
+    max range), with the index of the robot that measured them, so re-projection touches
+    returns only.
+
+    Attributes:
+        ranges: [N, K, B] measured ranges (m), every beam.
+        frames: K tuples ``(x [P], y [P], robot [P])`` of world-frame return points (m).
+    """
+
+    def __init__(
+        self,
+        num_robots: int,
+        num_beams: int,
+        *,
+        k: int = 4,
+        height: int = 64,
+        width: int = 64,
+        resolution: float = 0.1,
+    ) -> None:
+        self.k, self.height, self.width, self.resolution = k, height, width, resolution
+        self.num_robots = num_robots
+        self.ranges = np.zeros((num_robots, k, num_beams))
+        self.frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    @staticmethod
+    def _frame(points: np.ndarray, hits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        robot, beam = np.nonzero(hits)
+        pts = points[robot, beam]
+        return pts[:, 0].copy(), pts[:, 1].copy(), robot
+
+    def reset(self, points: np.ndarray, hits: np.ndarray, ranges: np.ndarray) -> None:
+        """Fill every frame with the first scan (points [N, B, 2], hits, ranges [N, B])."""
+        self.frames = [self._frame(points, hits)] * self.k
+        self.ranges[:] = ranges[:, None]
+
+    def push(self, points: np.ndarray, hits: np.ndarray, ranges: np.ndarray) -> None:
+        """Drop the oldest frame and append the newest scan."""
+        self.frames = [*self.frames[1:], self._frame(points, hits)]
+        self.ranges[:, :-1] = self.ranges[:, 1:].copy()
+        self.ranges[:, -1] = ranges
+
+    def costmaps(self, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
+        """Stacked occupancy [N, K, H, W] float32, every frame in the current robot frame."""
+        h, w, res, n, k = self.height, self.width, self.resolution, self.num_robots, self.k
+        x = np.concatenate([f[0] for f in self.frames])
+        y = np.concatenate([f[1] for f in self.frames])
+        robot = np.concatenate([f[2] for f in self.frames])
+        frame = np.repeat(np.arange(k), [len(f[2]) for f in self.frames])
+        # Robot-frame (px, py) = R(-heading) (p - position); the cell formula is affine in p:
+        # i = floor(h/2 - px/res) = floor(ax x + ay y + a0), j = floor(w/2 - py/res) likewise.
+        c, s = np.cos(headings) / res, np.sin(headings) / res
+        ox, oy = positions[:, 0], positions[:, 1]
+        ai = np.stack([-c, -s, h / 2 + c * ox + s * oy])[:, robot]
+        aj = np.stack([s, -c, w / 2 - s * ox + c * oy])[:, robot]
+        i = np.floor(ai[0] * x + ai[1] * y + ai[2]).astype(np.int64)
+        j = np.floor(aj[0] * x + aj[1] * y + aj[2]).astype(np.int64)
+        keep = (i.view(np.uint64) < h) & (j.view(np.uint64) < w)
+        flat = ((robot * k + frame) * h + i) * w + j
+        grid = np.zeros(n * k * h * w, dtype=np.float32)
+        grid[flat[keep]] = 1.0
+        return grid.reshape(n, k, h, w)
+
+    def scans(self) -> np.ndarray:
+        """Raw ranges [N, K, B] float32, oldest first."""
+        return self.ranges.astype(np.float32)

@@ -1,0 +1,125 @@
+"""Vectorised planar geometry in the world frame (metres): obstacle sets and distances.
+
+Used by scenario validation, start/goal sampling and the simulator's ground-truth events
+(collisions, clearances). Everything here is exact analytic geometry, independent of the lidar.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def point_segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance from each point to each segment.
+
+    Args:
+        points: [P, 2] world-frame points (m).
+        a, b: [S, 2] segment end points (m).
+
+    Returns:
+        [P, S] distances (m).
+    """
+    ex, ey = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]  # [S]
+    qx = points[:, 0:1] - a[None, :, 0]  # [P, S]
+    qy = points[:, 1:2] - a[None, :, 1]
+    t = np.clip((qx * ex + qy * ey) / np.maximum(ex * ex + ey * ey, 1e-18), 0.0, 1.0)
+    return np.hypot(qx - t * ex, qy - t * ey)
+
+
+def is_convex_ccw(vertices: np.ndarray) -> bool:
+    """True when the closed polygon [V, 2] is strictly convex with counter-clockwise order."""
+    edges = np.roll(vertices, -1, axis=0) - vertices
+    nxt = np.roll(edges, -1, axis=0)
+    cross = edges[:, 0] * nxt[:, 1] - edges[:, 1] * nxt[:, 0]
+    return bool(np.all(cross > 1e-12))
+
+
+def polygon_area(vertices: np.ndarray) -> float:
+    """Signed area (m^2) of a closed polygon [V, 2]; positive for counter-clockwise order."""
+    x, y = vertices[:, 0], vertices[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+@dataclass(frozen=True)
+class ObstacleGeometry:
+    """Static obstacles as arrays, for fast signed distances.
+
+    Attributes:
+        circle_centers: [C, 2] world-frame centres (m).
+        circle_radii: [C] radii (m).
+        polygons: convex counter-clockwise vertex arrays [V_k, 2] (m).
+        seg_a, seg_b: [S, 2] end points of every polygon edge (m).
+        poly_starts: [num_polygons] index of each polygon's first edge in ``seg_a`` / ``seg_b``.
+        edge_normals: [S, 2] outward unit normals of the edges.
+    """
+
+    circle_centers: np.ndarray
+    circle_radii: np.ndarray
+    polygons: tuple[np.ndarray, ...]
+    seg_a: np.ndarray
+    seg_b: np.ndarray
+    poly_starts: np.ndarray
+    edge_normals: np.ndarray
+
+    @classmethod
+    def build(
+        cls,
+        circles: Sequence[tuple[tuple[float, float], float]],
+        polygons: Sequence[np.ndarray],
+    ) -> ObstacleGeometry:
+        """Build from circles ``((x, y), radius)`` and convex CCW polygons ``[V, 2]``."""
+        centers = np.array([c for c, _ in circles], dtype=float).reshape(-1, 2)
+        radii = np.array([r for _, r in circles], dtype=float).reshape(-1)
+        polys = tuple(np.asarray(p, dtype=float) for p in polygons)
+        a = np.concatenate([*polys, np.zeros((0, 2))])
+        b = np.concatenate([*(np.roll(p, -1, axis=0) for p in polys), np.zeros((0, 2))])
+        starts = np.cumsum([0] + [len(p) for p in polys[:-1]]) if polys else np.zeros(0, int)
+        e = b - a
+        normals = np.stack([e[:, 1], -e[:, 0]], axis=-1)
+        normals /= np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-18)
+        return cls(centers, radii, polys, a, b, starts.astype(int), normals)
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance (m) from each point [P, 2] to the nearest obstacle surface.
+
+        Negative inside an obstacle; ``+inf`` when there are no obstacles.
+        """
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        best = np.full(len(points), np.inf)
+        if len(self.circle_radii):
+            d = np.hypot(
+                points[:, 0:1] - self.circle_centers[None, :, 0],
+                points[:, 1:2] - self.circle_centers[None, :, 1],
+            )
+            best = np.minimum(best, np.min(d - self.circle_radii[None], axis=1))
+        if len(self.seg_a):
+            dist = point_segment_distances(points, self.seg_a, self.seg_b)  # [P, S]
+            nx, ny = self.edge_normals[:, 0], self.edge_normals[:, 1]
+            side = (points[:, 0:1] - self.seg_a[None, :, 0]) * nx + (
+                points[:, 1:2] - self.seg_a[None, :, 1]
+            ) * ny
+            starts = self.poly_starts
+            inside = np.maximum.reduceat(side, starts, axis=1) < 0.0  # [P, num_polygons]
+            dk = np.minimum.reduceat(dist, starts, axis=1)
+            best = np.minimum(best, np.min(np.where(inside, -dk, dk), axis=1))
+        return best
+
+
+def wall_distance(points: np.ndarray, arena_size: tuple[float, float]) -> np.ndarray:
+    """Signed distance (m) from points [P, 2] to the arena border walls of [0, w] x [0, h]."""
+    w, h = arena_size
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    return np.min(
+        np.stack([points[:, 0], w - points[:, 0], points[:, 1], h - points[:, 1]], axis=-1),
+        axis=-1,
+    )
+
+
+def wall_segments(arena_size: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The four border walls as segments (a [4, 2], b [4, 2]), counter-clockwise from (0, 0)."""
+    w, h = arena_size
+    corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
+    return corners, np.roll(corners, -1, axis=0)

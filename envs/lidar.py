@@ -1,0 +1,146 @@
+"""Batched 2-D lidar: exact ray casting against circles, segments and the arena walls.
+
+Beam ``k`` of ``B`` points at angle ``2 pi k / B`` in the robot frame (``k = 0`` straight ahead,
+counter-clockwise). Ranges are in metres, measured from the robot centre; a beam with no return
+within ``max_range`` reads exactly ``max_range``. Optional Gaussian noise (std in m, drawn from
+the caller's generator) is added to returns only, and the result is clipped to ``[0, max_range]``.
+A robot whose centre lies inside a disc or on a segment (possible only after a collision)
+reads 0 on every beam.
+
+Speed: every (robot, shape) pair within range is intersected only with the beams inside the
+angular window the shape subtends (plus one beam of margin on each side), all pairs of all
+robots in one flat batch; the exact intersection test then decides each beam.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def beam_angles(num_beams: int) -> np.ndarray:
+    """Beam angles [B] in the robot frame (rad): ``2 pi k / B``."""
+    return 2.0 * np.pi * np.arange(num_beams) / num_beams
+
+
+def beam_directions(headings: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame unit beam directions ``(cos, sin)`` of ``headings + angles``, each [N, B]."""
+    ch, sh = np.cos(headings)[:, None], np.sin(headings)[:, None]
+    ca, sa = np.cos(angles)[None, :], np.sin(angles)[None, :]
+    return ch * ca - sh * sa, sh * ca + ch * sa
+
+
+def _windows(
+    n_idx: np.ndarray, center: np.ndarray, half: np.ndarray, headings: np.ndarray, num_beams: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat (pair, robot, beam) triples for beams within ``center +- half`` (world angles)."""
+    step = 2.0 * np.pi / num_beams
+    rel = center - headings[n_idx]
+    k0 = np.floor((rel - half) / step).astype(np.int64) - 1
+    k1 = np.ceil((rel + half) / step).astype(np.int64) + 1
+    counts = np.minimum(k1 - k0 + 1, num_beams)
+    pair = np.repeat(np.arange(len(n_idx)), counts)
+    offsets = np.cumsum(counts) - counts
+    beam = (k0[pair] + np.arange(len(pair)) - offsets[pair]) % num_beams
+    return pair, n_idx[pair], beam
+
+
+def cast_rays(
+    origins: np.ndarray,
+    headings: np.ndarray,
+    directions: tuple[np.ndarray, np.ndarray],
+    max_range: float,
+    circle_centers: np.ndarray,
+    circle_radii: np.ndarray,
+    seg_a: np.ndarray,
+    seg_b: np.ndarray,
+    *,
+    exclude: np.ndarray | None = None,
+    arena_size: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """Noise-free ranges [N, B] (m) of beams from N robots.
+
+    Args:
+        origins: [N, 2] beam origins (world frame, m).
+        headings: [N] robot headings (rad, world frame).
+        directions: ``beam_directions(headings, beam_angles(B))``.
+        max_range: maximum range (m); misses read exactly this.
+        circle_centers, circle_radii: [M, 2], [M] discs (m).
+        seg_a, seg_b: [S, 2] segment end points (m).
+        exclude: optional [N, M] bool; ``exclude[n, m]`` hides disc m from robot n (its own body).
+        arena_size: optional (w, h): the border walls of ``[0, w] x [0, h]``, which must contain
+            every origin, are intersected analytically.
+    """
+    dx, dy = directions
+    n, num_beams = dx.shape
+    best = np.full((n, num_beams), float(max_range))
+    if arena_size is not None:
+        w, h = arena_size
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv_x, inv_y = 1.0 / dx, 1.0 / dy
+            tx = np.where(dx > 0, (w - origins[:, 0:1]) * inv_x, -origins[:, 0:1] * inv_x)
+            ty = np.where(dy > 0, (h - origins[:, 1:2]) * inv_y, -origins[:, 1:2] * inv_y)
+        best = np.minimum(best, np.minimum(np.abs(tx), np.abs(ty)))
+    flat = best.reshape(-1)
+    if len(circle_radii):
+        fx = origins[:, 0:1] - circle_centers[None, :, 0]  # [N, M], origin minus centre
+        fy = origins[:, 1:2] - circle_centers[None, :, 1]
+        dist = np.hypot(fx, fy)
+        near = dist - circle_radii[None, :] < max_range
+        if exclude is not None:
+            near &= ~exclude
+        inside = near & (dist <= circle_radii[None, :])
+        best[inside.any(axis=1)] = 0.0
+        n_idx, m_idx = np.nonzero(near & ~inside)
+        if len(n_idx):
+            rho = circle_radii[m_idx]
+            d = dist[n_idx, m_idx]
+            center = np.arctan2(-fy[n_idx, m_idx], -fx[n_idx, m_idx])
+            pair, rn, beam = _windows(n_idx, center, np.arcsin(rho / d), headings, num_beams)
+            px, py = fx[n_idx, m_idx][pair], fy[n_idx, m_idx][pair]
+            ux, uy = dx[rn, beam], dy[rn, beam]
+            b = ux * px + uy * py
+            disc = b * b - (d[pair] ** 2 - rho[pair] ** 2)
+            t = -b - np.sqrt(np.maximum(disc, 0.0))
+            ok = (disc >= 0.0) & (t >= 0.0)
+            np.minimum.at(flat, (rn * num_beams + beam)[ok], t[ok])
+    if len(seg_a):
+        qax = seg_a[None, :, 0] - origins[:, 0:1]  # [N, S], end points relative to the origin
+        qay = seg_a[None, :, 1] - origins[:, 1:2]
+        qbx = seg_b[None, :, 0] - origins[:, 0:1]
+        qby = seg_b[None, :, 1] - origins[:, 1:2]
+        ex, ey = seg_b[:, 0] - seg_a[:, 0], seg_b[:, 1] - seg_a[:, 1]  # [S]
+        length2 = np.maximum(ex * ex + ey * ey, 1e-18)
+        u = np.clip(-(qax * ex + qay * ey) / length2, 0.0, 1.0)
+        gap = np.hypot(qax + u * ex, qay + u * ey)  # origin-to-segment distance [N, S]
+        on = gap < 1e-12
+        best[on.any(axis=1)] = 0.0
+        n_idx, s_idx = np.nonzero((gap < max_range) & ~on)
+        if len(n_idx):
+            ang_a = np.arctan2(qay[n_idx, s_idx], qax[n_idx, s_idx])
+            ang_b = np.arctan2(qby[n_idx, s_idx], qbx[n_idx, s_idx])
+            span = (ang_b - ang_a + np.pi) % (2.0 * np.pi) - np.pi
+            center = ang_a + 0.5 * span
+            pair, rn, beam = _windows(n_idx, center, 0.5 * np.abs(span), headings, num_beams)
+            sp = s_idx[pair]
+            qx, qy = qax[n_idx, s_idx][pair], qay[n_idx, s_idx][pair]
+            ux, uy = dx[rn, beam], dy[rn, beam]
+            sx, sy = ex[sp], ey[sp]
+            denom = ux * sy - uy * sx
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / denom
+                t = (qx * sy - qy * sx) * inv
+                s = (qx * uy - qy * ux) * inv
+            ok = (t >= 0.0) & (s >= 0.0) & (s <= 1.0)
+            np.minimum.at(flat, (rn * num_beams + beam)[ok], t[ok])
+    return best
+
+
+def add_noise(
+    ranges: np.ndarray, max_range: float, noise_std: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Add N(0, noise_std^2) to returns (ranges < max_range), clip to [0, max_range]."""
+    if noise_std <= 0.0:
+        return ranges
+    noise = rng.normal(0.0, noise_std, size=ranges.shape)
+    hit = ranges < max_range
+    return np.where(hit, np.clip(ranges + noise, 0.0, max_range), ranges)

@@ -1,0 +1,338 @@
+"""Rendering of the multi-robot simulator: fast RGB frames, episode videos and trajectory plots.
+
+Frames are drawn with PIL's ``ImageDraw`` (about a millisecond a frame), never with matplotlib;
+matplotlib (headless ``Agg`` canvas, no pyplot state) is used only for the publication-style
+trajectory figure of :func:`plot_trajectories` (the paper's Fig. 4).
+
+World coordinates are metres, x east and y north; images have row 0 at the top, so the world's
+y axis is flipped when drawing. The arena ``[0, width] x [0, height]`` is surrounded by a margin
+of :data:`MARGIN_M` metres.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+__all__ = ["plot_core", "plot_trajectories", "render_frame", "robot_colour", "save_episode"]
+
+MARGIN_M = 0.3
+"""Blank border drawn around the arena, metres."""
+
+_PALETTE = (
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (23, 190, 207),
+    (188, 189, 34),
+    (127, 127, 127),
+)
+_BACKGROUND = (255, 255, 255)
+_ARENA_FILL = (248, 248, 248)
+_WALL = (40, 40, 40)
+_OBSTACLE = (110, 110, 110)
+_LIDAR_RAY = (255, 190, 190)
+_LIDAR_HIT = (220, 30, 30)
+_COLLISION = (0, 0, 0)
+
+
+def robot_colour(index: int) -> tuple[int, int, int]:
+    """RGB colour (0-255) of robot ``index``, shared by frames and trajectory plots."""
+    return _PALETTE[index % len(_PALETTE)]
+
+
+def _is_circle(obstacle: Any) -> bool:
+    return hasattr(obstacle, "radius") and hasattr(obstacle, "center")
+
+
+class _Canvas:
+    """World (m) -> pixel transform for an arena of ``arena_size`` (width, height) metres."""
+
+    def __init__(self, arena_size: Sequence[float], pixels_per_metre: float) -> None:
+        self.ppm = float(pixels_per_metre)
+        width_m, height_m = float(arena_size[0]), float(arena_size[1])
+        # Even pixel sizes keep every video codec (yuv420p) happy without resampling.
+        self.width = 2 * int(np.ceil((width_m + 2 * MARGIN_M) * self.ppm / 2))
+        self.height = 2 * int(np.ceil((height_m + 2 * MARGIN_M) * self.ppm / 2))
+        self.height_m = height_m
+
+    def px(self, points: np.ndarray) -> np.ndarray:
+        """Pixel coordinates (column, row) of world points ``[..., 2]`` (m)."""
+        points = np.asarray(points, dtype=float)
+        col = (points[..., 0] + MARGIN_M) * self.ppm
+        row = (self.height_m + MARGIN_M - points[..., 1]) * self.ppm
+        return np.stack([col, row], axis=-1)
+
+    def circle_box(self, center: Sequence[float], radius: float) -> list[float]:
+        col, row = self.px(np.asarray(center, dtype=float))
+        r = radius * self.ppm
+        return [col - r, row - r, col + r, row + r]
+
+
+def render_frame(
+    core: Any,
+    *,
+    show_lidar: bool = False,
+    show_trajectories: bool = True,
+    pixels_per_metre: float = 50.0,
+) -> np.ndarray:
+    """Draw the current state of a ``NavCore`` as an RGB image.
+
+    Draws the arena and its walls, the obstacles (circles and polygons), each robot as a
+    coloured disc of the robot radius with a black heading line, its goal as a circle outline of
+    the same colour, optionally the lidar rays of the current scan (from
+    ``core.last_scan_points``; beams with a return end in a red dot) and the trajectories so far
+    (``core.position_history``). Collided robots get a black cross; arrived robots are drawn
+    lighter.
+
+    Args:
+        core: the simulator core (``envs.core.NavCore`` or any object with the same state
+            attributes: ``scenario.arena_size``, ``scenario.obstacles``, ``positions``,
+            ``headings``, ``goals``, ``radius``, ``arrived``, ``collided`` and, as used,
+            ``last_scan_points``, ``last_scan_ranges``, ``position_history``).
+        show_lidar: draw the lidar rays of the current scan.
+        show_trajectories: draw each robot's path so far.
+        pixels_per_metre: image scale, pixels per metre.
+
+    Returns:
+        ``uint8`` array ``[H, W, 3]``; H and W are even.
+    """
+    scenario = core.scenario
+    canvas = _Canvas(scenario.arena_size, pixels_per_metre)
+    image = Image.new("RGB", (canvas.width, canvas.height), _BACKGROUND)
+    draw = ImageDraw.Draw(image)
+    ppm = canvas.ppm
+
+    width_m, height_m = scenario.arena_size
+    corners = canvas.px(np.array([[0.0, height_m], [width_m, 0.0]]))
+    draw.rectangle(
+        [*corners[0], *corners[1]], fill=_ARENA_FILL, outline=_WALL, width=max(2, int(ppm / 20))
+    )
+
+    for obstacle in scenario.obstacles:
+        if _is_circle(obstacle):
+            draw.ellipse(canvas.circle_box(obstacle.center, obstacle.radius), fill=_OBSTACLE)
+        else:
+            vertices = canvas.px(np.asarray(obstacle.vertices, dtype=float))
+            draw.polygon([tuple(v) for v in vertices], fill=_OBSTACLE)
+
+    positions = np.asarray(core.positions, dtype=float)
+    headings = np.asarray(core.headings, dtype=float)
+    goals = np.asarray(core.goals, dtype=float)
+    radius = float(core.radius)
+    arrived = np.asarray(core.arrived, dtype=bool)
+    collided = np.asarray(core.collided, dtype=bool)
+    line_width = max(1, int(ppm / 25))
+
+    if show_lidar:
+        points = np.asarray(core.last_scan_points, dtype=float)
+        ranges = np.asarray(core.last_scan_ranges, dtype=float)
+        max_range = float(np.max(ranges)) if ranges.size else 0.0
+        origins = canvas.px(positions)
+        ends = canvas.px(points)
+        dot = max(1.0, ppm / 30)
+        for n in range(points.shape[0]):
+            for b in range(points.shape[1]):
+                draw.line([tuple(origins[n]), tuple(ends[n, b])], fill=_LIDAR_RAY, width=1)
+            for b in np.flatnonzero(ranges[n] < max_range):
+                c, r = ends[n, b]
+                draw.ellipse([c - dot, r - dot, c + dot, r + dot], fill=_LIDAR_HIT)
+
+    if show_trajectories:
+        history = np.asarray(core.position_history, dtype=float)
+        if history.shape[0] > 1:
+            pixels = canvas.px(history)
+            for n in range(history.shape[1]):
+                draw.line([tuple(p) for p in pixels[:, n]], fill=robot_colour(n), width=line_width)
+
+    for n in range(positions.shape[0]):
+        colour = robot_colour(n)
+        draw.ellipse(canvas.circle_box(goals[n], radius), outline=colour, width=line_width + 1)
+        fill = tuple(int(255 - 0.45 * (255 - c)) for c in colour) if arrived[n] else colour
+        draw.ellipse(canvas.circle_box(positions[n], radius), fill=fill)
+        tip = positions[n] + radius * np.array([np.cos(headings[n]), np.sin(headings[n])])
+        centre_px, tip_px = canvas.px(positions[n]), canvas.px(tip)
+        draw.line([tuple(centre_px), tuple(tip_px)], fill=(0, 0, 0), width=line_width + 1)
+        if collided[n]:
+            c, r = centre_px
+            s = radius * ppm
+            draw.line([c - s, r - s, c + s, r + s], fill=_COLLISION, width=line_width + 1)
+            draw.line([c - s, r + s, c + s, r - s], fill=_COLLISION, width=line_width + 1)
+
+    return np.asarray(image, dtype=np.uint8)
+
+
+def _atomic_target(path: Path) -> str:
+    """A temporary file next to ``path`` with the same suffix (so writers pick the format)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    return tmp
+
+
+def _move_into_place(tmp: str, path: Path) -> None:
+    """``os.replace`` with the permissions a plain ``open`` would give (mkstemp makes 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
+
+
+def save_episode(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float = 10.0) -> Path:
+    """Write frames as an animated GIF (``.gif``) or an H.264 MP4 (``.mp4``), atomically.
+
+    The file is written to a temporary name in the target directory and moved into place with
+    ``os.replace``, so an interrupted call never leaves a truncated video behind. Frames are
+    encoded one by one (no stacked copy of the episode in memory). GIF frames are reduced to a
+    palette of at most 256 colours (exact for :func:`render_frame` output without lidar rays);
+    MP4 uses imageio-ffmpeg's bundled ffmpeg, H.264 in yuv420p, odd sizes padded with white.
+
+    Args:
+        frames: ``uint8 [H, W, 3]`` images, all the same size (e.g. from :func:`render_frame`).
+        path: output file; its suffix picks the format.
+        fps: playback rate, frames per second (10 = real time at dt = 0.1 s).
+
+    Returns:
+        The written path.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ValueError(f"unsupported video suffix {path.suffix!r}: use .gif or .mp4")
+    if len(frames) == 0:
+        raise ValueError("no frames to save")
+    tmp = _atomic_target(path)
+    try:
+        if suffix == ".gif":
+            images = [
+                Image.fromarray(np.asarray(f, dtype=np.uint8)).quantize(
+                    colors=256, method=Image.Quantize.FASTOCTREE
+                )
+                for f in frames
+            ]
+            images[0].save(
+                tmp,
+                format="GIF",
+                save_all=True,
+                append_images=images[1:],
+                duration=round(1000.0 / fps),
+                loop=0,
+            )
+        else:
+            import imageio.v2 as imageio
+
+            with imageio.get_writer(
+                tmp, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=1
+            ) as writer:
+                for frame in frames:
+                    frame = np.asarray(frame, dtype=np.uint8)
+                    pad_h, pad_w = frame.shape[0] % 2, frame.shape[1] % 2
+                    if pad_h or pad_w:
+                        frame = np.pad(frame, ((0, pad_h), (0, pad_w), (0, 0)), constant_values=255)
+                    writer.append_data(frame)
+        _move_into_place(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def plot_trajectories(
+    positions: np.ndarray,
+    goals: np.ndarray,
+    obstacles: Sequence[Any],
+    arena_size: Sequence[float],
+    path: str | os.PathLike,
+    *,
+    title: str | None = None,
+    collided: np.ndarray | None = None,
+    radius: float = 0.2,
+    dpi: int = 150,
+) -> Path:
+    """Plot robot trajectories like the paper's Fig. 4 and save the figure (PNG, PDF, SVG).
+
+    Each robot's path is a coloured line from a start marker (square) to the end, its goal a
+    circle of the same colour, obstacles grey, and the final position of a robot that collided a
+    black cross. Written atomically.
+
+    Args:
+        positions: ``[T+1, N, 2]`` world positions over the episode, metres.
+        goals: ``[N, 2]`` goal positions, metres.
+        obstacles: scenario obstacles (``CircleObstacle`` with ``center`` and ``radius``,
+            ``PolygonObstacle`` with ``vertices``), metres.
+        arena_size: ``(width, height)`` of the arena, metres.
+        path: output image file.
+        title: figure title.
+        collided: ``[N]`` bool, robots to mark with a collision cross.
+        radius: robot radius (goal circles and start discs), metres.
+        dpi: resolution of raster output.
+
+    Returns:
+        The written path.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    positions = np.asarray(positions, dtype=float)
+    goals = np.asarray(goals, dtype=float)
+    width_m, height_m = float(arena_size[0]), float(arena_size[1])
+    fig = Figure(figsize=(5.0, 5.0 * height_m / max(width_m, 1e-9) + 0.3))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.add_patch(Rectangle((0.0, 0.0), width_m, height_m, fill=False, lw=2.0, ec="0.15"))
+    for obstacle in obstacles:
+        if _is_circle(obstacle):
+            ax.add_patch(Circle(tuple(obstacle.center), obstacle.radius, fc="0.55", ec="none"))
+        else:
+            ax.add_patch(Polygon(np.asarray(obstacle.vertices), closed=True, fc="0.55", ec="none"))
+    for n in range(positions.shape[1]):
+        colour = np.array(robot_colour(n)) / 255.0
+        ax.plot(positions[:, n, 0], positions[:, n, 1], color=colour, lw=1.6)
+        ax.plot(*positions[0, n], marker="s", color=colour, ms=6)
+        ax.add_patch(Circle(tuple(goals[n]), radius, fill=False, ec=colour, lw=1.8))
+        ax.plot(*goals[n], marker="*", color=colour, ms=7)
+        if collided is not None and bool(np.asarray(collided)[n]):
+            ax.plot(*positions[-1, n], marker="x", color="k", ms=10, mew=2.5)
+    ax.set_xlim(-MARGIN_M, width_m + MARGIN_M)
+    ax.set_ylim(-MARGIN_M, height_m + MARGIN_M)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+
+    path = Path(path)
+    tmp = _atomic_target(path)
+    try:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+        _move_into_place(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def plot_core(core: Any, path: str | os.PathLike, *, title: str | None = None) -> Path:
+    """:func:`plot_trajectories` of the episode recorded in a ``NavCore`` so far."""
+    return plot_trajectories(
+        core.position_history,
+        core.goals,
+        core.scenario.obstacles,
+        core.scenario.arena_size,
+        path,
+        title=title,
+        collided=core.collided,
+        radius=float(core.radius),
+    )

@@ -1,0 +1,573 @@
+"""Evaluation runner for the SPEC protocol (paper section V, Table I).
+
+A setup (policy, optionally wrapped by the safety filter, on one scenario) is run for 20 rounds
+with seeds 0..19 in the gymnasium team env ``cbfqp/MultiRobotNav-v0``. Every robot of every round
+is one robot-episode with an outcome:
+
+* success: reached its goal without collision within the scenario's time limit;
+* collision: touched an obstacle, a wall or another robot (``collision_kind`` says which);
+* timeout: neither, when the episode was truncated at the time limit.
+
+Rates are over robot-episodes (4 robots x 20 rounds = 80). "Done time" is, as in the SPEC, the
+mean episode duration in seconds (an episode ends when every robot has arrived or collided, or at
+the time limit). Also reported: the mean arrival time of successful robots, path lengths, the
+minimum clearance (surface distance to the nearest obstacle, wall or robot) and, when the safety
+filter's info reports ``cbf_interventions_total``, how often it changed the nominal action.
+
+With ``out_dir`` every finished round is stored at once (``episodes/seed_XXXX.json``, atomically)
+and a rerun with the same ``out_dir`` skips the rounds already there, so an interrupted run
+resumes where it stopped. The aggregates go to ``summary.json`` and the per-robot rows to
+``robots.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "ENV_ID",
+    "EpisodeOutcome",
+    "EvaluationResult",
+    "RobotOutcome",
+    "episode_outcome",
+    "evaluate",
+    "format_table",
+    "make_env",
+    "run_episode",
+    "write_text_atomic",
+]
+
+ENV_ID = "cbfqp/MultiRobotNav-v0"
+"""Gymnasium id of the team env (registered on ``import envs``)."""
+
+Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
+EnvWrapper = Callable[[Any], Any]
+
+
+@dataclass(frozen=True)
+class RobotOutcome:
+    """The outcome of one robot in one round.
+
+    Attributes:
+        seed: the round's reset seed.
+        robot: robot index.
+        success: arrived without collision within the time limit.
+        collision: collided before arriving.
+        collision_kind: ``"robot"``, ``"obstacle"``, ``"wall"`` or ``""``.
+        timeout: neither arrived nor collided when the episode was truncated.
+        done_time_s: time of arrival or collision, s (nan on timeout; the env's ``+inf`` for
+            "not done" is stored as nan).
+        path_length_m: distance driven, m.
+        min_clearance_m: episode minimum surface distance to the nearest obstacle, wall or
+            robot, m.
+        interventions: steps at which the safety filter changed this robot's action (nan when
+            the env reports none).
+    """
+
+    seed: int
+    robot: int
+    success: bool
+    collision: bool
+    collision_kind: str
+    timeout: bool
+    done_time_s: float
+    path_length_m: float
+    min_clearance_m: float
+    interventions: float = math.nan
+
+
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    """One round: its robots' outcomes and the episode's length.
+
+    Attributes:
+        seed: reset seed.
+        duration_s: simulated episode duration, s.
+        steps: env steps taken.
+        truncated: ended by the time limit (rather than every robot being done).
+        wall_time_s: real time the round took, s.
+        robots: per-robot outcomes.
+    """
+
+    seed: int
+    duration_s: float
+    steps: int
+    truncated: bool
+    wall_time_s: float
+    robots: tuple[RobotOutcome, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (nan becomes null)."""
+        return _json_ready(asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EpisodeOutcome:
+        """Inverse of :meth:`to_dict`."""
+        robots = tuple(
+            RobotOutcome(**{k: (math.nan if v is None else v) for k, v in r.items()})
+            for r in data["robots"]
+        )
+        return cls(
+            seed=int(data["seed"]),
+            duration_s=float(data["duration_s"]),
+            steps=int(data["steps"]),
+            truncated=bool(data["truncated"]),
+            wall_time_s=float(data["wall_time_s"]),
+            robots=robots,
+        )
+
+
+def _json_ready(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    return value
+
+
+def _mean(values: Iterable[float]) -> float:
+    array = np.asarray([v for v in values if math.isfinite(v)], dtype=float)
+    return float(array.mean()) if array.size else math.nan
+
+
+@dataclass
+class EvaluationResult:
+    """All rounds of one method on one scenario, with the Table I aggregates.
+
+    Attributes:
+        method: method name (row of the table).
+        scenario: scenario name (column of the table).
+        episodes: rounds in seed order.
+        env_kwargs: keyword arguments the env was made with (besides the scenario).
+    """
+
+    method: str
+    scenario: str
+    episodes: list[EpisodeOutcome] = field(default_factory=list)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def robots(self) -> list[RobotOutcome]:
+        """Every robot-episode, in (seed, robot) order."""
+        return [r for e in self.episodes for r in e.robots]
+
+    def summary(self) -> dict[str, Any]:
+        """Aggregates: rates are fractions in [0, 1] over robot-episodes, times in s, lengths in m.
+
+        Keys: ``success_rate``, ``collision_rate``, ``timeout_rate``, ``done_time_s`` (mean
+        episode duration, the SPEC's "done time"), ``success_time_s`` (mean arrival time of
+        successful robots), ``path_length_m`` (mean), ``mean_min_clearance_m`` (mean over
+        robot-episodes of the episode minimum), ``min_clearance_m`` (smallest over all),
+        ``collisions_by_kind``, ``interventions_per_robot_episode`` and ``intervention_rate``
+        (interventions per robot-step; both nan without a filter), ``num_episodes``,
+        ``num_robot_episodes``, ``seeds``, ``wall_time_s``.
+        """
+        robots = self.robots
+        count = len(robots)
+        kinds: dict[str, int] = {}
+        for r in robots:
+            if r.collision:
+                kind = r.collision_kind or "unknown"
+                kinds[kind] = kinds.get(kind, 0) + 1
+        interventions = [r.interventions for r in robots if math.isfinite(r.interventions)]
+        robot_steps = sum(e.steps * len(e.robots) for e in self.episodes)
+        return {
+            "method": self.method,
+            "scenario": self.scenario,
+            "success_rate": sum(r.success for r in robots) / count if count else math.nan,
+            "collision_rate": sum(r.collision for r in robots) / count if count else math.nan,
+            "timeout_rate": sum(r.timeout for r in robots) / count if count else math.nan,
+            "done_time_s": _mean(e.duration_s for e in self.episodes),
+            "success_time_s": _mean(r.done_time_s for r in robots if r.success),
+            "path_length_m": _mean(r.path_length_m for r in robots),
+            "mean_min_clearance_m": _mean(r.min_clearance_m for r in robots),
+            "min_clearance_m": min((r.min_clearance_m for r in robots), default=math.nan),
+            "collisions_by_kind": kinds,
+            "interventions_per_robot_episode": (
+                sum(interventions) / count if interventions else math.nan
+            ),
+            "intervention_rate": (
+                sum(interventions) / robot_steps if interventions and robot_steps else math.nan
+            ),
+            "num_episodes": len(self.episodes),
+            "num_robot_episodes": count,
+            "seeds": [e.seed for e in self.episodes],
+            "wall_time_s": sum(e.wall_time_s for e in self.episodes),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: summary, env kwargs and every episode."""
+        return _json_ready(
+            {
+                "method": self.method,
+                "scenario": self.scenario,
+                "env_kwargs": self.env_kwargs,
+                "summary": self.summary(),
+                "episodes": [e.to_dict() for e in self.episodes],
+            }
+        )
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EvaluationResult:
+        """Inverse of :meth:`to_dict`."""
+        return cls(
+            method=data["method"],
+            scenario=data["scenario"],
+            episodes=[EpisodeOutcome.from_dict(e) for e in data["episodes"]],
+            env_kwargs=dict(data.get("env_kwargs", {})),
+        )
+
+    def robots_csv(self) -> str:
+        """Per-robot rows as CSV text (header first)."""
+        buffer = io.StringIO()
+        columns = [f for f in RobotOutcome.__dataclass_fields__]
+        writer = csv.DictWriter(buffer, fieldnames=["method", "scenario", *columns])
+        writer.writeheader()
+        for r in self.robots:
+            writer.writerow({"method": self.method, "scenario": self.scenario, **asdict(r)})
+        return buffer.getvalue()
+
+    def save(self, out_dir: str | os.PathLike) -> None:
+        """Write ``summary.json`` (summary + episodes) and ``robots.csv`` atomically."""
+        out = Path(out_dir)
+        write_text_atomic(out / "summary.json", json.dumps(self.to_dict(), indent=2) + "\n")
+        write_text_atomic(out / "robots.csv", self.robots_csv())
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as handle:
+            handle.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def make_env(scenario: Any, env_wrapper: EnvWrapper | None = None, **env_kwargs: Any) -> Any:
+    """The gymnasium team env for ``scenario`` (name, path or ``Scenario``), optionally wrapped."""
+    import gymnasium
+
+    import envs  # noqa: F401  (registers the env id)
+
+    env = gymnasium.make(ENV_ID, scenario=scenario, disable_env_checker=True, **env_kwargs)
+    return env_wrapper(env) if env_wrapper is not None else env
+
+
+def run_episode(
+    env: Any,
+    policy: Policy,
+    seed: int,
+    *,
+    frames: list[np.ndarray] | None = None,
+    pixels_per_metre: float = 40.0,
+) -> EpisodeOutcome:
+    """Run one round of ``policy`` in ``env`` from ``env.reset(seed=seed)`` to its end.
+
+    Calls ``policy.reset(env)`` after the reset when the policy has one. Outcomes are read from
+    the final step's info (keys ``arrived``, ``collided``, ``collision_kind``, ``done_time_s``,
+    ``path_length_m``, ``min_clearance_m``, ``time_s`` and, if present,
+    ``cbf_interventions_total``).
+
+    Args:
+        env: a gymnasium env with the team API (actions ``[N, 2]``).
+        policy: ``policy(obs) -> actions [N, 2]`` (m/s, rad/s).
+        seed: reset seed.
+        frames: if given, a rendered frame (``envs.render.render_frame`` of
+            ``env.unwrapped.core``) is appended after the reset and after every step.
+        pixels_per_metre: scale of those frames (40: a 10 m arena is 424 px wide, 0.5 MB a
+            frame in memory).
+
+    Returns:
+        The round's outcome.
+    """
+    start = time.perf_counter()
+    obs, info = env.reset(seed=seed)
+    reset = getattr(policy, "reset", None)
+    if callable(reset):
+        reset(env)
+    if frames is not None:
+        from envs.render import render_frame
+
+        frames.append(render_frame(env.unwrapped.core, pixels_per_metre=pixels_per_metre))
+    steps = 0
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        steps += 1
+        if frames is not None:
+            frames.append(render_frame(env.unwrapped.core, pixels_per_metre=pixels_per_metre))
+    return episode_outcome(seed, info, steps, bool(truncated) and not bool(terminated), start)
+
+
+def episode_outcome(
+    seed: int, info: Mapping[str, Any], steps: int, truncated: bool, start_time: float
+) -> EpisodeOutcome:
+    """Build the round's outcome from the last step's ``info`` (see :func:`run_episode`)."""
+    arrived = np.asarray(info["arrived"], dtype=bool)
+    collided = np.asarray(info["collided"], dtype=bool)
+    kinds = list(info["collision_kind"])
+    done_time = np.asarray(info["done_time_s"], dtype=float)
+    path_length = np.asarray(info["path_length_m"], dtype=float)
+    clearance = np.asarray(info["min_clearance_m"], dtype=float)
+    num = arrived.shape[0]
+    interventions = np.full(num, math.nan)
+    if "cbf_interventions_total" in info:
+        interventions = np.broadcast_to(
+            np.asarray(info["cbf_interventions_total"], dtype=float), (num,)
+        )
+    robots = tuple(
+        RobotOutcome(
+            seed=int(seed),
+            robot=n,
+            success=bool(arrived[n] and not collided[n]),
+            collision=bool(collided[n]),
+            collision_kind=str(kinds[n]) if collided[n] else "",
+            timeout=bool(not arrived[n] and not collided[n]),
+            done_time_s=float(done_time[n]) if np.isfinite(done_time[n]) else math.nan,
+            path_length_m=float(path_length[n]),
+            min_clearance_m=float(clearance[n]),
+            interventions=float(interventions[n]),
+        )
+        for n in range(num)
+    )
+    return EpisodeOutcome(
+        seed=int(seed),
+        duration_s=float(info["time_s"]),
+        steps=int(steps),
+        truncated=truncated,
+        wall_time_s=time.perf_counter() - start_time,
+        robots=robots,
+    )
+
+
+def _scenario_name(scenario: Any) -> str:
+    if isinstance(scenario, str | os.PathLike):
+        path = Path(scenario)
+        return path.stem if path.suffix else str(scenario)
+    return str(getattr(scenario, "name", scenario))
+
+
+def _settings(obj: Any) -> dict[str, Any]:
+    """Public scalar attributes of a policy (its gains), for telling setups apart."""
+    scalars = (bool, int, float, str)
+    return {
+        k: v
+        for k, v in sorted(getattr(obj, "__dict__", {}).items())
+        if not k.startswith("_") and isinstance(v, scalars)
+    }
+
+
+def _fingerprint(
+    method: str,
+    scenario: str,
+    policy: Any,
+    env_wrapper: EnvWrapper | None,
+    env_kwargs: Mapping[str, Any],
+) -> dict[str, Any]:
+    """What identifies a setup: a stored round is reused only when all of it matches."""
+    wrapper = (
+        None if env_wrapper is None else getattr(env_wrapper, "__qualname__", repr(env_wrapper))
+    )
+    return {
+        "method": method,
+        "scenario": scenario,
+        "policy": f"{type(policy).__qualname__} {json.dumps(_settings(policy))}",
+        "env_wrapper": wrapper,
+        "env_kwargs": repr(sorted(env_kwargs.items())),
+    }
+
+
+def evaluate(
+    policy: Policy,
+    scenario: Any,
+    seeds: Iterable[int] = range(20),
+    *,
+    env_wrapper: EnvWrapper | None = None,
+    out_dir: str | os.PathLike | None = None,
+    record_gif_seed: int | None = None,
+    progress: bool = True,
+    method: str | None = None,
+    resume: bool = True,
+    **env_kwargs: Any,
+) -> EvaluationResult:
+    """Evaluate ``policy`` on ``scenario`` for the given rounds (SPEC protocol: seeds 0..19).
+
+    Args:
+        policy: ``policy(obs_batch) -> actions [N, 2]`` (m/s, rad/s), optional ``reset(env)``.
+        scenario: scenario name (``"sparse_4"``), TOML path or ``Scenario``.
+        seeds: reset seeds, one round each.
+        env_wrapper: ``env -> env`` applied to every env made (e.g. ``SafetyFilterWrapper``).
+        out_dir: results directory; enables resuming (finished rounds are skipped) and the
+            ``summary.json`` / ``robots.csv`` output.
+        record_gif_seed: also save ``episode_seed<seed>.gif`` and ``trajectories_seed<seed>.png``
+            of this round in ``out_dir``.
+        progress: show a tqdm progress bar (stderr).
+        method: name of the method in tables; defaults to the policy's class name.
+        resume: reuse rounds stored in ``out_dir`` by the same setup (same method name,
+            scenario, policy class and scalar gains, wrapper and env kwargs); False reruns all.
+            Code changes are not detected: use a fresh ``out_dir`` (or False) after editing.
+        **env_kwargs: passed to ``gymnasium.make`` (scenario overrides, ``lidar_noise_std``...).
+
+    Returns:
+        The evaluation result (rounds in the order of ``seeds``).
+    """
+    from tqdm.auto import tqdm
+
+    seeds = [int(s) for s in seeds]
+    method = method or type(policy).__name__
+    scenario_name = _scenario_name(scenario)
+    if record_gif_seed is not None and out_dir is None:
+        raise ValueError("record_gif_seed needs an out_dir to write the GIF to")
+    fingerprint = _fingerprint(method, scenario_name, policy, env_wrapper, env_kwargs)
+    out = Path(out_dir) if out_dir is not None else None
+
+    done: dict[int, EpisodeOutcome] = {}
+    if out is not None and resume:
+        for seed in seeds:
+            stored = _load_episode(out, seed, fingerprint)
+            if stored is not None:
+                done[seed] = stored
+        if (
+            record_gif_seed is not None
+            and not (out / f"episode_seed{record_gif_seed}.gif").exists()
+        ):
+            done.pop(record_gif_seed, None)
+
+    todo = [s for s in seeds if s not in done]
+    bar = tqdm(
+        total=len(seeds),
+        initial=len(seeds) - len(todo),
+        desc=f"{method} / {scenario_name}",
+        disable=not progress,
+        leave=False,
+    )
+    env = make_env(scenario, env_wrapper, **env_kwargs) if todo else None
+    try:
+        for seed in todo:
+            frames: list[np.ndarray] | None = [] if seed == record_gif_seed else None
+            episode = run_episode(env, policy, seed, frames=frames)
+            if out is not None:
+                record = {"fingerprint": fingerprint, "episode": episode.to_dict()}
+                write_text_atomic(_episode_path(out, seed), json.dumps(record) + "\n")
+                if frames is not None:
+                    _save_recording(env.unwrapped.core, frames, out, seed, method, scenario_name)
+            done[seed] = episode
+            bar.update(1)
+    finally:
+        bar.close()
+        if env is not None:
+            env.close()
+
+    result = EvaluationResult(
+        method=method,
+        scenario=scenario_name,
+        episodes=[done[s] for s in seeds],
+        env_kwargs={k: repr(v) for k, v in env_kwargs.items()},
+    )
+    if out is not None:
+        result.save(out)
+    return result
+
+
+def _episode_path(out: Path, seed: int) -> Path:
+    return out / "episodes" / f"seed_{seed:04d}.json"
+
+
+def _load_episode(out: Path, seed: int, fingerprint: Mapping[str, Any]) -> EpisodeOutcome | None:
+    """A stored round of the same setup, or None (missing, unreadable or another setup)."""
+    path = _episode_path(out, seed)
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if record.get("fingerprint") != dict(fingerprint):
+        return None
+    return EpisodeOutcome.from_dict(record["episode"])
+
+
+def _save_recording(
+    core: Any, frames: list[np.ndarray], out: Path, seed: int, method: str, scenario: str
+) -> None:
+    from envs.render import plot_core, save_episode
+
+    save_episode(frames, out / f"episode_seed{seed}.gif")
+    plot_core(
+        core, out / f"trajectories_seed{seed}.png", title=f"{method} on {scenario}, seed {seed}"
+    )
+
+
+def _cell(summary: Mapping[str, Any]) -> str:
+    return (
+        f"{100 * summary['success_rate']:.2f}% / {100 * summary['collision_rate']:.2f}% / "
+        f"{summary['done_time_s']:.1f} s"
+    )
+
+
+def _detail_cell(summary: Mapping[str, Any]) -> str:
+    interventions = summary["interventions_per_robot_episode"]
+    text = f"{100 * summary['timeout_rate']:.2f}% / {summary['min_clearance_m']:.3f} m"
+    if math.isfinite(interventions):
+        text += f" / {interventions:.1f}"
+    return text
+
+
+def format_table(
+    results: Mapping[str, EvaluationResult | Iterable[EvaluationResult]], *, details: bool = False
+) -> str:
+    """Markdown table in the style of the paper's Table I: methods x scenarios.
+
+    Args:
+        results: method name -> its results, one ``EvaluationResult`` or several (one per
+            scenario; the column is read from ``result.scenario``).
+        details: add a second table with timeout rate / smallest clearance (m) / filter
+            interventions per robot-episode (when reported).
+
+    Returns:
+        The table(s); cells read "success / collision / done time".
+    """
+    rows: dict[str, dict[str, Mapping[str, Any]]] = {}
+    scenarios: list[str] = []
+    for name, value in results.items():
+        items = [value] if isinstance(value, EvaluationResult) else list(value)
+        for result in items:
+            rows.setdefault(name, {})[result.scenario] = result.summary()
+            if result.scenario not in scenarios:
+                scenarios.append(result.scenario)
+
+    def table(header: str, cell: Callable[[Mapping[str, Any]], str]) -> list[str]:
+        lines = [
+            "| method | " + " | ".join(f"{s} {header}" for s in scenarios) + " |",
+            "|---|" + "---|" * len(scenarios),
+        ]
+        for name, by_scenario in rows.items():
+            cells = [cell(by_scenario[s]) if s in by_scenario else "-" for s in scenarios]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        return lines
+
+    lines = table("succ / coll / time", _cell)
+    if details:
+        lines += ["", *table("timeout / min clearance / interventions", _detail_cell)]
+    return "\n".join(lines)

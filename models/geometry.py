@@ -1,0 +1,98 @@
+"""Torch geometry for the deep world model: ego-motion, warps, smooth barrier; rasterising points.
+
+The numpy twins live in :mod:`cbfqp` (``cbfqp.world_model.unicycle_arc``, ``cbfqp.barrier``).
+
+Conventions (SPEC / contract): robot frame x forward, y left; 64 x 64 grid, 0.1 m cells, robot at
+the centre; cell (i, j) has centre ``x = (H/2 - i - 0.5) * res``, ``y = (W/2 - j - 0.5) * res``.
+
+Ego-motion over one control period ``dt`` under the action ``a = (v, w)`` (exact unicycle arc):
+``tx = v sin(w dt) / w``, ``ty = v (1 - cos(w dt)) / w``, ``theta = w dt`` (current frame).  A point
+``d`` of the current frame has coordinates ``d' = R(-theta) (d - t)`` in the next frame.
+
+Smooth barrier over occupancy probabilities ``p`` (needed for gradients through a network):
+
+    h_ij = r_max - p_ij * max(r_max - h_occ_ij, 0),   h_occ_ij = r_ij - v_ij t_h - r_min
+
+It is the expected per-cell barrier of paper eq. 6 (capped at r_max) when cell ij is occupied with
+probability p_ij; it is linear in p, so on binary maps it is exactly eq. 6 (``p = 1``: ``min(h_occ,
+r_max)``, ``p = 0``: ``r_max``).  A soft-min over cells was rejected: it does not reduce to eq. 6
+cell by cell, and the filter needs per-cell rows.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+if TYPE_CHECKING:
+    from cbfqp.config import FilterConfig
+
+#: Grid size (cells) and resolution (m per cell) of the SPEC.
+GRID_H = 64
+GRID_W = 64
+RESOLUTION = 0.1
+#: Control period (s).
+DT = 0.1
+#: Below this |w| (rad/s) the arc formulas use their Taylor series.
+_SMALL_W = 1e-4
+
+
+def rasterize(
+    points: np.ndarray, height: int = GRID_H, width: int = GRID_W, resolution: float = RESOLUTION
+) -> np.ndarray:
+    """Occupancy [H, W] uint8 of robot-frame points [P, 2] (m); points off the grid are dropped."""
+    grid = np.zeros((height, width), dtype=np.uint8)
+    if len(points) == 0:
+        return grid
+    i = np.floor(height / 2 - points[:, 0] / resolution).astype(np.int64)
+    j = np.floor(width / 2 - points[:, 1] / resolution).astype(np.int64)
+    ok = (i >= 0) & (i < height) & (j >= 0) & (j < width)
+    grid[i[ok], j[ok]] = 1
+    return grid
+
+
+# --------------------------------------------------------------------------- torch (differentiable)
+def ego_motion_torch(action: torch.Tensor, dt: float = DT) -> torch.Tensor:
+    """Differentiable exact unicycle displacement [N, 3] = (tx, ty, theta) (m, m, rad)."""
+    v, w = action[:, 0], action[:, 1]
+    small = w.abs() < _SMALL_W
+    ws = torch.where(small, torch.ones_like(w), w)
+    s = torch.where(small, dt * (1 - (w * dt) ** 2 / 6), torch.sin(ws * dt) / ws)
+    c = torch.where(small, w * dt**2 / 2, (1 - torch.cos(ws * dt)) / ws)
+    return torch.stack([v * s, v * c, w * dt], dim=1)
+
+
+def bilinear_sample(
+    img: torch.Tensor, x: torch.Tensor, y: torch.Tensor, pad: float, resolution: float = RESOLUTION
+) -> torch.Tensor:
+    """Sample img [N, H, W] at robot-frame points (x, y) [N, H, W] (m), bilinear, ``pad`` outside.
+
+    Written with gathers instead of ``grid_sample`` because torch has no forward-mode derivative
+    for ``grid_sampler_2d``; this one is differentiable in (x, y) in both modes.
+    """
+    n, height, width = img.shape
+    fi = height / 2 - x / resolution - 0.5  # continuous row index (cell centres at integers)
+    fj = width / 2 - y / resolution - 0.5
+    i0, j0 = torch.floor(fi).detach(), torch.floor(fj).detach()
+    ai, aj = fi - i0, fj - j0
+    padded = torch.nn.functional.pad(img, (1, 1, 1, 1), value=pad).reshape(n, -1)
+    out = 0.0
+    for di, wi in ((0, 1 - ai), (1, ai)):
+        for dj, wj in ((0, 1 - aj), (1, aj)):
+            ii = (i0 + di + 1).clamp(0, height + 1).long()
+            jj = (j0 + dj + 1).clamp(0, width + 1).long()
+            vals = padded.gather(1, (ii * (width + 2) + jj).reshape(n, -1)).reshape(ii.shape)
+            out = out + wi * wj * vals
+    return out
+
+
+def smooth_barrier_torch(
+    p: torch.Tensor, x: torch.Tensor, y: torch.Tensor, v: torch.Tensor, config: FilterConfig
+) -> torch.Tensor:
+    """Smooth barrier (module docstring) of occupancy probabilities p at robot-frame points (x, y)
+    (m), robot speed v [N] (m/s); p / x / y broadcast to [N, H, W]; returns metres."""
+    r = torch.sqrt(x**2 + y**2)
+    h_occ = r - v.reshape(-1, 1, 1) * config.t_h * x / r - config.r_min
+    return config.r_max - p * torch.relu(config.r_max - h_occ)

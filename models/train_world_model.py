@@ -1,0 +1,198 @@
+"""Train the deep world transition model (``models.world_model.WorldNet``) on collected shards.
+
+Reads top to bottom (CleanRL style): config -> data -> network -> loop -> checkpoint.  The run
+directory holds ``config.json``, ``log.jsonl`` (one JSON line per evaluation), ``last.pt``
+(atomic; a killed run started again with the same ``--out`` resumes from it) and ``final.pt``.
+Batches are drawn with ``np.random.default_rng([seed, step])``, so a resumed run sees the same
+batches as an uninterrupted one.
+
+Ship the default checkpoint (collect, then train; a few minutes on 2 cores)::
+
+    python -m models.data --out data/world_model/train --seed 0
+    python -m models.data --out data/world_model/val --episodes 3 --seed 50000
+    python -m models.train_world_model --export models/checkpoints/world_model.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from models.data import load_shards
+from models.world_model import NetConfig, WorldNet, load_checkpoint, save_checkpoint
+
+
+def _doc(text: str, default: object) -> object:
+    return field(default=default, metadata={"help": text})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training run settings (every field is a command-line flag)."""
+
+    data: str = _doc("directory of training shards (models.data)", "data/world_model/train")
+    val_data: str = _doc("directory of validation shards ('' = none)", "data/world_model/val")
+    out: str = _doc("run directory: config, log, last.pt (resume), final.pt", "runs/world_model")
+    export: str = _doc("also write the final model here, with a .json sidecar ('' = no)", "")
+    variant: str = _doc("'b' action-free (default) or 'a' action as network input", "b")
+    channels: int = _doc("base conv width of the network", 8)
+    steps: int = _doc("optimiser steps", 2000)
+    batch_size: int = _doc("samples per step", 32)
+    lr: float = _doc("Adam learning rate", 2e-3)
+    pos_weight: float = _doc("BCE weight of occupied target cells (sparse maps)", 2.0)
+    velocity_weight: float = _doc("weight of the next-velocity MSE (variant a), per (m/s)^2", 1.0)
+    eval_every: int = _doc("steps between validation + checkpoint", 500)
+    seed: int = _doc("seed of init and batch sampling", 0)
+    threads: int = _doc("torch CPU threads", 2)
+
+
+def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    for f in dataclasses.fields(TrainConfig):
+        parser.add_argument(
+            f"--{f.name.replace('_', '-')}",
+            type=type(f.default),
+            default=f.default,
+            help=f"{f.metadata['help']} (default: {f.default})",
+        )
+    return TrainConfig(**vars(parser.parse_args(argv)))
+
+
+def to_tensors(data: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, torch.Tensor]:
+    """Float tensors of one batch: maps [B,K,H,W], velocity, action, target [B,H,W], ..."""
+    return {
+        "maps": torch.from_numpy(data["costmap"][idx].astype(np.float32)),
+        "velocity": torch.from_numpy(data["velocity"][idx]),
+        "action": torch.from_numpy(data["action"][idx]),
+        "target": torch.from_numpy(data["next_current"][idx].astype(np.float32)),
+        "next_velocity": torch.from_numpy(data["next_velocity"][idx]),
+    }
+
+
+def losses(
+    net: WorldNet, batch: dict[str, torch.Tensor], cfg: TrainConfig
+) -> dict[str, torch.Tensor]:
+    """Weighted BCE of the next-scan occupancy (current frame) and, variant a, velocity MSE."""
+    action = batch["action"] if net.config.variant == "a" else None
+    logits, v_next = net(batch["maps"], batch["velocity"], action)
+    weight = 1.0 + (cfg.pos_weight - 1.0) * batch["target"]
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, batch["target"], weight)
+    out = {"bce": bce, "loss": bce}
+    if v_next is not None:
+        out["velocity_mse"] = ((v_next - batch["next_velocity"]) ** 2).mean()
+        out["loss"] = bce + cfg.velocity_weight * out["velocity_mse"]
+    return out
+
+
+@torch.no_grad()
+def evaluate(
+    net: WorldNet, data: dict[str, np.ndarray], cfg: TrainConfig, limit: int = 1024
+) -> dict[str, float]:
+    """Mean losses and occupancy IoU (p > 0.5) on up to ``limit`` evenly spaced samples."""
+    idx = np.linspace(0, len(data["velocity"]) - 1, min(limit, len(data["velocity"]))).astype(int)
+    sums: dict[str, float] = {}
+    inter = union = 0.0
+    for chunk in np.array_split(idx, max(1, len(idx) // 256)):
+        batch = to_tensors(data, chunk)
+        for k, v in losses(net, batch, cfg).items():
+            sums[k] = sums.get(k, 0.0) + float(v) * len(chunk)
+        action = batch["action"] if net.config.variant == "a" else None
+        pred = net(batch["maps"], batch["velocity"], action)[0] > 0
+        tgt = batch["target"] > 0.5
+        inter += float((pred & tgt).sum())
+        union += float((pred | tgt).sum())
+    out = {k: v / len(idx) for k, v in sums.items()}
+    out["iou"] = inter / max(union, 1.0)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cfg = parse_args(argv)
+    torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+
+    # data
+    train = load_shards(cfg.data)
+    val = load_shards(cfg.val_data) if cfg.val_data else None
+    n_train = len(train["velocity"])
+
+    # network + optimiser (or resume)
+    torch.manual_seed(cfg.seed)
+    net = WorldNet(
+        NetConfig(
+            variant=cfg.variant,
+            frames=train["costmap"].shape[1],
+            height=train["costmap"].shape[2],
+            width=train["costmap"].shape[3],
+            channels=cfg.channels,
+        )
+    )
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps)
+    start = 0
+    last = out / "last.pt"
+    if last.exists():
+        net, blob = load_checkpoint(last)
+        opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps)
+        opt.load_state_dict(blob["extra"]["optimizer"])
+        sched.load_state_dict(blob["extra"]["scheduler"])
+        start = int(blob["extra"]["step"])
+        print(f"resuming {last} at step {start}")
+    net.train()
+
+    # loop
+    metrics: dict[str, float] = {}
+    t0 = time.time()
+    log = open(out / "log.jsonl", "a")  # noqa: SIM115 (kept open for the whole run)
+    for step in tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, desc="train"):
+        idx = np.random.default_rng([cfg.seed, step]).integers(0, n_train, cfg.batch_size)
+        loss = losses(net, to_tensors(train, idx), cfg)["loss"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps:
+            net.eval()
+            metrics = {"step": step + 1, "train_loss": loss.item(), "wall_s": time.time() - t0}
+            if val is not None:
+                metrics.update({f"val_{k}": v for k, v in evaluate(net, val, cfg).items()})
+            net.train()
+            log.write(json.dumps(metrics) + "\n")
+            log.flush()
+            extra = {
+                "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict(),
+                "step": step + 1,
+            }
+            save_checkpoint(last, net, {"metrics": metrics}, extra=extra)
+    log.close()
+
+    # final checkpoint
+    net.eval()
+    meta = {
+        "train_config": dataclasses.asdict(cfg),
+        "metrics": metrics,
+        "train_samples": n_train,
+        "scenarios": [str(s) for s in train["scenario_names"]],
+    }
+    save_checkpoint(out / "final.pt", net, meta)
+    if cfg.export:
+        save_checkpoint(cfg.export, net, meta)
+    print(json.dumps(metrics))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,437 @@
+r"""Deep world transition model (paper III-B, Fig. 2) and its :class:`cbfqp.world_model.WorldModel`.
+
+Network (:class:`WorldNet`, sized for a CPU): the stacked ego-motion-compensated obstacle maps
+``[N, K, 64, 64]`` (oldest first, all in the current robot frame) are split into *motion* (the
+``K - 1`` differences of adjacent frames) and *content* (the last frame); each goes through its
+own strided conv encoder (64 -> 32), the two are fused with the current velocity (and, in variant
+``"a"``, the action) at 32 x 32, decoded back to 64 x 64 and read out as occupancy logits of the
+next scan **in the current frame** (obstacle motion only; a residual on the last frame is the
+prior "nothing moves").  Variant ``"a"`` also predicts the next velocity.
+
+Two ways for the action to enter (both built and measured; see ``models/README`` and the bench):
+
+- ``"a"`` (the paper's way): the action is a network input; the predicted map is moved into the
+  next robot frame by the exact ego-motion affine transform (differentiable bilinear warp), the
+  smooth barrier is taken there with the predicted next velocity, and ``T^-1`` warps it back onto
+  the current grid.  ``d h_next / d a`` by forward-mode autograd (two ``torch.func.jvp`` passes).
+- ``"b"`` (default): the network never sees the action and runs once per step in ``prepare``.
+  Its predicted occupancy ``p`` (current frame) is a set of obstacle points that move rigidly with
+  the ego-motion, so ``h_next`` and its Jacobian are the quasi-static model's exact analytic
+  formulas weighted by ``p`` (smooth barrier below); the next velocity is the action.
+
+Smooth barrier over probabilities: ``h = q * min(f, r_max) + (1 - q) * r_max`` with
+``f = r - v t_h x / r - r_min`` (eq. 6) and the saturated occupancy ``q = min(1, p / p_sat)``.
+With ``p_sat = 1`` it is ``cbfqp.barrier.CostmapBarrier.values(..., soft=True)``, the expected
+barrier of a cell occupied with probability ``p``; it is linear in ``q``, hence exactly eq. 6 on
+binary maps for any ``p_sat``.  The default ``p_sat = 0.5`` counts a cell predicted more likely
+occupied than not as fully occupied: the plain expectation is optimistic (a cell at p = 0.9 reads
+0.15 m safer than it is at f = 0.5 m); see the validation numbers in ``models/README.md``.
+As in the quasi-static model, ``jacobian`` is that of the uncapped ``g = q f + (1 - q) r_max``
+(``min(g, r_max) >= (1 - alpha) h`` iff ``g >= (1 - alpha) h``).
+
+Cells free now but predicted occupied (the SPEC subtlety), option ``reference``:
+
+- ``"nearest"`` (default): the condition of such a cell compares against ``h`` of the nearest
+  cell occupied now within ``match_radius`` (0.3 m: an obstacle moves <= 0.1 m a step), i.e. the
+  same obstacle one step earlier; a cell with no occupied cell that close (a newly seen obstacle)
+  keeps ``h = r_max`` and the slack absorbs it.  The returned ``h`` is this reference barrier.
+- ``"raw"``: cell by cell, ``h = r_max`` for free-now cells; the slack absorbs the jump.
+- ``"softmin"``: one robot-level row, smooth minimum ``h_s = r_max - tau log(1 + sum(exp((r_max -
+  h) / tau) - 1))`` of ``h`` and of ``h_next`` (``tau = 0.02`` m), placed on the cell of the
+  smallest ``h_next``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy import ndimage
+from torch import nn
+from torch.autograd import forward_ad
+
+from cbfqp.barrier import CostmapBarrier
+from cbfqp.config import FilterConfig
+from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, QuasiStaticPrepared
+from models.geometry import bilinear_sample, ego_motion_torch, smooth_barrier_torch
+
+#: Checkpoint header written by :func:`save_checkpoint` and checked by :func:`load_checkpoint`.
+CHECKPOINT_FORMAT = "cbfqp-world-model"
+CHECKPOINT_VERSION = 1
+#: Shipped checkpoint (``DeepWorldModel.load()`` with no path).
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "world_model.pt"
+REFERENCES = ("nearest", "raw", "softmin")
+
+
+class CheckpointError(ValueError):
+    """A file is not a world-model checkpoint, has another version, or does not fit the network."""
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Architecture of :class:`WorldNet`.
+
+    variant: ``"a"`` action is a network input (+ next-velocity head), ``"b"`` action-free.
+    frames: K, stacked maps per observation.  height / width: grid cells.
+    channels: base conv width (encoders c, fused 2c).
+    """
+
+    variant: str = "b"
+    frames: int = 4
+    height: int = 64
+    width: int = 64
+    channels: int = 8
+
+    def __post_init__(self) -> None:
+        if self.variant not in ("a", "b"):
+            raise ValueError(f"NetConfig.variant must be 'a' or 'b', got {self.variant!r}")
+        if self.frames < 2 or self.channels < 1 or self.height % 2 or self.width % 2:
+            raise ValueError(f"NetConfig: need frames >= 2, channels >= 1, even grid: {self}")
+
+
+class WorldNet(nn.Module):
+    """Motion / content encoders, fusion with velocity (and action), decoder (module docstring)."""
+
+    def __init__(self, config: NetConfig) -> None:
+        super().__init__()
+        self.config = config
+        c, k = config.channels, config.frames
+        n_cond = 4 if config.variant == "a" else 2
+        self.motion = nn.Sequential(
+            nn.Conv2d(k - 1, c, 4, 2, 1), nn.ReLU(), nn.Conv2d(c, c, 3, 1, 1), nn.ReLU()
+        )
+        self.content = nn.Sequential(nn.Conv2d(1, c, 4, 2, 1), nn.ReLU())
+        self.cond = nn.Linear(n_cond, 2 * c)
+        self.fuse_in = nn.Conv2d(2 * c, 2 * c, 1)
+        self.fuse = nn.Sequential(
+            nn.ReLU(), nn.Conv2d(2 * c, 2 * c, 3, 1, 2, dilation=2), nn.ReLU()
+        )
+        self.decode = nn.Sequential(nn.ConvTranspose2d(2 * c, c, 4, 2, 1), nn.ReLU())
+        self.head = nn.Conv2d(c + 2, 1, 3, 1, 1)
+        self.prior = nn.Parameter(torch.tensor(4.0))  # logit scale of "the last frame stays"
+        self.velocity_head = (
+            nn.Sequential(nn.Linear(2 * c + 4, 32), nn.ReLU(), nn.Linear(32, 2))
+            if config.variant == "a"
+            else None
+        )
+
+    def forward(
+        self, maps: torch.Tensor, velocity: torch.Tensor, action: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """maps [N, K, H, W] in [0, 1], velocity [N, 2] (m/s, rad/s), action [N, 2] (variant a).
+
+        Returns next-scan occupancy logits [N, H, W] in the current frame and, for variant
+        ``"a"``, the next velocity [N, 2] (action + a learned correction).
+        """
+        last = maps[:, -1:]
+        diffs = maps[:, 1:] - maps[:, :-1]
+        cond_in = velocity if action is None else torch.cat([velocity, action], dim=1)
+        if (action is None) != (self.config.variant == "b"):
+            raise ValueError(
+                f"variant {self.config.variant!r}: action must be given iff variant 'a'"
+            )
+        feats = torch.cat([self.motion(diffs), self.content(last)], dim=1)
+        fused = self.fuse(self.fuse_in(feats) + self.cond(cond_in)[:, :, None, None])
+        up = self.decode(fused)
+        logits = self.head(torch.cat([up, last, diffs[:, -1:]], dim=1))[:, 0]
+        logits = logits + self.prior * (2.0 * last[:, 0] - 1.0)
+        if self.velocity_head is None:
+            return logits, None
+        pooled = fused.mean(dim=(2, 3))
+        return logits, action + self.velocity_head(torch.cat([pooled, cond_in], dim=1))
+
+
+# --------------------------------------------------------------------------- checkpoints
+def save_checkpoint(
+    path: str | Path,
+    net: WorldNet,
+    meta: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> None:
+    """Write ``{format, version, config, state_dict, meta, extra}`` atomically (tmp + rename).
+
+    ``meta`` (JSON-able: training config, metrics) is also written next to it as ``<path>.json``
+    when ``extra`` is None (``extra`` holds optimiser state etc. for resuming).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "config": asdict(net.config),
+        "state_dict": net.state_dict(),
+        "meta": meta or {},
+        "extra": extra or {},
+    }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)
+    if extra is None:
+        side = path.with_suffix(".json")
+        tmp_json = side.with_suffix(".json.tmp")
+        tmp_json.write_text(json.dumps({"config": asdict(net.config), **(meta or {})}, indent=2))
+        tmp_json.replace(side)
+
+
+def load_checkpoint(path: str | Path) -> tuple[WorldNet, dict[str, Any]]:
+    """Load a checkpoint written by :func:`save_checkpoint`; returns (net in eval mode, blob).
+
+    Raises :class:`CheckpointError` with the reason for a missing file, a file that is not a
+    checkpoint, another format version, or weights that do not fit the stored config.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"world-model checkpoint not found: {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for garbage files
+        raise CheckpointError(f"{path} is not a readable torch checkpoint: {exc}") from exc
+    if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT!r} checkpoint")
+    if blob.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"{path} has checkpoint version {blob.get('version')}, this code reads "
+            f"{CHECKPOINT_VERSION}; retrain with `python -m models.train_world_model`"
+        )
+    try:
+        net = WorldNet(NetConfig(**blob["config"]))
+        net.load_state_dict(blob["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(
+            f"{path}: weights do not match the stored network config: {exc}"
+        ) from exc
+    net.eval()
+    return net, blob
+
+
+# --------------------------------------------------------------------------- the world model
+@dataclass
+class DeepPrepared:
+    """Action-independent state of one batch (see :meth:`DeepWorldModel.prepare`)."""
+
+    config: FilterConfig
+    h: np.ndarray  # [N, H, W] reference barrier of every cell (m), see `reference`
+    p: np.ndarray  # [N, H, W] predicted next occupancy in the current frame (variant b)
+    cells: QuasiStaticPrepared | None  # cells with p > p_min as obstacle points (variant b)
+    p_cells: np.ndarray | None  # [P] their saturated occupancy q = min(1, p / p_sat)
+    tensors: dict[str, torch.Tensor] = field(default_factory=dict)  # variant a inputs
+
+
+class DeepWorldModel:
+    """:class:`cbfqp.world_model.WorldModel` backed by a :class:`WorldNet` (module docstring).
+
+    net: trained network.  reference: ``"nearest"`` / ``"raw"`` / ``"softmin"`` (module docstring).
+    match_radius: m, radius of the nearest-occupied-cell match.  p_min: cells with a predicted
+    occupancy below this are treated as free.  p_sat: occupancy counted as certain (module
+    docstring).  tau: m, temperature of ``"softmin"``.
+    """
+
+    def __init__(
+        self,
+        net: WorldNet,
+        *,
+        reference: str = "nearest",
+        match_radius: float = 0.3,
+        p_min: float = 0.05,
+        p_sat: float = 0.5,
+        tau: float = 0.02,
+    ) -> None:
+        if reference not in REFERENCES:
+            raise ValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
+        self.net = net.eval()
+        self.reference = reference
+        self.match_radius = float(match_radius)
+        self.p_min = float(p_min)
+        self.p_sat = float(p_sat)
+        self.tau = float(tau)
+        self._qs = QuasiStaticModel()
+        self._grid_cache: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, **kwargs: Any) -> DeepWorldModel:
+        """Model from a checkpoint (default: the shipped ``models/checkpoints/world_model.pt``)."""
+        net, _ = load_checkpoint(DEFAULT_CHECKPOINT if path is None else path)
+        return cls(net, **kwargs)
+
+    @property
+    def variant(self) -> str:
+        return self.net.config.variant
+
+    # ----------------------------------------------------------------- protocol
+    def prepare(
+        self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier | None = None
+    ) -> DeepPrepared:
+        """One network pass (variant b) and the reference barrier for costmap [N, K, H, W]."""
+        barrier = barrier if barrier is not None else CostmapBarrier()
+        cfg = barrier.config
+        costmap = np.asarray(costmap, dtype=np.float32)
+        velocity = np.asarray(velocity, dtype=np.float32).reshape(-1, 2)
+        if costmap.ndim != 4 or costmap.shape[1] != self.net.config.frames:
+            raise ValueError(
+                f"costmap must be [N, {self.net.config.frames}, H, W], got {costmap.shape}"
+            )
+        occupied = costmap[:, -1] > cfg.occupancy_threshold
+        h_now = barrier.values(costmap[:, -1], velocity)
+        h_ref = (
+            self._reference_barrier(h_now, occupied, cfg) if self.reference == "nearest" else h_now
+        )
+        maps = torch.from_numpy(costmap)
+        vel = torch.from_numpy(velocity)
+        if self.variant == "a":
+            return DeepPrepared(
+                cfg, h_ref, np.zeros_like(h_now), None, None, {"maps": maps, "velocity": vel}
+            )
+        dtype = next(self.net.parameters()).dtype
+        with torch.no_grad():
+            logits, _ = self.net(maps.to(dtype), vel.to(dtype))
+        p = torch.sigmoid(logits).double().numpy()
+        robot, i, j = np.nonzero(p > self.p_min)
+        width = costmap.shape[3]
+        cells = QuasiStaticPrepared(
+            n=costmap.shape[0],
+            robot=robot,
+            cell=i * width + j,
+            x=barrier.x[i, j],
+            y=barrier.y[i, j],
+            h=h_ref,
+            considered=occupied,
+            t_h=cfg.t_h,
+            r_min=cfg.r_min,
+            r_max=cfg.r_max,
+        )
+        q = np.minimum(p[robot, i, j] / self.p_sat, 1.0)
+        return DeepPrepared(cfg, h_ref, p, cells, q)
+
+    def predict(
+        self, prepared: DeepPrepared, action: np.ndarray, *, jacobian: bool = True
+    ) -> BarrierPrediction:
+        """``h_next`` on the current grid and ``d h_next / d(v, w)`` for action [N, 2]."""
+        action = np.asarray(action, dtype=np.float64).reshape(-1, 2)
+        cfg = prepared.config
+        n, height, width = prepared.h.shape
+        if self.variant == "b":
+            g, jac_cells = self._qs.barrier_next(prepared.cells, action, jacobian=jacobian)
+            pc, cells = prepared.p_cells, prepared.cells
+            g = pc * g + (1.0 - pc) * cfg.r_max  # uncapped smooth barrier of the moved points
+            h_next = np.full((n, height * width), cfg.r_max)
+            h_next[cells.robot, cells.cell] = np.minimum(g, cfg.r_max)
+            lower = np.full((n, height * width), np.inf)
+            r = np.hypot(cells.x, cells.y)
+            bound = r - cfg.bounds.v_abs_max * (cfg.dt + cfg.t_h) - cfg.r_min
+            lower[cells.robot, cells.cell] = pc * bound + (1.0 - pc) * cfg.r_max
+            considered = lower.reshape(n, height, width) < (1.0 - cfg.alpha) * prepared.h
+            jac = None
+            if jac_cells is not None:
+                jac = np.zeros((n, height * width, 2))
+                jac[cells.robot, cells.cell] = pc[:, None] * jac_cells
+                jac = jac.reshape(n, height, width, 2)
+            h_next = h_next.reshape(n, height, width)
+        else:
+            h_next, jac = self._predict_a(prepared, action, jacobian)
+            considered = h_next < cfg.r_max - 1e-9
+        if self.reference == "softmin":
+            return self._softmin(prepared.h, h_next, jac, cfg)
+        return BarrierPrediction(prepared.h, h_next, jac, considered)
+
+    # ----------------------------------------------------------------- helpers
+    def _reference_barrier(
+        self, h_now: np.ndarray, occupied: np.ndarray, cfg: FilterConfig
+    ) -> np.ndarray:
+        """``h`` of the nearest cell occupied now (within ``match_radius``) for every cell."""
+        h_ref = np.full_like(h_now, cfg.r_max)
+        radius = self.match_radius / cfg.grid.resolution
+        for k in range(h_now.shape[0]):
+            if not occupied[k].any():
+                continue
+            dist, (ii, jj) = ndimage.distance_transform_edt(~occupied[k], return_indices=True)
+            near = dist <= radius
+            h_ref[k][near] = h_now[k][ii[near], jj[near]]
+        return h_ref
+
+    def _softmin(
+        self, h: np.ndarray, h_next: np.ndarray, jac: np.ndarray | None, cfg: FilterConfig
+    ) -> BarrierPrediction:
+        """One robot-level row per robot: smooth minima of h and h_next (module docstring)."""
+        n, height, width = h.shape
+
+        def smin(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            g = (cfg.r_max - z.reshape(n, -1)) / self.tau
+            top = np.maximum(g.max(axis=1, keepdims=True), 0.0)
+            e = np.exp(g - top)
+            total = np.exp(-top[:, 0]) + (e - np.exp(-top)).sum(axis=1)
+            return cfg.r_max - self.tau * (top[:, 0] + np.log(total)), e / total[:, None]
+
+        h_s, _ = smin(h)
+        hn_s, weights = smin(h_next)
+        cell = np.argmin(h_next.reshape(n, -1), axis=1)
+        out_h = np.full((n, height * width), cfg.r_max)
+        out_hn = np.full((n, height * width), cfg.r_max)
+        considered = np.zeros((n, height * width), dtype=bool)
+        rows = np.arange(n)
+        out_h[rows, cell], out_hn[rows, cell] = h_s, hn_s
+        considered[rows, cell] = h_s < cfg.r_max
+        out_jac = None
+        if jac is not None:
+            out_jac = np.zeros((n, height * width, 2))
+            out_jac[rows, cell] = np.einsum("nc,nck->nk", weights, jac.reshape(n, -1, 2))
+            out_jac = out_jac.reshape(n, height, width, 2)
+        shape = (n, height, width)
+        return BarrierPrediction(
+            out_h.reshape(shape), out_hn.reshape(shape), out_jac, considered.reshape(shape)
+        )
+
+    def _grid(self, cfg: FilterConfig) -> tuple[torch.Tensor, torch.Tensor]:
+        key = cfg.grid.shape
+        if key not in self._grid_cache:
+            x, y = cfg.grid.cell_centers()
+            self._grid_cache[key] = (torch.from_numpy(x), torch.from_numpy(y))
+        return self._grid_cache[key]
+
+    def h_next_torch(
+        self, maps: torch.Tensor, velocity: torch.Tensor, action: torch.Tensor, cfg: FilterConfig
+    ) -> torch.Tensor:
+        """Variant a, differentiable in ``action``: warp the predicted map into the next frame,
+        smooth barrier with the predicted next speed, warp back (``T^-1``); [N, H, W] m."""
+        xs, ys = (g.to(action.dtype) for g in self._grid(cfg))
+        logits, v_next = self.net(maps, velocity, action)
+        p = torch.clamp(torch.sigmoid(logits) / self.p_sat, max=1.0)
+        motion = ego_motion_torch(action, cfg.dt)
+        tx, ty, th = (motion[:, k, None, None] for k in range(3))
+        ct, st = torch.cos(th), torch.sin(th)
+        # next-frame cell centre d' sits at d = R(th) d' + t in the current frame
+        p_next_frame = bilinear_sample(
+            p, ct * xs - st * ys + tx, st * xs + ct * ys + ty, 0.0, cfg.grid.resolution
+        )
+        h_next_frame = smooth_barrier_torch(p_next_frame, xs, ys, v_next[:, 0], cfg)
+        ux, uy = xs - tx, ys - ty  # current cell d sits at d' = R(-th) (d - t) in the next frame
+        return bilinear_sample(
+            h_next_frame, ct * ux + st * uy, -st * ux + ct * uy, cfg.r_max, cfg.grid.resolution
+        )
+
+    def _predict_a(
+        self, prepared: DeepPrepared, action: np.ndarray, jacobian: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Variant a: ``h_next`` and, by one forward-mode pass over the batch stacked twice
+        (tangent e_v on the first copy, e_w on the second), its Jacobian."""
+        dtype = next(self.net.parameters()).dtype
+        maps = prepared.tensors["maps"].to(dtype)
+        vel = prepared.tensors["velocity"].to(dtype)
+        a = torch.from_numpy(action).to(dtype)
+        cfg = prepared.config
+        with torch.no_grad():
+            if not jacobian:
+                return self.h_next_torch(maps, vel, a, cfg).double().numpy(), None
+            n = a.shape[0]
+            tangent = torch.zeros(2 * n, 2, dtype=dtype)
+            tangent[:n, 0] = 1.0
+            tangent[n:, 1] = 1.0
+            with forward_ad.dual_level():
+                dual = forward_ad.make_dual(torch.cat([a, a]), tangent)
+                out = self.h_next_torch(torch.cat([maps, maps]), torch.cat([vel, vel]), dual, cfg)
+                primal, tan = forward_ad.unpack_dual(out)
+        jac = torch.stack([tan[:n], tan[n:]], dim=-1)
+        return primal[:n].double().numpy(), jac.double().numpy()

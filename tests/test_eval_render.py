@@ -1,0 +1,96 @@
+"""Rendering: frames, videos and trajectory plots (envs.render), on a stand-in core."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from envs.render import MARGIN_M, plot_core, render_frame, robot_colour, save_episode
+from envs.scenario import CircleObstacle, PolygonObstacle
+
+PPM = 50.0
+
+
+def fake_core(num_steps: int = 3) -> SimpleNamespace:
+    """The state attributes of a NavCore that the renderer reads: 2 robots, 2 obstacles."""
+    start = np.array([[2.0, 3.0], [7.0, 7.0]])
+    history = start[None] + 0.1 * np.arange(num_steps + 1)[:, None, None]
+    positions = history[-1]
+    beams = np.linspace(0.0, 2.0 * np.pi, 36, endpoint=False)
+    ranges = np.full((2, 36), 4.0)
+    ranges[:, 0] = 1.0
+    points = positions[:, None] + ranges[..., None] * np.stack([np.cos(beams), np.sin(beams)], -1)
+    scenario = SimpleNamespace(
+        arena_size=(10.0, 10.0),
+        obstacles=(
+            CircleObstacle((5.0, 5.0), 0.5),
+            PolygonObstacle(((1.0, 8.0), (2.0, 8.0), (2.0, 9.0), (1.0, 9.0))),
+        ),
+    )
+    return SimpleNamespace(
+        scenario=scenario,
+        positions=positions,
+        headings=np.array([0.0, np.pi / 2]),
+        goals=np.array([[8.0, 2.0], [2.0, 2.0]]),
+        radius=0.2,
+        arrived=np.array([False, False]),
+        collided=np.array([False, True]),
+        last_scan_points=points,
+        last_scan_ranges=ranges,
+        position_history=history,
+    )
+
+
+def pixel(frame: np.ndarray, x: float, y: float) -> tuple[int, ...]:
+    """Colour of the frame at world point (x, y) m (arena height 10 m)."""
+    col = int((x + MARGIN_M) * PPM)
+    row = int((10.0 + MARGIN_M - y) * PPM)
+    return tuple(int(c) for c in frame[row, col])
+
+
+def test_frame_shape_dtype_and_robot_pixels():
+    core = fake_core()
+    frame = render_frame(core, pixels_per_metre=PPM)
+    side = 2 * int(np.ceil((10.0 + 2 * MARGIN_M) * PPM / 2))
+    assert frame.shape == (side, side, 3)
+    assert frame.dtype == np.uint8
+    x, y = core.positions[0]
+    # 0.1 m north of robot 0's centre: its disc (its heading line points east).
+    assert pixel(frame, x, y + 0.1) == robot_colour(0)
+    # Obstacle interior is grey, free arena is not a robot colour.
+    assert pixel(frame, 5.0, 5.0) == (110, 110, 110)
+    assert pixel(frame, 9.0, 5.0) not in {robot_colour(0), robot_colour(1)}
+
+
+def test_lidar_rays_are_drawn():
+    core = fake_core()
+    plain = render_frame(core, show_lidar=False, show_trajectories=False)
+    rays = render_frame(core, show_lidar=True, show_trajectories=False)
+    x, y = core.positions[0]
+    assert pixel(plain, x + 0.6, y) != pixel(rays, x + 0.6, y)  # beam 0 goes east
+    assert pixel(rays, x + 1.0, y)[0] > 200  # its return dot is red
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_save_episode_roundtrip(tmp_path, suffix):
+    frames = [render_frame(fake_core(num_steps=k), pixels_per_metre=20) for k in range(4)]
+    path = save_episode(frames, tmp_path / f"episode{suffix}", fps=10)
+    assert path.exists()
+    back = iio.imread(path, index=None)
+    assert back.shape[0] == 4
+    assert back.shape[1:3] == frames[0].shape[:2]
+    assert list(tmp_path.iterdir()) == [path]  # no temporary left behind
+
+
+def test_save_episode_rejects_unknown_suffix(tmp_path):
+    with pytest.raises(ValueError, match="suffix"):
+        save_episode([np.zeros((4, 4, 3), np.uint8)], tmp_path / "x.avi")
+
+
+def test_plot_trajectories_written(tmp_path):
+    path = plot_core(fake_core(num_steps=20), tmp_path / "traj.png", title="test")
+    image = iio.imread(path)
+    assert image.ndim == 3 and image.shape[0] > 100

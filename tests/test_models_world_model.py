@@ -1,0 +1,192 @@
+"""Deep world model: network, barrier, Jacobians, protocol, checkpoints (fast, 1 torch thread)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from cbfqp.barrier import CostmapBarrier
+from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, WorldModel
+from models.geometry import smooth_barrier_torch
+from models.world_model import (
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    DeepWorldModel,
+    NetConfig,
+    WorldNet,
+    load_checkpoint,
+    save_checkpoint,
+)
+
+torch.set_num_threads(1)
+N = 3
+
+
+@pytest.fixture
+def batch() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    costmap = (rng.random((N, 4, 64, 64)) < 0.03).astype(np.float32)
+    velocity = rng.uniform([0, -1], [1, 1], (N, 2)).astype(np.float32)
+    action = np.stack([rng.uniform(0.1, 1, N), rng.uniform(-1.5, 1.5, N)], axis=1)
+    action[0, 1] = 0.0  # straight-line branch of the arc
+    return costmap, velocity, action
+
+
+def _model(variant: str, dtype: torch.dtype = torch.float32, **kw: object) -> DeepWorldModel:
+    torch.manual_seed(0)
+    return DeepWorldModel(WorldNet(NetConfig(variant=variant)).to(dtype), **kw)
+
+
+@pytest.mark.parametrize("variant", ["a", "b"])
+def test_shapes_and_protocol(variant: str, batch: tuple) -> None:
+    costmap, velocity, action = batch
+    model = _model(variant)
+    assert isinstance(model, WorldModel)
+    logits, v_next = model.net(
+        torch.from_numpy(costmap),
+        torch.from_numpy(velocity),
+        torch.from_numpy(action).float() if variant == "a" else None,
+    )
+    assert logits.shape == (N, 64, 64)
+    assert (v_next is None) == (variant == "b")
+    pred = model.predict(model.prepare(costmap, velocity, CostmapBarrier()), action)
+    assert isinstance(pred, BarrierPrediction)
+    for arr in (pred.h, pred.h_next, pred.considered):
+        assert arr.shape == (N, 64, 64)
+    assert pred.jacobian.shape == (N, 64, 64, 2)
+    assert pred.considered.dtype == bool
+    assert np.all(pred.h_next <= 2.0 + 1e-9) and np.all(np.isfinite(pred.jacobian))
+
+
+def test_gradient_flows_to_action(batch: tuple) -> None:
+    costmap, velocity, action = batch
+    model = _model("a")
+    a = torch.from_numpy(action).float().requires_grad_(True)
+    h_next = model.h_next_torch(
+        torch.from_numpy(costmap), torch.from_numpy(velocity), a, CostmapBarrier().config
+    )
+    h_next.sum().backward()
+    assert a.grad is not None and torch.all(a.grad.abs().sum(dim=1) > 0)
+
+
+@pytest.mark.parametrize("variant", ["a", "b"])
+def test_jacobian_matches_finite_differences(variant: str, batch: tuple) -> None:
+    costmap, velocity, action = batch
+    model = _model(variant, torch.float64)
+    prepared = model.prepare(costmap, velocity, CostmapBarrier())
+    pred = model.predict(prepared, action)
+    r_max = prepared.config.r_max
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = 1e-6
+        hp = model.predict(prepared, action + e, jacobian=False).h_next
+        hm = model.predict(prepared, action - e, jacobian=False).h_next
+        fd = (hp - hm) / 2e-6
+        if variant == "b":  # the Jacobian is that of the uncapped barrier: compare below the cap
+            mask = (hp < r_max - 1e-6) & (hm < r_max - 1e-6)
+        else:  # bilinear warps have kinks on grid alignment, hit exactly by w = 0 (robot 0)
+            mask = np.ones_like(hp, bool)
+            mask[0] = False
+        err = np.abs(fd - pred.jacobian[..., k])[mask]
+        assert mask.sum() > 50
+        assert np.percentile(err, 99) < 1e-5, err.max()
+
+
+def test_smooth_barrier_is_costmap_barrier_on_binary_maps(batch: tuple) -> None:
+    costmap, velocity, _ = batch
+    barrier = CostmapBarrier()
+    x, y = (torch.from_numpy(g) for g in barrier.config.grid.cell_centers())
+    v = torch.from_numpy(velocity[:, 0]).double()
+    occ = costmap[:, -1]
+    smooth = smooth_barrier_torch(torch.from_numpy(occ).double(), x, y, v, barrier.config)
+    np.testing.assert_allclose(smooth.numpy(), barrier.values(occ, velocity), atol=1e-6)
+    p = np.random.default_rng(1).random(occ.shape)
+    smooth = smooth_barrier_torch(torch.from_numpy(p), x, y, v, barrier.config)
+    np.testing.assert_allclose(smooth.numpy(), barrier.values(p, velocity, soft=True), atol=1e-6)
+
+
+def test_variant_b_with_binary_prediction_is_quasi_static(batch: tuple) -> None:
+    costmap, velocity, action = batch
+    barrier = CostmapBarrier()
+    model = _model("b", reference="raw", p_min=0.5)
+    prepared = model.prepare(costmap, velocity, barrier)
+    # replace the prediction by the current map: p = 1 on its occupied cells
+    prepared.cells = QuasiStaticModel().prepare(costmap, velocity, barrier)
+    prepared.p_cells = np.ones(len(prepared.cells.robot))
+    ours = model.predict(prepared, action)
+    qs = QuasiStaticModel().predict(prepared.cells, action)
+    np.testing.assert_allclose(ours.h_next, qs.h_next, atol=1e-12)
+    np.testing.assert_allclose(ours.jacobian, qs.jacobian, atol=1e-12)
+
+
+def test_reference_modes(batch: tuple) -> None:
+    costmap, velocity, action = batch
+    barrier = CostmapBarrier()
+    occ = costmap[:, -1] > 0.5
+    preds = {}
+    for ref in ("nearest", "raw", "softmin"):
+        model = _model("b", reference=ref)
+        preds[ref] = model.predict(model.prepare(costmap, velocity, barrier), action)
+    h_now = barrier.values(costmap[:, -1], velocity)
+    np.testing.assert_allclose(preds["nearest"].h[occ], h_now[occ])  # occupied: itself
+    np.testing.assert_allclose(preds["raw"].h, h_now)
+    assert np.all(preds["nearest"].h <= preds["raw"].h + 1e-12)
+    soft = preds["softmin"]
+    assert np.all(soft.considered.sum(axis=(1, 2)) <= 1)
+    assert np.all(soft.h_next.min(axis=(1, 2)) <= preds["raw"].h_next.min(axis=(1, 2)) + 1e-9)
+    with pytest.raises(ValueError, match="reference"):
+        _model("b", reference="bogus")
+
+
+def test_checkpoint_round_trip_and_errors(tmp_path, batch: tuple) -> None:
+    costmap, velocity, _ = batch
+    net = _model("b").net
+    path = tmp_path / "wm.pt"
+    save_checkpoint(path, net, {"note": "test"})
+    assert path.with_suffix(".json").exists() and not list(tmp_path.glob("*.tmp"))
+    loaded, blob = load_checkpoint(path)
+    assert blob["meta"]["note"] == "test"
+    x, v = torch.from_numpy(costmap), torch.from_numpy(velocity)
+    torch.testing.assert_close(loaded(x, v)[0], net(x, v)[0])
+
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="not a readable"):
+        load_checkpoint(garbage)
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(CheckpointError, match=CHECKPOINT_FORMAT):
+        load_checkpoint(other)
+    blob = torch.load(path, weights_only=True)
+    torch.save({**blob, "version": 999}, other)
+    with pytest.raises(CheckpointError, match="version 999"):
+        load_checkpoint(other)
+    torch.save({**blob, "config": {**blob["config"], "channels": 4}}, other)
+    with pytest.raises(CheckpointError, match="do not match"):
+        load_checkpoint(other)
+    with pytest.raises(CheckpointError):
+        DeepWorldModel.load(garbage)
+
+
+def test_shipped_checkpoint_loads_and_filters() -> None:
+    from cbfqp import filter as cbf_filter
+    from envs.core import NavCore
+
+    model = DeepWorldModel.load()
+    assert model.variant in ("a", "b")
+    core = NavCore("dense_4")
+    core.reset(np.random.default_rng(3))
+    for _ in range(5):
+        core.step(np.tile([0.5, 0.2], (core.num_robots, 1)))
+    obs = core.observe()
+    nominal = np.tile([1.0, 0.0], (core.num_robots, 1))
+    result = cbf_filter(obs, nominal, world_model=model)
+    assert result.action.shape == (core.num_robots, 2)
+    assert np.all(result.action[:, 0] >= 0) and np.all(result.action[:, 0] <= 1)
+    assert np.all(np.abs(result.action[:, 1]) <= 1.5)
+    ok = np.array([s in ("unchanged", "optimal") for s in result.status])
+    margin = np.where(result.considered, result.margin, np.inf).min(axis=(1, 2))
+    assert np.all(margin[ok] >= -1e-3)
