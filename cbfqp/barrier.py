@@ -116,12 +116,10 @@ def plot_barrier(
     ``costmap`` is ``[H, W]`` or ``[K, H, W]`` (the last frame is used); ``velocities`` a list
     of ``(v, w)`` pairs (m/s, rad/s). Brighter cells are more dangerous (lower ``h``), as in
     the paper. Axes are robot-frame metres with forward up and the robot's left on the left.
-    Saves to ``path`` when given (Agg backend, no display needed) and returns the figure.
+    Saves to ``path`` when given (a pyplot-free Figure: no display needed, the session's
+    backend is left alone) and returns the figure.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     barrier = CostmapBarrier(config)
     c = barrier.config
@@ -133,9 +131,8 @@ def plot_barrier(
     half_h = c.grid.height / 2 * c.grid.resolution
     half_w = c.grid.width / 2 * c.grid.resolution
     width = 4.4 * len(velocities) + 1.0
-    fig, axes = plt.subplots(
-        1, len(velocities), figsize=(width, 4.0), squeeze=False, layout="constrained"
-    )
+    fig = Figure(figsize=(width, 4.0), layout="constrained")  # no pyplot: backend untouched
+    axes = fig.subplots(1, len(velocities), squeeze=False)
     image = None
     for ax, vel in zip(axes[0], velocities, strict=True):
         h = barrier.values(occupancy, np.asarray(vel, dtype=np.float64))

@@ -7,12 +7,12 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
    ``h_next_ij - h_ij >= -alpha h_ij`` (paper eq. 8 with ``eps = 0``) is checked on every
    considered cell. If it holds everywhere the action is returned unchanged (status
    ``"unchanged"``, no QP: minimal intervention).
-3. Otherwise the condition is linearised at ``a_nom`` (:func:`cbfqp.qp.build_qp`), rows that
+3. Otherwise the condition is linearised at ``a_nom`` (:func:`cbfqp.qp.assemble_qp`), rows that
    hold over the whole box are pruned exactly, and the QP is solved by ``config.solver``, then
    each of ``config.fallback_solvers`` in turn if one raises or finds nothing. Status
    ``"optimal"`` (slack ``<= feasibility_tol``) or ``"relaxed"``. With
    ``config.relinearize_rounds > 0`` the conditions are re-linearised at the solution and the QP
-   re-solved that many times.
+   re-solved that many times (a round whose solve fails keeps the previous round's action).
 4. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
    ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
    keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
@@ -20,18 +20,26 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
    round robot. (It need not satisfy every CBF row: a cell that was *receding* loses its
    bonus ``v t_h |x| / r``; it is the action that brings no obstacle closer.)
 
+Work happens on the considered cells only: a model with the optional fast path
+``predict_cells(prepared, action, *, jacobian) -> CellPrediction`` (the quasi-static model)
+is asked for those directly; any other :class:`~cbfqp.world_model.WorldModel` is called through
+``predict`` and its considered cells are extracted. A model that returns no Jacobian is
+differentiated by central differences (step 1e-5). The dense ``[N, H, W]`` outputs come from
+one ``predict(prepared, safe_action, jacobian=False)`` at the end.
+
 Sign convention: ``h >= 0`` safe; ``margin = h_next - (1 - alpha) h >= 0`` means the cell's
 condition holds. The result is never NaN and the safe action always lies in the box.
 
 Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, minus the initial value of the
 augmented Lagrangian (eq. 9) at the nominal action, with ``C_ij = min(dh_ij + alpha h_ij, 0)``
 over considered cells (at the box-projected nominal action), the dynamics terms
-``C_up = min(a_max - a_nom, 0)``, ``C_low = min(a_nom - a_min, 0)`` on the raw nominal action,
+``D_up = -gamma ||min(a_max - a_nom, 0)||``, ``D_low = -gamma ||min(a_nom - a_min, 0)||`` (<= 0,
+on the raw nominal action; the sign convention of :mod:`cbfqp.alm`),
 ``lambda = config.alm_lambda0`` for every multiplier, ``sigma = config.alm_sigma0`` and
 ``gamma = config.alm_gamma``::
 
-    L0 = 0 - lambda (sum C_ij + gamma ||C_up|| + gamma ||C_low||)
-           + sigma / 2 (sum C_ij^2 + (gamma ||C_up||)^2 + (gamma ||C_low||)^2)
+    L0 = ||a_nom - a_nom||^2 - lambda (sum C_ij + D_up + D_low)
+         + sigma / 2 (sum C_ij^2 + D_up^2 + D_low^2)
 
 ``L0 >= 0`` and is 0 iff the nominal action is safe and in the box; the reward is its negative
 so that ``r = r_g + r_c`` penalises unsafe nominal actions.
@@ -56,8 +64,14 @@ import numpy as np
 from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError, SolverError, SolverNotFoundError
-from cbfqp.qp import CBFQP, build_qp
-from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, WorldModel
+from cbfqp.qp import CBFQP, assemble_qp
+from cbfqp.world_model import (
+    BarrierPrediction,
+    CellPrediction,
+    QuasiStaticModel,
+    WorldModel,
+    cells_from_dense,
+)
 
 if TYPE_CHECKING:
     from cbfqp.solvers import Solution
@@ -68,6 +82,7 @@ STATUSES = ("unchanged", "optimal", "relaxed", "fallback")
 def _solvers() -> ModuleType:
     """:mod:`cbfqp.solvers`, imported on first use (it loads every backend, cvxpy included)."""
     return importlib.import_module("cbfqp.solvers")
+
 
 _FD_STEP = 1e-5  # (m/s, rad/s) central-difference step for models that return no Jacobian
 _ACTIVE_TOL = 1e-7  # m, a row within this of equality (scaled by 1 + |b|) counts as active
@@ -170,15 +185,26 @@ def augmented_lagrangian0(
     ``margin [N, H, W]`` is ``dh + alpha h`` at the projected nominal action and ``nominal
     [N, 2]`` the raw nominal action.
     """
+    flat = np.flatnonzero(considered)
+    robot = flat // (margin.shape[1] * margin.shape[2])
+    return _lagrangian0_cells(margin.ravel()[flat], robot, np.asarray(nominal), config)
+
+
+def _lagrangian0_cells(
+    margin: np.ndarray, robot: np.ndarray, nominal: np.ndarray, config: FilterConfig
+) -> np.ndarray:
+    """:func:`augmented_lagrangian0` from the margins ``[C]`` of considered cells of ``robot``."""
     lam, sigma, gamma = config.alm_lambda0, config.alm_sigma0, config.alm_gamma
-    c = np.minimum(margin, 0.0).reshape(margin.shape[0], -1)
-    c *= considered.reshape(c.shape)
+    n = nominal.shape[0]
+    c = np.minimum(margin, 0.0)
+    sum_c = np.bincount(robot, weights=c, minlength=n)
+    sum_c2 = np.bincount(robot, weights=c * c, minlength=n)
     b = config.bounds
     out = np.minimum(np.concatenate([b.high - nominal, nominal - b.low], axis=1), 0.0)
     out *= out
     up = gamma * np.sqrt(out[:, 0] + out[:, 1])  # gamma ||min(a_max - a, 0)||
     low = gamma * np.sqrt(out[:, 2] + out[:, 3])  # gamma ||min(a - a_min, 0)||
-    return -lam * (c.sum(axis=1) - up - low) + 0.5 * sigma * ((c * c).sum(axis=1) + up**2 + low**2)
+    return -lam * (sum_c - up - low) + 0.5 * sigma * (sum_c2 + up**2 + low**2)
 
 
 class SafetyFilter:
@@ -214,6 +240,8 @@ class SafetyFilter:
         self._low, self._high = self.config.bounds.low, self.config.bounds.high
         self._weights = np.asarray(self.config.action_weights)
         self._cheap_jacobian = isinstance(self.world_model, QuasiStaticModel)
+        # optional fast path: predict_cells(prepared, action, *, jacobian) -> CellPrediction
+        self._sparse = callable(getattr(self.world_model, "predict_cells", None))
 
     def __call__(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
         return self.filter(obs, action)
@@ -230,6 +258,24 @@ class SafetyFilter:
             minus = self.world_model.predict(prepared, action - step, jacobian=False).h_next
             cols.append((plus - minus) / (2.0 * _FD_STEP))
         return dataclasses.replace(pred, jacobian=np.stack(cols, axis=-1))
+
+    def _cells(
+        self, prepared: Any, action: np.ndarray, jacobian: bool
+    ) -> tuple[CellPrediction, BarrierPrediction | None]:
+        """The considered-cell prediction, and the dense one where the model only has that."""
+        if self._sparse:
+            cells = self.world_model.predict_cells(prepared, action, jacobian=jacobian)
+            dense = None
+        else:
+            dense = self._predict(prepared, action, jacobian)
+            cells = cells_from_dense(dense)
+        if cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
+            order = np.argsort(cells.robot, kind="stable")
+            jac = None if cells.jacobian is None else cells.jacobian[order]
+            cells = CellPrediction(
+                cells.robot[order], cells.cell[order], cells.h[order], cells.h_next[order], jac
+            )
+        return cells, dense
 
     def _solve(self, problem: CBFQP) -> tuple[Solution | None, float, int]:
         """First solution of the chain; also the summed time and iterations of all attempts."""
@@ -252,54 +298,68 @@ class SafetyFilter:
         costmap, velocity, raw, batched = _validate(obs, action, cfg)
         n = raw.shape[0]
         low, high = self._low, self._high
-        nominal = np.clip(raw, low, high)
+        nominal = np.minimum(np.maximum(raw, low), high)
         projected = np.any(nominal != raw, axis=1)
 
         prepared = self.world_model.prepare(costmap, velocity, self.barrier)
-        pred = self._predict(prepared, nominal, self._cheap_jacobian)
-        considered = pred.considered
+        cells, dense = self._cells(prepared, nominal, self._cheap_jacobian)
         keep = 1.0 - cfg.alpha
-        margin0 = pred.h_next - keep * pred.h
-        violated = np.any(considered & (margin0 < 0.0), axis=(1, 2))
-        r_c = 0.0 - augmented_lagrangian0(margin0, considered, raw, cfg)
+        margin_cells = cells.h_next - keep * cells.h
+        violated = np.bincount(cells.robot, weights=margin_cells < 0.0, minlength=n) > 0
+        r_c = 0.0 - _lagrangian0_cells(margin_cells, cells.robot, raw, cfg)
 
         safe = nominal.copy()
         status = ["unchanged"] * n
         solver_name = [""] * n
-        slack = np.zeros(n)
-        solve_time = np.zeros(n)
-        iterations = np.zeros(n, dtype=np.int64)
-        primal = np.zeros(n)
-        dual = np.zeros(n)
-        num_rows = np.zeros(n, dtype=np.int64)
-        hw = considered.shape[1] * considered.shape[2]
+        # per-robot scalars as Python lists (numpy scalar writes cost more than the arithmetic)
+        slack, solve_time, primal, dual = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
+        iterations, num_rows = [0] * n, [0] * n
+        hw = costmap.shape[2] * costmap.shape[3]
         duals = np.zeros((n, hw))
         active = np.zeros((n, hw), dtype=bool)
+        (v_lo, w_lo), (v_hi, w_hi) = low.tolist(), high.tolist()
+        stop_v = min(max(0.0, v_lo), v_hi)
 
-        todo = np.flatnonzero(violated)
-        if todo.size and pred.jacobian is None:
-            pred = self._predict(prepared, nominal, True)
+        todo = np.flatnonzero(violated).tolist()
+        if todo and cells.jacobian is None:
+            cells, dense = self._cells(prepared, nominal, True)
         a_lin = nominal.copy()
+        failed: set[int] = set()
         for round_ in range(cfg.relinearize_rounds + 1):
             if round_ > 0:
-                pred = self._predict(prepared, a_lin, True)
+                cells, _ = self._cells(prepared, a_lin, True)
+            starts = np.searchsorted(cells.robot, np.arange(n + 1)).tolist()
             for k in todo:
-                problem = build_qp(pred, int(k), nominal[k], cfg, a_lin=a_lin[k], prune=cfg.prune)
-                num_rows[k] = problem.num_rows
-                sol, spent, its = self._solve(problem) if problem.num_rows else (None, 0.0, 0)
+                lo, hi = starts[k], starts[k + 1]
+                problem = assemble_qp(
+                    cells.cell[lo:hi],
+                    cells.h_next[lo:hi],
+                    cells.jacobian[lo:hi],
+                    cells.h[lo:hi],
+                    nominal[k],
+                    cfg,
+                    a_lin=a_lin[k],
+                    prune=cfg.prune,
+                )
+                m = problem.num_rows
+                num_rows[k] = m
+                sol, spent, its = self._solve(problem) if m else (None, 0.0, 0)
                 solve_time[k] += spent
                 iterations[k] += its
-                duals[k] = 0.0
-                active[k] = False
-                if sol is None and problem.num_rows:
-                    safe[k] = [np.clip(0.0, low[0], high[0]), nominal[k, 1]]
-                    status[k], slack[k], solver_name[k] = "fallback", 0.0, ""
+                if sol is None and m:
+                    if round_ == 0:  # every backend failed: the documented stop action
+                        safe[k] = (stop_v, nominal[k, 1])
+                        status[k] = "fallback"
+                    failed.add(k)  # a later round keeps the previous round's solution
                     continue
+                if round_ > 0:
+                    duals[k] = 0.0
+                    active[k] = False
                 if sol is None:  # no row can bind: the projected nominal action is optimal
-                    x = np.array([nominal[k, 0], nominal[k, 1], 0.0])
+                    v, w, eps = float(nominal[k, 0]), float(nominal[k, 1]), 0.0
                     solver_name[k], primal[k], dual[k] = "", 0.0, 0.0
                 else:
-                    x = sol.x
+                    v, w, eps = sol.x.tolist()
                     solver_name[k], primal[k], dual[k] = (
                         sol.solver,
                         sol.primal_residual,
@@ -307,43 +367,45 @@ class SafetyFilter:
                     )
                     if sol.duals_G is not None:
                         duals[k, problem.cells] = np.maximum(sol.duals_G, 0.0)
-                safe[k] = np.clip(x[:2], low, high)
-                slack[k] = max(float(x[2]), 0.0)
-                status[k] = "relaxed" if slack[k] > cfg.feasibility_tol else "optimal"
-                if problem.num_rows:
-                    resid = problem.h - problem.G @ np.array([*safe[k], slack[k]])
+                v, w, eps = min(max(v, v_lo), v_hi), min(max(w, w_lo), w_hi), max(eps, 0.0)
+                safe[k] = (v, w)
+                slack[k] = eps
+                status[k] = "relaxed" if eps > cfg.feasibility_tol else "optimal"
+                if m:
+                    resid = problem.h - problem.G @ np.array([v, w, eps])
                     active[k, problem.cells] = resid <= _ACTIVE_TOL * (1.0 + np.abs(problem.h))
-            todo = np.array([k for k in todo if status[k] != "fallback"], dtype=np.int64)
+            todo = [k for k in todo if k not in failed]
             a_lin[todo] = safe[todo]
 
-        if violated.any():
-            final = self._predict(prepared, safe, False)
-            margin = final.h_next - keep * final.h
-        else:
-            final, margin = pred, margin0
+        slack = np.array(slack)
+        # the dense outputs: one prediction at the safe action (reused when nothing changed)
+        if dense is None or violated.any():
+            dense = self.world_model.predict(prepared, safe, jacobian=False)
+        margin = np.multiply(dense.h, -keep)
+        margin += dense.h_next
         d = (safe - nominal) * self._weights
         objective = (d * d).sum(axis=1) + (cfg.slack_weight + cfg.slack_quadratic * slack) * slack
-        shape = considered.shape
+        shape = dense.considered.shape
         result = FilterResult(
             action=safe,
             nominal=raw,
             projected=projected,
             status=status,
             slack=slack,
-            h=final.h,
-            h_next=final.h_next,
+            h=dense.h,
+            h_next=dense.h_next,
             margin=margin,
-            considered=considered,
+            considered=dense.considered,
             active=active.reshape(shape),
             duals=duals.reshape(shape),
             objective=objective,
             r_c=r_c,
             solver=solver_name,
-            solve_time_s=solve_time,
-            iterations=iterations,
-            primal_residual=primal,
-            dual_residual=dual,
-            num_rows=num_rows,
+            solve_time_s=np.array(solve_time),
+            iterations=np.array(iterations, dtype=np.int64),
+            primal_residual=np.array(primal),
+            dual_residual=np.array(dual),
+            num_rows=np.array(num_rows, dtype=np.int64),
             filter_time_s=time.perf_counter() - start,
         )
         return result if batched else _unbatch(result)

@@ -102,18 +102,35 @@ def build_qp(
     """
     if prediction.jacobian is None:
         raise ValueError("build_qp needs prediction.jacobian (predict with jacobian=True)")
+    cells = np.flatnonzero(prediction.considered[robot])
+    return assemble_qp(
+        cells,
+        prediction.h_next[robot].ravel()[cells],
+        prediction.jacobian[robot].reshape(-1, 2)[cells],
+        prediction.h[robot].ravel()[cells],
+        nominal,
+        config,
+        a_lin=a_lin,
+        prune=prune,
+    )
+
+
+def assemble_qp(
+    cells: np.ndarray,
+    h_next: np.ndarray,
+    jacobian: np.ndarray,
+    h: np.ndarray,
+    nominal: np.ndarray,
+    config: FilterConfig,
+    *,
+    a_lin: np.ndarray | None = None,
+    prune: bool = True,
+) -> CBFQP:
+    """The QP from one robot's considered cells ``[M]``: ``h_next [M]`` and ``jacobian [M, 2]``
+    at ``a_lin`` (default ``nominal``) and the current ``h [M]`` (what :func:`build_qp` gathers)."""
     nominal = np.asarray(nominal, dtype=np.float64).reshape(2)
     a_lin = nominal if a_lin is None else np.asarray(a_lin, dtype=np.float64).reshape(2)
-    considered = prediction.considered[robot].ravel()
-    cells = np.flatnonzero(considered)
-    jac = prediction.jacobian[robot].reshape(-1, 2)[cells]
-    g, b = condition_rows(
-        prediction.h_next[robot].ravel()[cells],
-        jac,
-        prediction.h[robot].ravel()[cells],
-        a_lin,
-        config.alpha,
-    )
+    g, b = condition_rows(h_next, jacobian, h, a_lin, config.alpha)
     P, lb, ub = _constant_parts(config)
     if prune and cells.size:
         keep = ~prunable(g, b, lb[:2], ub[:2])
@@ -125,13 +142,4 @@ def build_qp(
     G = sp.csc_matrix((data, indices, indptr), shape=(m, 3))
     wv, ww = config.action_weights
     q = np.array([-2.0 * wv * wv * nominal[0], -2.0 * ww * ww * nominal[1], config.slack_weight])
-    return CBFQP(
-        P=P,
-        q=q,
-        G=G,
-        h=b,
-        lb=lb,
-        ub=ub,
-        cells=cells,
-        a_lin=a_lin,
-    )
+    return CBFQP(P=P, q=q, G=G, h=b, lb=lb, ub=ub, cells=cells, a_lin=a_lin)

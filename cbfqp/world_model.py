@@ -27,7 +27,9 @@ so the cap can be dropped inside the condition exactly. A cell where ``f > r_max
 ``f ~ -r_min``, never NaN.
 
 Everything is computed on occupied cells only (flat index lists over the whole batch); the
-dense ``[N, H, W]`` arrays of :class:`BarrierPrediction` are filled from them.
+dense ``[N, H, W]`` arrays of :class:`BarrierPrediction` are filled from them. Beyond the
+protocol, ``QuasiStaticModel.predict_cells`` returns a :class:`CellPrediction` on the
+considered cells only, the filter's fast path (any model may offer it).
 """
 
 from __future__ import annotations
@@ -50,11 +52,31 @@ class BarrierPrediction:
     """Barrier now and after ``dt`` under one action per robot (metres, on the current grid)."""
 
     h: np.ndarray  # [N, H, W] current barrier (capped at r_max), metres
-    h_next: (
-        np.ndarray
-    )  # [N, H, W] predicted barrier after dt under `action`, current grid (T^-1 applied)
+    h_next: np.ndarray  # [N, H, W] predicted barrier after dt, current grid (T^-1 applied)
     jacobian: np.ndarray | None  # [N, H, W, 2] d h_next / d(v, w): m per (m/s), m per (rad/s)
     considered: np.ndarray  # [N, H, W] bool: cells whose CBF condition enters the problem
+
+
+@dataclass(frozen=True)
+class CellPrediction:
+    """A :class:`BarrierPrediction` restricted to its considered cells (flat lists, sorted by
+    robot then cell): what the filter actually uses. Same units and meaning per cell."""
+
+    robot: np.ndarray  # [C] robot index
+    cell: np.ndarray  # [C] flat cell index i * W + j
+    h: np.ndarray  # [C] current barrier, m
+    h_next: np.ndarray  # [C] predicted barrier, m
+    jacobian: np.ndarray | None  # [C, 2] d h_next / d(v, w)
+
+
+def cells_from_dense(prediction: BarrierPrediction) -> CellPrediction:
+    """The considered cells of a dense prediction."""
+    flat = np.flatnonzero(prediction.considered)
+    robot, cell = np.divmod(flat, prediction.h.shape[1] * prediction.h.shape[2])
+    jac = None if prediction.jacobian is None else prediction.jacobian.reshape(-1, 2)[flat]
+    return CellPrediction(
+        robot, cell, prediction.h.ravel()[flat], prediction.h_next.ravel()[flat], jac
+    )
 
 
 @runtime_checkable
@@ -160,6 +182,7 @@ class QuasiStaticPrepared:
     t_h: float  # s, barrier parameters of the config used by `prepare`
     r_min: float  # m
     r_max: float  # m
+    selected: np.ndarray | None = None  # [C] positions in the lists above of considered cells
 
 
 class QuasiStaticModel:
@@ -179,6 +202,7 @@ class QuasiStaticModel:
     def prepare(
         self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier
     ) -> QuasiStaticPrepared:
+        """Occupied cells of the last frame, current ``h`` and ``considered`` for a batch."""
         c = barrier.config
         n, _, height, width = costmap.shape
         hw = height * width
@@ -190,13 +214,18 @@ class QuasiStaticModel:
         h = np.full((n, height, width), c.r_max)
         h.ravel()[flat] = h_cells
         lower = r - c.bounds.v_abs_max * (self.dt + c.t_h) - c.r_min
+        selected = np.flatnonzero(lower < (1.0 - c.alpha) * h_cells)
         considered = np.zeros((n, height, width), dtype=bool)
-        considered.ravel()[flat[lower < (1.0 - c.alpha) * h_cells]] = True
-        return QuasiStaticPrepared(n, robot, cell, x, y, h, considered, c.t_h, c.r_min, c.r_max)
+        considered.ravel()[flat[selected]] = True
+        return QuasiStaticPrepared(
+            n, robot, cell, x, y, h, considered, c.t_h, c.r_min, c.r_max, selected
+        )
 
     def predict(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
     ) -> BarrierPrediction:
+        """Dense prediction for action [N, 2]; ``jacobian`` (of the uncapped ``f``, module
+        docstring) is filled on occupied cells and zero elsewhere."""
         f, jac = self.barrier_next(prepared, action, jacobian=jacobian)
         r_max = prepared.r_max
         n, height, width = prepared.h.shape
@@ -209,29 +238,63 @@ class QuasiStaticModel:
             dense_jac.reshape(-1, 2)[flat] = jac
         return BarrierPrediction(prepared.h, h_next, dense_jac, prepared.considered)
 
+    def predict_cells(
+        self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
+    ) -> CellPrediction:
+        """:meth:`predict` on the considered cells only (no dense arrays: the filter's path)."""
+        sel = prepared.selected
+        if sel is None:
+            hw = prepared.h.shape[1] * prepared.h.shape[2]
+            flat = prepared.robot * hw + prepared.cell
+            sel = np.flatnonzero(prepared.considered.ravel()[flat])
+        robot, cell = prepared.robot[sel], prepared.cell[sel]
+        a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
+        f, jac = _points_next(
+            robot, prepared.x[sel], prepared.y[sel], a, self.dt, prepared.t_h, prepared.r_min,
+            jacobian,
+        )  # fmt: skip
+        h = prepared.h.reshape(prepared.n, -1)[robot, cell]
+        return CellPrediction(robot, cell, h, np.minimum(f, prepared.r_max), jac)
+
     def barrier_next(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Uncapped ``f`` [P] on the occupied cells and its Jacobian [P, 2] (or None)."""
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
-        t_h, dt = prepared.t_h, self.dt
-        per_robot = _robot_constants(a, dt, t_h)[prepared.robot].T
-        c, s, qx, qy, vth, gxv, gyv, rwx, rwy = per_robot
-        x, y = prepared.x, prepared.y
-        dx = c * x + s * y - qx  # d' = R(-phi) (d - p)
-        dy = c * y - s * x - qy
-        rho = np.maximum(np.hypot(dx, dy), _RHO_FLOOR)
-        inv = 1.0 / rho
-        ux = dx * inv
-        f = rho - vth * ux - prepared.r_min
-        if not jacobian:
-            return f, None
-        uy = dy * inv
-        # d d'/dw = dt (d'_y, -d'_x) - R(-phi) dp/dw
-        gxw = dt * dy - rwx
-        gyw = -dt * dx - rwy
-        # d|d'| = u . g,   d(d'_x / |d'|) = u_y (u_y g_x - u_x g_y) / |d'|
-        jac = np.empty((f.shape[0], 2))
-        jac[:, 0] = ux * gxv + uy * gyv - t_h * ux - vth * uy * (uy * gxv - ux * gyv) * inv
-        jac[:, 1] = ux * gxw + uy * gyw - vth * uy * (uy * gxw - ux * gyw) * inv
-        return f, jac
+        return _points_next(
+            prepared.robot, prepared.x, prepared.y, a, self.dt, prepared.t_h, prepared.r_min,
+            jacobian,
+        )  # fmt: skip
+
+
+def _points_next(
+    robot: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    action: np.ndarray,
+    dt: float,
+    t_h: float,
+    r_min: float,
+    jacobian: bool,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Uncapped ``f`` and ``df / d(v, w)`` of obstacle points ``(x, y)`` of robots ``robot``."""
+    if robot.size == 0:
+        return np.zeros(0), (np.zeros((0, 2)) if jacobian else None)
+    c, s, qx, qy, vth, gxv, gyv, rwx, rwy = _robot_constants(action, dt, t_h)[robot].T
+    dx = c * x + s * y - qx  # d' = R(-phi) (d - p)
+    dy = c * y - s * x - qy
+    rho = np.maximum(np.hypot(dx, dy), _RHO_FLOOR)
+    inv = 1.0 / rho
+    ux = dx * inv
+    f = rho - vth * ux - r_min
+    if not jacobian:
+        return f, None
+    uy = dy * inv
+    # d d'/dw = dt (d'_y, -d'_x) - R(-phi) dp/dw
+    gxw = dt * dy - rwx
+    gyw = -dt * dx - rwy
+    # d|d'| = u . g,   d(d'_x / |d'|) = u_y (u_y g_x - u_x g_y) / |d'|
+    jac = np.empty((f.shape[0], 2))
+    jac[:, 0] = ux * gxv + uy * gyv - t_h * ux - vth * uy * (uy * gxv - ux * gyv) * inv
+    jac[:, 1] = ux * gxw + uy * gyw - vth * uy * (uy * gxw - ux * gyw) * inv
+    return f, jac

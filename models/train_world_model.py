@@ -52,7 +52,7 @@ class TrainConfig:
     velocity_weight: float = _doc("weight of the next-velocity MSE (variant a), per (m/s)^2", 1.0)
     eval_every: int = _doc("steps between validation + checkpoint", 500)
     seed: int = _doc("seed of init and batch sampling", 0)
-    threads: int = _doc("torch CPU threads", 2)
+    threads: int = _doc("torch CPU threads (1 is fastest on a shared 2-core box)", 1)
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:

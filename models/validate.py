@@ -6,18 +6,19 @@ the point level) are obstacle points; moved by the recorded action's exact ego-m
 the next speed, they give the true ``h_next`` on the current grid (the quasi-static formulas on the
 *true* next points).  Metrics (m unless stated), over robots x steps:
 
-- ``h_next_mae``: mean |h_next - h_next_true| over the cells where either is below r_max;
+- ``h_next_mae``: mean |h_next - h_next_true| over the cells truly occupied next (h_true < r_max);
 - ``min_h_err``: mean |min_ij h_next - min_ij h_next_true| (the robot-level safety value);
 - ``iou``: occupancy IoU of the predicted next scan (deep: p > 0.5; quasi-static: the last frame)
   against the true one, in the current frame (unitless);
-- ``infeasible``: fraction of robots for which no action of a 9 x 9 grid over the box satisfies
+- ``infeasible``: fraction of robots for which no action of a 5 x 5 grid over the box satisfies
   every considered condition (the slack must absorb something);
 - ``missed``: among robots whose true robot-level barrier drops faster than allowed at the
   recorded action (``min h_next_true < (1 - alpha) min h``), the fraction the model's conditions
   did not flag.
 
 ``python -m models.validate [--data DIR] [--checkpoint PT] [--checkpoint-a PT] [--json]``; the
-last line printed is JSON.  ``--figure PATH`` saves bars + an example prediction.
+last line printed is JSON.  ``--figure PATH`` saves bars (and ``<PATH stem>_example.png``, one
+predicted map next to the truth).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def true_h_next(
     return out.reshape(n, height, width)
 
 
-def _action_grid(cfg: FilterConfig, k: int = 9) -> np.ndarray:
+def _action_grid(cfg: FilterConfig, k: int = 5) -> np.ndarray:
     v = np.linspace(cfg.bounds.v_min, cfg.bounds.v_max, k)
     w = np.linspace(cfg.bounds.w_min, cfg.bounds.w_max, k)
     return np.stack(np.meshgrid(v, w, indexing="ij"), axis=-1).reshape(-1, 2)
@@ -87,7 +88,7 @@ def evaluate_model(
         truth = true_h_next(rows["next_current"][sl], action, barrier)
         prepared = model.prepare(costmap, rows["velocity"][sl], barrier)
         pred = model.predict(prepared, action, jacobian=False)
-        relevant = (truth < cfg.r_max) | (pred.h_next < cfg.r_max)
+        relevant = truth < cfg.r_max
         sums["h_next_mae"] += float(np.abs(pred.h_next - truth)[relevant].sum())
         cells += float(relevant.sum())
         sums["min_h_err"] += float(
@@ -188,6 +189,34 @@ def plot(results: dict[str, Any], path: str | Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def plot_example(model: Any, data: str | Path, path: str | Path, scenario: str = "empty_8") -> None:
+    """Last frame, predicted next occupancy and true next scan (current frame) for the row of
+    ``scenario`` whose map changes most between t and t + dt."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = load_shards(data)
+    sid = [str(s) for s in rows["scenario_names"]].index(scenario)
+    idx = np.flatnonzero(rows["scenario"] == sid)
+    change = (rows["next_current"][idx] != rows["costmap"][idx, -1]).sum(axis=(1, 2))
+    k = idx[np.argmax(change)]
+    one = {key: v[k : k + 1] for key, v in rows.items() if key != "scenario_names"}
+    p = deep_occupancy(model, one, chunk=1)[0]
+    panels = [
+        ("last frame (t)", one["costmap"][0, -1]),
+        ("deep: p > 0.5 (t + dt)", p),
+        ("true scan t + dt (frame t)", one["next_current"][0]),
+    ]
+    fig, axes = plt.subplots(1, 3, figsize=(10, 3.6))
+    for ax, (title, img) in zip(axes, panels, strict=True):
+        ax.imshow(img, cmap="gray_r", extent=(3.2, -3.2, -3.2, 3.2))
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Deep vs quasi-static world model, per scenario.")
     parser.add_argument("--data", default="data/world_model/val", help="validation shards")
@@ -207,7 +236,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.data, args.checkpoint, args.checkpoint_a, args.per_scenario, args.references
     )
     if args.figure:
+        from models.world_model import DeepWorldModel
+
         plot(results, args.figure)
+        example = Path(args.figure).with_name(Path(args.figure).stem + "_example.png")
+        plot_example(DeepWorldModel.load(args.checkpoint), args.data, example)
     if not args.json:
         keys = ("h_next_mae", "min_h_err", "iou", "infeasible", "missed")
         print(f"{'scenario':10s} {'model':18s} " + " ".join(f"{k:>10s}" for k in keys))

@@ -291,3 +291,47 @@ def test_backends_agree_on_the_safe_action(solver: str) -> None:
         used = {s for s in other.solver if s}
         assert used <= {solver, *CFG.fallback_solvers}  # the chain may step in (OSQP)
         assert not used or solver in used
+
+
+def test_failed_relinearisation_round_keeps_the_first_solution(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    obs = obs_for(wall_ahead(0.9), [1.0, 0.0])
+    first = SafetyFilter()(obs, [1.0, 0.0])
+    real, calls = cbfqp.solvers.solve, []
+
+    def only_first_call_works(problem, name, **kw):
+        calls.append(name)
+        if len(calls) > 1:
+            raise SolverFailedError(name, "injected")
+        return real(problem, name, **kw)
+
+    monkeypatch.setattr(cbfqp.solvers, "solve", only_first_call_works)
+    result = SafetyFilter(FilterConfig(relinearize_rounds=1))(obs, [1.0, 0.0])
+    assert result.status == "optimal" and len(calls) == 4  # round 1 tried the whole chain
+    np.testing.assert_allclose(result.action, first.action)
+
+
+class DenseOnlyModel:
+    """The quasi-static model seen through the bare protocol (no predict_cells fast path)."""
+
+    def __init__(self) -> None:
+        self.inner = QuasiStaticModel()
+
+    def prepare(self, costmap, velocity, barrier):
+        return self.inner.prepare(costmap, velocity, barrier)
+
+    def predict(self, prepared, action, *, jacobian=True):
+        return self.inner.predict(prepared, action, jacobian=jacobian)
+
+
+def test_dense_protocol_path_equals_the_fast_path() -> None:
+    obs, action = random_obs(8, 6)
+    fast = cbfqp.filter(obs, action, config=FilterConfig(relinearize_rounds=1))
+    dense = cbfqp.filter(
+        obs, action, config=FilterConfig(relinearize_rounds=1), world_model=DenseOnlyModel()
+    )
+    np.testing.assert_array_equal(fast.action, dense.action)
+    np.testing.assert_array_equal(fast.margin, dense.margin)
+    np.testing.assert_array_equal(fast.duals, dense.duals)
+    assert fast.status == dense.status

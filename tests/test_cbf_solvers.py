@@ -2,10 +2,10 @@
 
 Reference: the cvxpy formulation (independent of P, q, G; Clarabel at tolerance 1e-10).
 Agreement tolerance on the action ``(v, w)``: 1e-6 for every backend. Measured maxima on these
-problems: daqp / quadprog / highs / osqp (polished) <= 1e-10, clarabel / piqp / proxqp ~1e-8,
-scs ~1e-9 (at eps 1e-9). The first-order backends may report ``found=False`` (OSQP: no polished
-solution within max_iter, 6 of 39 here; SCS: max_iters on 1 of 39), so for them the solution is
-checked when one is found and the failure rate is bounded.
+39 problems (against the reference): daqp / quadprog / scs / osqp (polished) ~2e-9, highs 7e-8,
+clarabel 5e-10, piqp 7e-9, proxqp 3e-8. The first-order backends may report ``found=False``
+(OSQP: failed polish on 2 of 39 here; SCS: max_iters on 1 of 39), so for them the solution is
+checked when one is found and the failure rate is bounded (MAY_FAIL).
 """
 
 from __future__ import annotations

@@ -149,3 +149,17 @@ def test_scalar_and_vectorised_paths_agree() -> None:
     np.testing.assert_allclose(scalar, vectorised, rtol=0, atol=1e-15)
     arc = np.array(unicycle_arc(action[:, 0], action[:, 1], 0.1)).T
     np.testing.assert_allclose([_arc_scalar(v, w, 0.1) for v, w in action], arc, atol=1e-16)
+
+
+def test_cell_prediction_matches_the_dense_one() -> None:
+    from cbfqp.world_model import cells_from_dense
+
+    costmap, velocity = random_batch(9, n=5, density=0.04)
+    costmap[2] = 0  # a robot with no obstacle at all
+    prepared = MODEL.prepare(costmap, velocity, BAR)
+    action = np.column_stack([np.linspace(0, 1, 5), np.linspace(-1.5, 1.5, 5)])
+    cells = MODEL.predict_cells(prepared, action)
+    dense = cells_from_dense(MODEL.predict(prepared, action))
+    for name in ("robot", "cell", "h", "h_next", "jacobian"):
+        np.testing.assert_array_equal(getattr(cells, name), getattr(dense, name))
+    assert not np.any(cells.robot == 2)

@@ -190,3 +190,17 @@ def test_shipped_checkpoint_loads_and_filters() -> None:
     ok = np.array([s in ("unchanged", "optimal") for s in result.status])
     margin = np.where(result.considered, result.margin, np.inf).min(axis=(1, 2))
     assert np.all(margin[ok] >= -1e-3)
+
+
+def test_alm_path_runs_on_the_deep_model(batch: tuple) -> None:
+    from cbfqp.alm import solve_alm
+
+    costmap, velocity, _ = batch
+    model = DeepWorldModel.load()
+    prepared = model.prepare(costmap, velocity, CostmapBarrier())
+    nominal = np.tile([1.0, 0.0], (N, 1))
+    result = solve_alm(model, prepared, nominal)
+    assert result.action.shape == (N, 2) and np.all(np.isfinite(result.action))
+    assert np.all(result.action >= [-1e-9, -1.5 - 1e-9]) and np.all(
+        result.action <= [1 + 1e-9, 1.5 + 1e-9]
+    )

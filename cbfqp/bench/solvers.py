@@ -19,10 +19,11 @@
 3. Whole filter. :class:`~cbfqp.filter.SafetyFilter` with one backend and no fallback on every
    recorded batch: median / p90 of the wall time per batch (all robots of a step).
 4. QP path against ALM path, on the batches where some nominal action is unsafe: the filter
-   (daqp) with 0 and 2 re-linearisation rounds against :func:`cbfqp.alm.solve_alm` (from
+   (daqp) with 0 to 3 re-linearisation rounds against :func:`cbfqp.alm.solve_alm` (from
    ``prepare`` to the result, default :class:`~cbfqp.alm.ALMSettings`, tol 1e-4 m), both on the
    nonlinear condition ``h_next(a) - (1 - alpha) h >= 0`` of the quasi-static model: median time
-   per batch, ratio ALM / QP, max violation (m) and the fraction of robots within 1e-6 m.
+   per batch, ratio ALM / QP, max violation (m), the fraction of robots within 1e-6 m, and the
+   robots where one path violates (> 1e-6 m) while the other satisfies the condition.
 5. (full mode) OSQP slack study: the recorded QPs rebuilt for several slack weights (rho, mu):
    OSQP failures and disagreement with daqp, and how often the slack is used although the hard
    problem (eps = 0) is feasible (the linear penalty is then not exact).
@@ -254,10 +255,14 @@ def bench_qp_vs_alm(
     out["alm"]["median_outer_iterations"] = (
         float(np.median(np.concatenate(alm_iters))) if alm_iters else float("nan")
     )
+    alm_all = np.concatenate(alm_viol) if alm_viol else np.zeros(0)
     for r in rounds:
         key = f"qp_relin{r}"
         out[key] = summary(qp_times[r], qp_viol[r])
         out[key]["alm_time_ratio"] = out["alm"]["time_us"]["median"] / out[key]["time_us"]["median"]
+        qp_all = np.concatenate(qp_viol[r]) if qp_viol[r] else np.zeros(0)
+        out[key]["violated_where_alm_satisfied"] = int(np.sum((qp_all > 1e-6) & (alm_all <= 1e-6)))
+        out[key]["satisfied_where_alm_violated"] = int(np.sum((qp_all <= 1e-6) & (alm_all > 1e-6)))
     return out
 
 
@@ -334,9 +339,12 @@ def report(results: dict[str, Any]) -> str:
             f"{c.get('alm_time_ratio', 1.0):.1f}",
             f"{c['max_violation_m']:.2e}",
             f"{c['frac_within_1e-6']:.3f}",
+            str(c.get("violated_where_alm_satisfied", "-")),
+            str(c.get("satisfied_where_alm_violated", "-")),
         ])  # fmt: skip
     parts.append(_table(rows, ["path", "median us / batch", "ALM time / this", "max violation m",
-                               "robots within 1e-6 m"]))  # fmt: skip
+                               "robots within 1e-6 m", "viol. where ALM ok",
+                               "ok where ALM viol."]))  # fmt: skip
     if results.get("slack_study"):
         parts += ["", "## OSQP slack study (vs daqp)", ""]
         rows = [
@@ -397,7 +405,7 @@ def run(args: argparse.Namespace) -> int:
         },
         "backends": bench_backends(problems, names),
         "filter": bench_filter(rec, solvers.available(), config),
-        "qp_vs_alm": bench_qp_vs_alm(rec, config, (0, 2), ALMSettings.from_config(config)),
+        "qp_vs_alm": bench_qp_vs_alm(rec, config, (0, 1, 2, 3), ALMSettings.from_config(config)),
     }
     if not args.quick:
         weights = [(1e2, 1e-2), (1e2, 1.0), (1e3, 1e-2), (1e3, 1.0), (1e4, 1.0)]

@@ -3,6 +3,13 @@
 Every backend module exposes ``solve(problem, *, warm_start=None, **settings) -> Solution``
 (see :mod:`cbfqp.solvers.solution`). A backend whose library does not import is left out of
 :data:`SOLVERS`. ``cvxpy`` is the independent reference formulation (slow; for checks).
+
+Measured on 1,500 QPs recorded from filtered rollouts (``python -m cbfqp.bench solvers``; median
+solve time on a shared 2-core machine, max action disagreement with cvxpy, failures):
+daqp 49 us / 1.8e-7 / 0, quadprog 58 us / 1.8e-7 / 0, piqp 75 us / 2.5e-7 / 0,
+proxqp 229 us / 1.8e-7 / 0, clarabel 693 us / 4.5e-7 / 0, highs 725 us / 1.8e-7 / 0,
+osqp 335 us / 1.8e-7 / 18 (found=False, never a wrong answer), scs 852 us / 3.5e-7 / 0.
+Suggested filter chain: daqp, then piqp (a different algorithm family, as fast), then clarabel.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ __all__ = [
     "solve",
 ]
 
-_BACKENDS = ("daqp", "quadprog", "highs", "clarabel", "piqp", "proxqp", "osqp", "scs", "cvxpy")
+_BACKENDS = ("daqp", "quadprog", "piqp", "proxqp", "clarabel", "highs", "osqp", "scs", "cvxpy")
 #: Backends that solve the QP to round-off (active set) or tight interior-point tolerance.
 EXACT = ("daqp", "quadprog", "highs", "clarabel", "piqp", "proxqp", "cvxpy")
 
@@ -48,7 +55,7 @@ SOLVERS: dict[str, Callable[..., Solution]] = {
 
 
 def available() -> list[str]:
-    """Names of the installed backends, fastest exact ones first."""
+    """Installed backends: exact ones by measured speed, then first-order ones, then cvxpy."""
     return list(SOLVERS)
 
 

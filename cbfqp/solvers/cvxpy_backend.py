@@ -12,13 +12,17 @@ The weights are read back from the QP data (``P = diag(2 w_v, 2 w_w, 2 mu)``,
 ``q = (-2 w a_nom, rho)``), the rows from ``G = [g_r^T, c_r]`` and ``h``. One cvxpy problem with
 Parameters is built per (row count, which bounds are finite) and cached, so later solves only
 refresh parameter values (DPP: no re-canonicalisation). ``P`` must be diagonal. Clarabel runs
-with gap / feasibility tolerances 1e-10 (see :mod:`cbfqp.solvers.clarabel_backend`).
+with gap / feasibility tolerances 1e-10 (see :mod:`cbfqp.solvers.clarabel_backend`). On 1 of
+1,500 recorded QPs Clarabel cycles (gap stuck at 2e-3 until max_iter, at any tolerance) with its
+default step fraction 0.99; when no settings were given, a non-optimal solve is retried once with
+``max_step_fraction = 0.9``, which solves it in 22 iterations.
 Objective reported as ``0.5 x'Px + q'x`` like every backend (computed in ``make_solution``).
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -38,6 +42,8 @@ DEFAULTS: dict[str, Any] = {
     "tol_gap_rel": 1e-10,
     "tol_feas": 1e-10,
 }
+#: Clarabel settings of the one retry after a stall (see the module docstring).
+RETRY: dict[str, Any] = {"max_step_fraction": 0.9}
 
 
 @dataclass
@@ -115,7 +121,11 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
         t.params["h"].value = arrays.h
     options = DEFAULTS | settings
     try:
-        t.problem.solve(**options)
+        with warnings.catch_warnings():  # inaccuracy warnings: reported by status / found
+            warnings.simplefilter("ignore")
+            t.problem.solve(**options)
+            if t.problem.status != cp.OPTIMAL and not settings:  # stalled: retry, shorter steps
+                t.problem.solve(**(options | RETRY))
     except Exception as exc:  # any backend error is wrapped, never leaked
         raise SolverFailedError(NAME, f"{type(exc).__name__}: {exc}") from exc
     elapsed = time.perf_counter() - start

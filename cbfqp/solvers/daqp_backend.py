@@ -1,7 +1,8 @@
 """DAQP backend: dual active-set, exact (to round-off) on these small dense QPs.
 
 The fastest exact backend for the CBF QP (SPEC: 15 us at K=64 through qpsolvers). Matrices are
-passed dense (DAQP takes no sparse input). Default settings."""
+passed dense (DAQP takes no sparse input). Default settings.
+"""
 
 from __future__ import annotations
 

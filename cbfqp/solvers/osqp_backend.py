@@ -2,29 +2,38 @@
 
 OSQP (ADMM, first order) solves ``min 1/2 x'Px + q'x  s.t.  l <= A x <= u`` with here
 ``A = [G; I_3]``, ``l = [-inf; lb]``, ``u = [h; ub]``. The sparsity pattern of ``A`` is fixed per
-row count M (every row of G is stored with all 3 entries, explicit zeros included), so one
-workspace is set up per (M, settings) and later solves only call ``update(q, l, u, Px, Ax)``;
-OSQP then warm-starts from its previous solution (or from ``warm_start`` when given). Duals:
-``y[:M]`` are the multipliers of ``G x <= h`` (>= 0) and ``y[M:]`` those of the box, with the
-qpsolvers sign (positive: upper bound active).
+row count M (every row of G stored with all 3 entries, explicit zeros included), so with
+``cache_workspace=True`` (default) one workspace is set up per (M, settings) and later solves
+only call ``update(q, l, u, Px, Ax)``: median 335 us against 558 us for a fresh setup on the
+recorded QPs, with identical results, because every solve restarts from ``warm_start`` (or zero),
+zero duals and the initial ADMM step ``rho``, never from what the workspace solved last. Duals:
+``y[:M]`` for ``G x <= h`` (>= 0) and ``y[M:]`` for the box, positive where an upper bound is
+active (the qpsolvers sign).
 
-Why these settings (measured in ``python -m cbfqp.bench solvers`` and tests/test_cbf_solvers.py):
-ADMM's accuracy on the action is governed by the *absolute* tolerance relative to the size of
-``q``; the linear slack weight ``rho`` sits in ``q``, so the stiffer the slack (large ``rho`` or a
-large quadratic weight ``mu``) the worse the conditioning and the more iterations. SPEC's failures
-came from stiff slack weights and from trusting the ADMM iterate. What works is polishing:
-``polishing=True`` guesses the active set from the ADMM iterate and solves the reduced KKT system,
-which is exact (measured: action within 1e-11 of daqp) whenever it succeeds, already from a loose
-ADMM tolerance ``eps_abs = eps_rel = 1e-5`` (tighter tolerances only cost iterations and raise the
-max-iteration failures: at rho = 1e3, 10 / 80 failures at 1e-5 versus 16 / 80 at 1e-8). An
-unpolished ADMM iterate can be off by 1e-3 on the action, so by default (setting
-``require_polish=True``, ours, not OSQP's) ``found`` is True only when OSQP says "solved" *and*
-polishing succeeded; anything else (status "maximum iterations reached", "solved inaccurate",
-a failed polish, reported as "solved (polish status -1)") gives ``found=False`` so that the
-filter falls back to the next backend. ``max_iter = 4000`` bounds the time of a failing solve.
-OSQP's iteration count grows with M and with the slack weight rho (median 400 / 700 at
-rho = 1e2 / 1e3 on pruned realistic problems), so it is never faster than daqp here; it is kept
-as a sparse, warm-startable fallback.
+Why these settings (measured on 499 QPs recorded from filtered dense_4 / empty_8 rollouts,
+``python -m cbfqp.bench solvers``; 39 test problems; 20 random all-infeasible problems with up
+to 200 rows). Two things decide whether OSQP finds the solution of these tiny QPs:
+
+* Slack scaling (``slack_scale = kappa``; ours, not an OSQP setting). The linear slack weight
+  ``rho = 1e3`` in ``q`` next to ``O(1)`` action terms is what makes ADMM stall (SPEC's
+  failures): unscaled, 54 / 499 recorded QPs fail at ``eps = 1e-3`` and 142 / 499 at 1e-4, and
+  raising max_iter to 20000 barely helps. The backend solves for ``eps' = kappa * eps`` (an exact
+  diagonal change of variables, duals mapped back). Failures on recorded / test / random:
+  kappa = 1: 54 / 2 / 3, kappa = 3: 8 / 1 / 3, **kappa = 10: 1 / 2 / 6**, kappa = 30: 4 / 2 / 8 and
+  the plain infeasible case (v <= -0.5) fails, kappa = 100: 10 / 5 / 13 (and fails it too).
+* Polishing. ``polishing=True`` guesses the active set from the ADMM iterate and solves the
+  reduced KKT system, exact when it succeeds (action within 1e-11 of daqp), already from a loose
+  ADMM tolerance ``eps_abs = eps_rel = 1e-3``; tighter tolerances only cost iterations and raise
+  the failures. An unpolished iterate can be off by 1e-3 on the action, so by default
+  (``require_polish=True``; ours) ``found`` is True only when OSQP says "solved" AND polishing
+  succeeded; any other outcome ("maximum iterations reached", "solved inaccurate", a failed
+  polish reported as "solved (polish status -1)") gives ``found=False`` and the filter falls
+  back to the next backend.
+
+``max_iter = 4000`` bounds the time of a failing solve. Slack weights: OSQP failures grow with
+rho, but rho = 1e2 is not an exact penalty on the recorded QPs (85 of 1,994 used the slack
+although eps = 0 was feasible; 0 at rho = 1e3), so FilterConfig keeps rho = 1e3, mu = 1. OSQP is
+still ~5x slower than daqp on these QPs; it is a sparse, warm-startable last fallback.
 """
 
 from __future__ import annotations
@@ -45,8 +54,11 @@ if TYPE_CHECKING:
 
 NAME = "osqp"
 DEFAULTS: dict[str, Any] = {
-    "eps_abs": 1e-5,
-    "eps_rel": 1e-5,
+    "eps_abs": 1e-3,
+    "eps_rel": 1e-3,
+    "slack_scale": 10.0,
+    "require_polish": True,
+    "cache_workspace": True,
     "max_iter": 4000,
     "polishing": True,
     "polish_refine_iter": 10,
@@ -96,20 +108,32 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
     arrays = problem_arrays(problem)
     m, n = arrays.G.shape
     options = DEFAULTS | settings
-    require_polish = bool(options.pop("require_polish", True)) and options["polishing"]
-    p_dense = arrays.P.toarray()
+    require_polish = bool(options.pop("require_polish")) and options["polishing"]
+    kappa = float(options.pop("slack_scale"))
+    d = np.ones(n)
+    d[-1] = 1.0 / kappa  # x = d * x': the slack is solved for as kappa * eps
+    p_dense = arrays.P.toarray() * np.outer(d, d)
     p_data = p_dense[_P_ROWS, _P_COLS]
     P = sp.csc_matrix((p_data, _P_ROWS, np.array([0, 1, 3, 6])), shape=(n, n))
-    A, a_data = _constraint_matrix(arrays.G)
-    lower = np.concatenate([np.full(m, -np.inf), arrays.lb])
-    upper = np.concatenate([arrays.h, arrays.ub])
+    A, a_data = _constraint_matrix(arrays.G @ sp.diags(d))
+    q = arrays.q * d
+    lower = np.concatenate([np.full(m, -np.inf), arrays.lb / d])
+    upper = np.concatenate([arrays.h, arrays.ub / d])
+    cache = bool(options.pop("cache_workspace"))
     key = (m, n, tuple(sorted(options.items())))
     try:
-        solver, fresh = _workspace(key, P, arrays.q, A, lower, upper, options)
+        if cache:
+            solver, fresh = _workspace(key, P, q, A, lower, upper, options)
+        else:
+            solver, fresh = osqp.OSQP(), True
+            solver.setup(P, q, A, lower, upper, **options)
         if not fresh:
-            solver.update(q=arrays.q, l=lower, u=upper, Px=p_data, Ax=a_data)
+            solver.update(q=q, l=lower, u=upper, Px=p_data, Ax=a_data)
+        if not fresh:  # restart a cached workspace from zero duals and the initial ADMM rho
+            solver.update_settings(rho=options.get("rho", 0.1))
+            solver.warm_start(x=np.zeros(n), y=np.zeros(m + n))
         if warm_start is not None:
-            solver.warm_start(x=np.asarray(warm_start, dtype=np.float64))
+            solver.warm_start(x=np.asarray(warm_start, dtype=np.float64) / d, y=np.zeros(m + n))
         result = solver.solve(raise_error=False)
     except Exception as exc:  # any backend error is wrapped, never leaked
         _WORKSPACES.pop(key, None)
@@ -123,10 +147,10 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
     return make_solution(
         NAME,
         arrays,
-        np.array(result.x) if found else None,
+        np.array(result.x) * d if found else None,
         status=status,
         duals_G=None if y is None else y[:m],
-        duals_box=None if y is None else y[m:],
+        duals_box=None if y is None else y[m:] / d,
         iterations=int(result.info.iter),
         solve_time_s=elapsed,
     )

@@ -1,7 +1,8 @@
 """PIQP backend: proximal interior point, dense backend (3 variables: dense is the fast path).
 
 At default tolerances the action is off by up to 2.5e-6 (the duality-gap test stops early);
-with residual and duality-gap tolerances 1e-10 it agrees with daqp to ~2e-8."""
+with residual and duality-gap tolerances 1e-10 it agrees with daqp to ~2e-8.
+"""
 
 from __future__ import annotations
 

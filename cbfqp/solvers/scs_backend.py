@@ -1,7 +1,8 @@
 """SCS backend: conic ADMM (first order), sparse matrices.
 
 First-order: tight tolerances ``eps_abs = eps_rel = 1e-9`` are needed for ~1e-6 agreement on the
-action; it is slow and kept for cross-checking only, not as a filter backend."""
+action; it is slow and kept for cross-checking only, not as a filter backend.
+"""
 
 from __future__ import annotations
 
