@@ -14,14 +14,15 @@ class FilterConfig:
 
     Barrier (paper eq. 6): ``h_ij = min(r_ij - v_ij * t_h - r_min, r_max)`` on occupied cells,
     ``r_max`` on free ones. ``r_min`` (m) is the minimum safe distance from the robot centre
-    (robot radius 0.2 m + 0.1 m margin), ``r_max`` (m) the maximum considered distance,
+    (robot radius 0.2 m + 0.15 m margin for the 0.1 m cells and for obstacles that move, which
+    the quasi-static model does not foresee), ``r_max`` (m) the maximum considered distance,
     ``t_h`` (s) the look-ahead time of the velocity term (the paper's ``Delta t`` in eq. 6).
 
     Condition (paper eq. 8): ``h_next_ij(a) - h_ij >= -alpha * h_ij - eps`` with ``0 < alpha <= 1``
     and the control period ``dt`` (s) used by the world model.
 
     QP (``cbfqp.qp``): objective ``||W (a - a_nom)||^2 + rho * eps + mu * eps^2`` with
-    ``W = diag(action_weights)``, ``rho = slack_weight`` (linear exact penalty: the slack is zero
+    ``W = diag(action_weights)`` (see "Tuned defaults" below), ``rho = slack_weight`` (linear exact penalty: the slack is zero
     whenever the linearised conditions are feasible and every multiplier is below ``rho``) and
     ``mu = slack_quadratic`` (small, keeps ``P`` positive definite and well conditioned; a stiff
     quadratic slack weight makes OSQP miss the exact solution). Measured on 263 random filter QPs
@@ -38,20 +39,39 @@ class FilterConfig:
     fails the filter returns the documented stop action ``(clip(0, v_min, v_max), clip(w_nom))``
     with status ``"fallback"``: under the quasi-static model ``v = 0`` keeps every obstacle at its
     current distance (turning in place moves nothing for a round robot), see ``SafetyFilter``.
-    daqp first because it is exact (dual active set) and fastest on these tiny QPs; Clarabel
-    (interior point, agrees to ~1e-7) next; OSQP last (ADMM, least accurate).
+    daqp first because it is exact (dual active set) and fastest on these tiny QPs; then PIQP
+    (proximal interior point, another algorithm family, 0 failures on 1,500 recorded QPs) and
+    Clarabel (interior point, agrees to ~1e-7). OSQP is not in the chain: on the same QPs it was
+    slower than both and found no solution on 1.2% of them (``python -m cbfqp.bench solvers``).
 
     ``prune`` drops rows that hold for every action in the box (exact, the solution does not
     change). ``relinearize_rounds`` (0-3) re-linearises the conditions at the QP solution and
     re-solves. ``feasibility_tol`` (m): a slack above it gives status ``"relaxed"``; a nominal
     action is kept unchanged only if every nonlinear condition holds with margin ``>= 0``.
 
+    Tuned defaults (go-to-goal + filter, tuning seeds 100..119, never the evaluation seeds 0..19;
+    success / collision rate per scenario sparse_4, dense_4, empty_8):
+
+    ===============================================  ===========  ===========  ===========
+    setting                                          sparse_4     dense_4      empty_8
+    ===============================================  ===========  ===========  ===========
+    SPEC start: r_min 0.3, weights (1, 1)            39% / 0%     13% / 1.3%   96% / 0%
+    r_min 0.3, weights (1, 0.1)                      96% / 0%     83% / 0%     99% / 1.3%
+    r_min 0.35, weights (1, 0.1) (default)           95% / 0%     85% / 0%     100% / 0%
+    r_min 0.4, weights (1, 0.1)                      91% / 0%     68% / 0%     100% / 0%
+    ===============================================  ===========  ===========  ===========
+
+    With equal weights the cheapest repair is braking, so a robot facing an obstacle stops and
+    waits for the time limit; a low weight on ``w`` makes turning cheap, so it steers around.
+    ``t_h`` 0.1 / 0.5 and ``alpha`` 0.2 / 0.5 were no better at weights (1, 0.1). The figures
+    come from ``models.evaluation.evaluate`` with ``SafetyFilterWrapper``.
+
     Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, the negated initial value of the
     augmented Lagrangian (eq. 9) with multipliers ``alm_lambda0``, penalty ``alm_sigma0`` and the
     dynamics normalisation ``alm_gamma``.
     """
 
-    r_min: float = 0.3
+    r_min: float = 0.35
     r_max: float = 2.0
     t_h: float = 0.3
     alpha: float = 0.3
@@ -59,12 +79,12 @@ class FilterConfig:
     bounds: ActionBounds = field(default_factory=ActionBounds)
     grid: GridSpec = field(default_factory=GridSpec)
     occupancy_threshold: float = 0.5
-    action_weights: tuple[float, float] = (1.0, 1.0)
+    action_weights: tuple[float, float] = (1.0, 0.1)
     slack_weight: float = 1.0e3
     slack_quadratic: float = 1.0
     slack_max: float = 1.0e3
     solver: str = "daqp"
-    fallback_solvers: tuple[str, ...] = ("clarabel", "osqp")
+    fallback_solvers: tuple[str, ...] = ("piqp", "clarabel")
     prune: bool = True
     relinearize_rounds: int = 0
     feasibility_tol: float = 1.0e-6

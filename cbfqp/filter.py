@@ -10,9 +10,15 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
 3. Otherwise the condition is linearised at ``a_nom`` (:func:`cbfqp.qp.assemble_qp`), rows that
    hold over the whole box are pruned exactly, and the QP is solved by ``config.solver``, then
    each of ``config.fallback_solvers`` in turn if one raises or finds nothing. Status
-   ``"optimal"`` (slack ``<= feasibility_tol``) or ``"relaxed"``. With
-   ``config.relinearize_rounds > 0`` the conditions are re-linearised at the solution and the QP
-   re-solved that many times (a round whose solve fails keeps the previous round's action).
+   ``"optimal"`` (slack ``<= feasibility_tol``) or ``"relaxed"``. Rows of all robots are built
+   and pruned at once (vectorised); only the solves loop over robots.
+   Adaptive re-linearisation, with ``config.relinearize_rounds = R > 0``: after each round the
+   nonlinear condition is evaluated at every new solution (one model prediction for the batch,
+   which also gives the next linearisation); a robot whose worst violation
+   ``max(0, -(h_next - (1 - alpha) h))`` still exceeds ``feasibility_tol`` is re-linearised at
+   its solution and re-solved, up to R extra rounds; the others stop. Each robot keeps the round
+   of lowest nonlinear violation (the earliest on ties), because one round alone can be worse
+   than none; a round whose solve fails leaves the kept round as it is.
 4. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
    ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
    keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
@@ -64,7 +70,7 @@ import numpy as np
 from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError, SolverError, SolverNotFoundError
-from cbfqp.qp import CBFQP, assemble_qp
+from cbfqp.qp import CBFQP, condition_rows, constraint_matrix, make_qp, objective_vector, prunable
 from cbfqp.world_model import (
     BarrierPrediction,
     CellPrediction,
@@ -111,9 +117,9 @@ class FilterResult:
     solver: list[str]  # [N] backend that produced the action ("" when no QP was solved)
     solve_time_s: np.ndarray  # [N] backend wall time, all rounds and attempts
     iterations: np.ndarray  # [N] int, backend iterations summed over rounds (-1 unknown)
-    primal_residual: np.ndarray  # [N] of the last QP (m), 0 when no QP was solved
-    dual_residual: np.ndarray  # [N] of the last QP, 0 when no QP was solved (NaN unknown)
-    num_rows: np.ndarray  # [N] int, QP rows after pruning (last round)
+    primal_residual: np.ndarray  # [N] of the kept QP (m), 0 when no QP was solved
+    dual_residual: np.ndarray  # [N] of the kept QP, 0 when no QP was solved (NaN unknown)
+    num_rows: np.ndarray  # [N] int, QP rows after pruning (of the kept round)
     filter_time_s: float  # wall time of the whole call, all robots
 
     @property
@@ -131,7 +137,7 @@ def _as_numeric(name: str, value: Any) -> np.ndarray:
         raise InputError(f"{name} is not an array of numbers: {exc}") from exc
     if array.dtype.kind not in "biuf":
         raise InputError(f"{name} must be numeric (bool, int or float), got dtype {array.dtype}")
-    if not np.all(np.isfinite(array)):
+    if array.dtype.kind == "f" and not np.isfinite(array).all():  # ints are always finite
         raise InputError(f"{name} contains NaN or inf")
     return array
 
@@ -269,7 +275,7 @@ class SafetyFilter:
         else:
             dense = self._predict(prepared, action, jacobian)
             cells = cells_from_dense(dense)
-        if cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
+        if action.shape[0] > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
             order = np.argsort(cells.robot, kind="stable")
             jac = None if cells.jacobian is None else cells.jacobian[order]
             cells = CellPrediction(
@@ -287,7 +293,7 @@ class SafetyFilter:
                 continue
             spent += sol.solve_time_s
             iterations += max(sol.iterations, 0)
-            if sol.found and sol.x is not None and np.all(np.isfinite(sol.x)):
+            if sol.found:  # make_solution: found iff x is a finite [3]
                 return sol, spent, iterations
         return None, spent, iterations
 
@@ -317,65 +323,15 @@ class SafetyFilter:
         hw = costmap.shape[2] * costmap.shape[3]
         duals = np.zeros((n, hw))
         active = np.zeros((n, hw), dtype=bool)
-        (v_lo, w_lo), (v_hi, w_hi) = low.tolist(), high.tolist()
-        stop_v = min(max(0.0, v_lo), v_hi)
 
         todo = np.flatnonzero(violated).tolist()
-        if todo and cells.jacobian is None:
-            cells, dense = self._cells(prepared, nominal, True)
-        a_lin = nominal.copy()
-        failed: set[int] = set()
-        for round_ in range(cfg.relinearize_rounds + 1):
-            if round_ > 0:
-                cells, _ = self._cells(prepared, a_lin, True)
-            starts = np.searchsorted(cells.robot, np.arange(n + 1)).tolist()
-            for k in todo:
-                lo, hi = starts[k], starts[k + 1]
-                problem = assemble_qp(
-                    cells.cell[lo:hi],
-                    cells.h_next[lo:hi],
-                    cells.jacobian[lo:hi],
-                    cells.h[lo:hi],
-                    nominal[k],
-                    cfg,
-                    a_lin=a_lin[k],
-                    prune=cfg.prune,
-                )
-                m = problem.num_rows
-                num_rows[k] = m
-                sol, spent, its = self._solve(problem) if m else (None, 0.0, 0)
-                solve_time[k] += spent
-                iterations[k] += its
-                if sol is None and m:
-                    if round_ == 0:  # every backend failed: the documented stop action
-                        safe[k] = (stop_v, nominal[k, 1])
-                        status[k] = "fallback"
-                    failed.add(k)  # a later round keeps the previous round's solution
-                    continue
-                if round_ > 0:
-                    duals[k] = 0.0
-                    active[k] = False
-                if sol is None:  # no row can bind: the projected nominal action is optimal
-                    v, w, eps = float(nominal[k, 0]), float(nominal[k, 1]), 0.0
-                    solver_name[k], primal[k], dual[k] = "", 0.0, 0.0
-                else:
-                    v, w, eps = sol.x.tolist()
-                    solver_name[k], primal[k], dual[k] = (
-                        sol.solver,
-                        sol.primal_residual,
-                        sol.dual_residual,
-                    )
-                    if sol.duals_G is not None:
-                        duals[k, problem.cells] = np.maximum(sol.duals_G, 0.0)
-                v, w, eps = min(max(v, v_lo), v_hi), min(max(w, w_lo), w_hi), max(eps, 0.0)
-                safe[k] = (v, w)
-                slack[k] = eps
-                status[k] = "relaxed" if eps > cfg.feasibility_tol else "optimal"
-                if m:
-                    resid = problem.h - problem.G @ np.array([v, w, eps])
-                    active[k, problem.cells] = resid <= _ACTIVE_TOL * (1.0 + np.abs(problem.h))
-            todo = [k for k in todo if k not in failed]
-            a_lin[todo] = safe[todo]
+        if todo:
+            if cells.jacobian is None:
+                cells, dense = self._cells(prepared, nominal, True)
+            self._solve_rounds(
+                prepared, cells, nominal, todo, safe, status, solver_name, slack, solve_time,
+                primal, dual, iterations, num_rows, duals, active,
+            )  # fmt: skip
 
         slack = np.array(slack)
         # the dense outputs: one prediction at the safe action (reused when nothing changed)
@@ -409,6 +365,116 @@ class SafetyFilter:
             filter_time_s=time.perf_counter() - start,
         )
         return result if batched else _unbatch(result)
+
+    def _solve_rounds(
+        self,
+        prepared: Any,
+        cells: CellPrediction,
+        nominal: np.ndarray,
+        todo: list[int],
+        safe: np.ndarray,
+        status: list[str],
+        solver_name: list[str],
+        slack: list[float],
+        solve_time: list[float],
+        primal: list[float],
+        dual: list[float],
+        iterations: list[int],
+        num_rows: list[int],
+        duals: np.ndarray,
+        active: np.ndarray,
+    ) -> None:
+        """Steps 3-4 of the module docstring for the robots ``todo`` (in place on the outputs).
+
+        ``cells`` is the prediction at ``nominal`` with its Jacobian. Round 0 linearises at the
+        nominal action; each further round (up to ``config.relinearize_rounds``) re-linearises,
+        at its last solution, every robot whose nonlinear violation there exceeds
+        ``feasibility_tol``; a robot keeps its round of lowest violation (earliest on ties).
+        Rows of all robots of a round are built and pruned at once; only the solves loop.
+        """
+        cfg = self.config
+        n = nominal.shape[0]
+        rounds = cfg.relinearize_rounds
+        (v_lo, w_lo), (v_hi, w_hi) = self._low.tolist(), self._high.tolist()
+        stop_v = min(max(0.0, v_lo), v_hi)
+        q_all = objective_vector(nominal, cfg)
+        a_lin = nominal.copy()
+        best = [np.inf] * n  # nonlinear violation (m) of the kept round of each robot
+        kept_rows: dict[int, tuple[np.ndarray, np.ndarray | None, np.ndarray]] = {}
+        for round_ in range(rounds + 1):
+            g, b = condition_rows(cells.h_next, cells.jacobian, cells.h, a_lin[cells.robot],
+                                  cfg.alpha)  # fmt: skip
+            robot, cell = cells.robot, cells.cell
+            if cfg.prune:
+                rows = ~prunable(g, b, self._low, self._high)
+                robot, cell, g, b = robot[rows], cell[rows], g[rows], b[rows]
+            G = constraint_matrix(g)
+            starts = np.searchsorted(robot, np.arange(n + 1)).tolist()
+            trial = safe.copy()
+            found: dict[int, tuple[Any, ...]] = {}
+            for k in todo:
+                lo, hi = starts[k], starts[k + 1]
+                m = hi - lo
+                sol = None
+                if m:
+                    problem = make_qp(cfg, q_all[k], G[lo:hi], b[lo:hi], cell[lo:hi], a_lin[k])
+                    sol, spent, its = self._solve(problem)
+                    solve_time[k] += spent
+                    iterations[k] += its
+                    if sol is None:
+                        if round_ == 0:  # every backend failed: the documented stop action
+                            safe[k] = (stop_v, nominal[k, 1])
+                            status[k] = "fallback"
+                            num_rows[k] = m
+                        continue  # a later round keeps the earlier rounds' solution
+                if sol is None:  # no row can bind: the projected nominal action is optimal
+                    v, w, eps = float(nominal[k, 0]), float(nominal[k, 1]), 0.0
+                    record = ("", 0.0, 0.0, m, cell[lo:hi], None, np.zeros(0, dtype=bool))
+                else:
+                    v, w, eps = sol.x.tolist()
+                    v, w, eps = min(max(v, v_lo), v_hi), min(max(w, w_lo), w_hi), max(eps, 0.0)
+                    bk = b[lo:hi]
+                    resid = bk - G[lo:hi] @ np.array([v, w, eps])
+                    tight = resid <= _ACTIVE_TOL * (1.0 + np.abs(bk))
+                    z = None if sol.duals_G is None else np.maximum(sol.duals_G, 0.0)
+                    record = (sol.solver, sol.primal_residual, sol.dual_residual, m, cell[lo:hi],
+                              z, tight)  # fmt: skip
+                trial[k] = (v, w)
+                found[k] = (v, w, eps, record)
+            if rounds:  # the nonlinear condition at this round's solutions
+                cells, _ = self._cells(prepared, trial, round_ < rounds)
+                worst = _worst_margin(cells.robot, cells.h_next - (1.0 - cfg.alpha) * cells.h, n)
+                violation = np.maximum(-worst, 0.0).tolist()
+            else:
+                violation = [0.0] * n
+            todo = []
+            for k, (v, w, eps, record) in found.items():
+                if violation[k] < best[k]:
+                    best[k] = violation[k]
+                    safe[k] = (v, w)
+                    slack[k] = eps
+                    status[k] = "relaxed" if eps > cfg.feasibility_tol else "optimal"
+                    solver_name[k], primal[k], dual[k], num_rows[k] = record[:4]
+                    kept_rows[k] = record[4:]
+                if violation[k] > cfg.feasibility_tol:
+                    todo.append(k)
+            if not todo:
+                break
+            a_lin[todo] = trial[todo]
+        for k, (row_cells, z, tight) in kept_rows.items():
+            if z is not None:
+                duals[k, row_cells] = z
+            active[k, row_cells] = tight
+
+
+def _worst_margin(robot: np.ndarray, margin: np.ndarray, n: int) -> np.ndarray:
+    """Per-robot minimum ``[n]`` of ``margin [C]`` over cells sorted by ``robot`` (inf if none)."""
+    worst = np.full(n, np.inf)
+    starts = np.searchsorted(robot, np.arange(n + 1))
+    nonempty = starts[:-1] < starts[1:]
+    if nonempty.any():
+        worst[nonempty] = np.minimum.reduceat(margin, starts[:-1][nonempty])
+    return worst
 
 
 def _unbatch(result: FilterResult) -> FilterResult:

@@ -14,12 +14,20 @@ the linearisation around ``a_lin`` of the nonlinear condition
 Exact pruning: a row ``g . a - eps <= b`` holds for every ``a`` in the box with ``eps = 0``
 iff ``max_box g . a = sum_k max(g_k lo_k, g_k hi_k) <= b``; such rows do not change the
 feasible set and are dropped (the solution is identical; see the tests).
+
+Matrices: ``P`` and ``G`` of a :class:`CBFQP` may be given as scipy sparse matrices or dense
+arrays. Reading ``problem.P`` / ``problem.G`` always gives CSC (built on first read and
+cached; ``G`` keeps all 3 entries of every row, explicit zeros included, so its pattern is
+fixed by ``M``), ``problem.P_dense`` / ``problem.G_dense`` always a dense float64 array (also
+cached). :func:`assemble_qp` builds them dense, so a dense backend (daqp) never pays for
+scipy.sparse and a sparse one converts once.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,9 +36,56 @@ from cbfqp.config import FilterConfig
 from cbfqp.world_model import BarrierPrediction
 
 
+class _Matrix:
+    """Data descriptor of a :class:`CBFQP` matrix field: stores what it is given (sparse or
+    dense), reads as CSC; :meth:`dense` gives a writable, C-contiguous float64 array. Both are
+    built once, cached on the instance (a CBFQP is immutable)."""
+
+    def __init__(self, name: str, *, full_pattern: bool) -> None:
+        self.raw, self.csc, self.array = f"_{name}", f"_{name}_csc", f"_{name}_dense"
+        self.full_pattern = full_pattern  # CSC of a dense input stores every entry
+
+    def __set__(self, obj: Any, value: Any) -> None:
+        obj.__dict__[self.raw] = value
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        if obj is None:
+            return self
+        cached = obj.__dict__.get(self.csc)
+        if cached is None:
+            raw = obj.__dict__[self.raw]
+            if sp.issparse(raw) or not self.full_pattern:
+                cached = sp.csc_matrix(raw, dtype=np.float64)
+            else:
+                cached = _full_csc(np.asarray(raw, dtype=np.float64))
+            obj.__dict__[self.csc] = cached
+        return cached
+
+    def dense(self, obj: Any) -> np.ndarray:
+        cached = obj.__dict__.get(self.array)
+        if cached is None:
+            raw = obj.__dict__[self.raw]
+            if sp.issparse(raw):
+                cached = raw.toarray().astype(np.float64, copy=False)
+            else:
+                cached = np.ascontiguousarray(raw, dtype=np.float64)
+            if not cached.flags.writeable:  # backends (Cython memoryviews) refuse read-only
+                cached = cached.copy()
+            obj.__dict__[self.array] = cached
+        return cached
+
+
+def _full_csc(dense: np.ndarray) -> sp.csc_matrix:
+    """CSC of a dense ``[M, n]`` array storing all ``M n`` entries (explicit zeros kept)."""
+    m, n = dense.shape
+    indices = np.tile(np.arange(m, dtype=np.int32), n)
+    indptr = np.arange(n + 1, dtype=np.int32) * m
+    return sp.csc_matrix((dense.T.ravel(), indices, indptr), shape=(m, n))
+
+
 @dataclass(frozen=True)
 class CBFQP:
-    """One robot's QP; variables ``x = (v, w, eps)``."""
+    """One robot's QP; variables ``x = (v, w, eps)`` (module docstring for the matrices)."""
 
     P: sp.csc_matrix  # 3x3, positive definite
     q: np.ndarray  # [3]
@@ -45,38 +100,58 @@ class CBFQP:
     def num_rows(self) -> int:
         return int(self.h.shape[0])
 
+    @property
+    def P_dense(self) -> np.ndarray:
+        """``P`` as a dense float64 ``[3, 3]`` array (cached)."""
+        return _P.dense(self)
+
+    @property
+    def G_dense(self) -> np.ndarray:
+        """``G`` as a dense, C-contiguous float64 ``[M, 3]`` array (cached)."""
+        return _G.dense(self)
+
     def objective(self, x: np.ndarray) -> float:
         """``1/2 x^T P x + q^T x`` (without the constant ``||W a_nom||^2``)."""
         x = np.asarray(x, dtype=np.float64)
-        return float(0.5 * x @ (self.P @ x) + self.q @ x)
+        return float(0.5 * x @ (self.P_dense @ x) + self.q @ x)
 
     def constraint_violation(self, x: np.ndarray) -> float:
         """``max(G x - h, lb - x, x - ub, 0)``."""
         x = np.asarray(x, dtype=np.float64)
         worst = max(float(np.max(self.lb - x)), float(np.max(x - self.ub)), 0.0)
         if self.num_rows:
-            worst = max(worst, float(np.max(self.G @ x - self.h)))
+            worst = max(worst, float(np.max(self.G_dense @ x - self.h)))
         return worst
 
 
+# set after @dataclass, so that the descriptors are not taken for field defaults
+CBFQP.P = _P = _Matrix("P", full_pattern=False)  # type: ignore[misc]
+CBFQP.G = _G = _Matrix("G", full_pattern=True)  # type: ignore[misc]
+
+
 @lru_cache(maxsize=32)
-def _constant_parts(config: FilterConfig) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
-    """``P``, ``lb``, ``ub`` of a config (shared by every QP of that config; never mutated)."""
+def _constant_parts(config: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dense ``P``, ``lb``, ``ub`` of a config (shared by every QP of that config; read-only)."""
     wv, ww = config.action_weights
-    P = sp.csc_matrix(np.diag([2.0 * wv * wv, 2.0 * ww * ww, 2.0 * config.slack_quadratic]))
+    P = np.diag([2.0 * wv * wv, 2.0 * ww * ww, 2.0 * config.slack_quadratic])
     b = config.bounds
     lb = np.array([b.v_min, b.w_min, 0.0])
     ub = np.array([b.v_max, b.w_max, config.slack_max])
-    lb.flags.writeable = ub.flags.writeable = False
+    P.flags.writeable = lb.flags.writeable = ub.flags.writeable = False
     return P, lb, ub
 
 
 def condition_rows(
     h_next: np.ndarray, jacobian: np.ndarray, h: np.ndarray, a_lin: np.ndarray, alpha: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Rows ``g [M, 2]`` and right-hand sides ``b [M]`` of ``g . a - eps <= b``."""
+    """Rows ``g [M, 2]`` and right-hand sides ``b [M]`` of ``g . a - eps <= b``.
+
+    ``a_lin`` is one action ``[2]`` or one per row ``[M, 2]`` (a batch of robots at once)."""
     g = -jacobian
-    b = h_next - jacobian @ a_lin - (1.0 - alpha) * h
+    if a_lin.ndim == 1:
+        a_lin = a_lin[None]
+    b = h_next - (jacobian[:, 0] * a_lin[:, 0] + jacobian[:, 1] * a_lin[:, 1])
+    b -= (1.0 - alpha) * h
     return g, b
 
 
@@ -84,6 +159,37 @@ def prunable(g: np.ndarray, b: np.ndarray, low: np.ndarray, high: np.ndarray) ->
     """Bool ``[M]``: rows that hold for every action in ``[low, high]`` with ``eps = 0``."""
     worst = np.maximum(g * low, g * high).sum(axis=1)
     return worst <= b
+
+
+def constraint_matrix(g: np.ndarray) -> np.ndarray:
+    """Dense ``G = [g, -1]`` ``[M, 3]`` (C-contiguous) of rows ``g [M, 2]``."""
+    G = np.empty((g.shape[0], 3))
+    G[:, :2] = g
+    G[:, 2] = -1.0
+    return G
+
+
+def objective_vector(nominal: np.ndarray, config: FilterConfig) -> np.ndarray:
+    """``q = (-2 w_v^2 v_nom, -2 w_w^2 w_nom, rho)``; ``nominal`` ``[2]`` or ``[N, 2]``."""
+    wv, ww = config.action_weights
+    q = np.empty((*nominal.shape[:-1], 3))
+    q[..., 0] = -2.0 * wv * wv * nominal[..., 0]
+    q[..., 1] = -2.0 * ww * ww * nominal[..., 1]
+    q[..., 2] = config.slack_weight
+    return q
+
+
+def make_qp(
+    config: FilterConfig,
+    q: np.ndarray,
+    G: np.ndarray,
+    b: np.ndarray,
+    cells: np.ndarray,
+    a_lin: np.ndarray,
+) -> CBFQP:
+    """A :class:`CBFQP` of ``config`` from ``q [3]``, dense ``G [M, 3]``, ``b [M]`` (no checks)."""
+    P, lb, ub = _constant_parts(config)
+    return CBFQP(P=P, q=q, G=G, h=b, lb=lb, ub=ub, cells=cells, a_lin=a_lin)
 
 
 def build_qp(
@@ -131,15 +237,8 @@ def assemble_qp(
     nominal = np.asarray(nominal, dtype=np.float64).reshape(2)
     a_lin = nominal if a_lin is None else np.asarray(a_lin, dtype=np.float64).reshape(2)
     g, b = condition_rows(h_next, jacobian, h, a_lin, config.alpha)
-    P, lb, ub = _constant_parts(config)
     if prune and cells.size:
+        _, lb, ub = _constant_parts(config)
         keep = ~prunable(g, b, lb[:2], ub[:2])
         cells, g, b = cells[keep], g[keep], b[keep]
-    m = cells.shape[0]
-    data = np.concatenate([g[:, 0], g[:, 1], np.full(m, -1.0)])
-    indices = np.tile(np.arange(m, dtype=np.int32), 3)
-    indptr = np.array([0, m, 2 * m, 3 * m], dtype=np.int32)
-    G = sp.csc_matrix((data, indices, indptr), shape=(m, 3))
-    wv, ww = config.action_weights
-    q = np.array([-2.0 * wv * wv * nominal[0], -2.0 * ww * ww * nominal[1], config.slack_weight])
-    return CBFQP(P=P, q=q, G=G, h=b, lb=lb, ub=ub, cells=cells, a_lin=a_lin)
+    return make_qp(config, objective_vector(nominal, config), constraint_matrix(g), b, cells, a_lin)

@@ -280,7 +280,11 @@ def _points_next(
     """Uncapped ``f`` and ``df / d(v, w)`` of obstacle points ``(x, y)`` of robots ``robot``."""
     if robot.size == 0:
         return np.zeros(0), (np.zeros((0, 2)) if jacobian else None)
-    c, s, qx, qy, vth, gxv, gyv, rwx, rwy = _robot_constants(action, dt, t_h)[robot].T
+    consts = _robot_constants(action, dt, t_h)
+    if consts.shape[0] == 1:  # one robot: Python floats broadcast, no per-point gather
+        c, s, qx, qy, vth, gxv, gyv, rwx, rwy = consts[0].tolist()
+    else:  # [9, P], one contiguous row per constant
+        c, s, qx, qy, vth, gxv, gyv, rwx, rwy = consts.T[:, robot]
     dx = c * x + s * y - qx  # d' = R(-phi) (d - p)
     dy = c * y - s * x - qy
     rho = np.maximum(np.hypot(dx, dy), _RHO_FLOOR)

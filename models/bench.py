@@ -41,7 +41,7 @@ def _observations(num_robots: int, count: int, seed: int = 0) -> list[dict[str, 
 
 
 def filter_latency(world_model: Any, num_robots: int, repeats: int = 40) -> dict[str, float]:
-    """Median / p90 (ms) of ``SafetyFilter.filter`` and of the world model alone (prepare +
+    """Median / p90 / min (ms) of ``SafetyFilter.filter`` and of the world model alone (prepare +
     predict with Jacobian) over ``repeats`` observations, nominal action = go-to-goal."""
     from cbfqp.filter import SafetyFilter
     from models.baselines import GoToGoalPolicy
@@ -65,6 +65,7 @@ def filter_latency(world_model: Any, num_robots: int, repeats: int = 40) -> dict
     return {
         "filter_median_ms": float(np.median(ms)),
         "filter_p90_ms": float(np.percentile(ms, 90)),
+        "filter_min_ms": float(ms.min()),  # robust to other load on a shared machine
         "model_median_ms": float(np.median(model_only) * 1e3),
     }
 
@@ -95,7 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("what", choices=["world"], help="benchmark to run")
     parser.add_argument("--data", default="data/world_model/val", help="validation shards")
-    parser.add_argument("--per-scenario", type=int, default=300, help="validation rows each")
+    parser.add_argument("--per-scenario", type=int, default=150, help="validation rows each")
     parser.add_argument("--repeats", type=int, default=40, help="timed filter calls")
     parser.add_argument("--json", action="store_true", help="print only the JSON line")
     args = parser.parse_args(argv)
@@ -105,7 +106,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for n, m in per.items():
                 print(
                     f"{name:13s} N={n}: filter {m['filter_median_ms']:.2f} ms median "
-                    f"(p90 {m['filter_p90_ms']:.2f}), model {m['model_median_ms']:.2f} ms"
+                    f"(p90 {m['filter_p90_ms']:.2f}, min {m['filter_min_ms']:.2f}), "
+                    f"model {m['model_median_ms']:.2f} ms"
                 )
     print(json.dumps(res))
     return 0

@@ -1,4 +1,4 @@
-"""Torch geometry for the deep world model: ego-motion, warps, smooth barrier; rasterising points.
+"""Torch geometry for the deep world model: ego-motion, bilinear sampling, smooth barrier.
 
 The numpy twins live in :mod:`cbfqp` (``cbfqp.world_model.unicycle_arc``, ``cbfqp.barrier``).
 
@@ -9,48 +9,31 @@ Ego-motion over one control period ``dt`` under the action ``a = (v, w)`` (exact
 ``tx = v sin(w dt) / w``, ``ty = v (1 - cos(w dt)) / w``, ``theta = w dt`` (current frame).  A point
 ``d`` of the current frame has coordinates ``d' = R(-theta) (d - t)`` in the next frame.
 
-Smooth barrier over occupancy probabilities ``p`` (needed for gradients through a network):
+Smooth barrier over occupancy ``q`` in [0, 1] (needed for gradients through a network):
 
-    h_ij = r_max - p_ij * max(r_max - h_occ_ij, 0),   h_occ_ij = r_ij - v_ij t_h - r_min
+    h_ij = r_max - q_ij * max(r_max - f_ij, 0),   f_ij = r_ij - v_ij t_h - r_min
 
-It is the expected per-cell barrier of paper eq. 6 (capped at r_max) when cell ij is occupied with
-probability p_ij; it is linear in p, so on binary maps it is exactly eq. 6 (``p = 1``: ``min(h_occ,
-r_max)``, ``p = 0``: ``r_max``).  A soft-min over cells was rejected: it does not reduce to eq. 6
-cell by cell, and the filter needs per-cell rows.
+the expected per-cell barrier of paper eq. 6 (capped at r_max) for a cell occupied with
+probability q_ij; linear in q, so on binary maps it is exactly eq. 6 (``q = 1``: ``min(f, r_max)``,
+``q = 0``: ``r_max``).  A soft-min over cells does not reduce to eq. 6 cell by cell (the filter
+needs per-cell rows); it is offered as the robot-level ``reference="softmin"`` alternative.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numpy as np
 import torch
 
 if TYPE_CHECKING:
     from cbfqp.config import FilterConfig
 
-#: Grid size (cells) and resolution (m per cell) of the SPEC.
-GRID_H = 64
-GRID_W = 64
+#: Cell size of the SPEC grid (m).
 RESOLUTION = 0.1
 #: Control period (s).
 DT = 0.1
 #: Below this |w| (rad/s) the arc formulas use their Taylor series.
 _SMALL_W = 1e-4
-
-
-def rasterize(
-    points: np.ndarray, height: int = GRID_H, width: int = GRID_W, resolution: float = RESOLUTION
-) -> np.ndarray:
-    """Occupancy [H, W] uint8 of robot-frame points [P, 2] (m); points off the grid are dropped."""
-    grid = np.zeros((height, width), dtype=np.uint8)
-    if len(points) == 0:
-        return grid
-    i = np.floor(height / 2 - points[:, 0] / resolution).astype(np.int64)
-    j = np.floor(width / 2 - points[:, 1] / resolution).astype(np.int64)
-    ok = (i >= 0) & (i < height) & (j >= 0) & (j < width)
-    grid[i[ok], j[ok]] = 1
-    return grid
 
 
 # --------------------------------------------------------------------------- torch (differentiable)

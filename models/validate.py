@@ -154,6 +154,7 @@ def validate(
         models[f"deep_b_{ref}"] = (DeepWorldModel.load(checkpoint, reference=ref), "deep")
     if checkpoint_a:
         models["deep_a_nearest"] = (DeepWorldModel.load(checkpoint_a), "deep")
+        models["deep_a_resample"] = (DeepWorldModel.load(checkpoint_a, resample=True), "deep")
     results: dict[str, Any] = {}
     for sid, name in enumerate(all_rows["scenario_names"]):
         idx = np.flatnonzero(all_rows["scenario"] == sid)

@@ -11,9 +11,15 @@ prior "nothing moves").  Variant ``"a"`` also predicts the next velocity.
 Two ways for the action to enter (both built and measured; see ``models/README`` and the bench):
 
 - ``"a"`` (the paper's way): the action is a network input; the predicted map is moved into the
-  next robot frame by the exact ego-motion affine transform (differentiable bilinear warp), the
-  smooth barrier is taken there with the predicted next velocity, and ``T^-1`` warps it back onto
-  the current grid.  ``d h_next / d a`` by forward-mode autograd (two ``torch.func.jvp`` passes).
+  next robot frame by the exact ego-motion affine transform ``T``, the smooth barrier is taken
+  there with the predicted next velocity, and ``T^-1`` brings it back onto the current grid.
+  ``T^-1 o T`` is composed exactly: the next-frame map sampled at the image ``d' = R(-theta)(d -
+  t)`` of current cell ``d`` is that cell's own predicted occupancy, so ``h_next(d) = barrier of
+  p(d) at d'``.  ``resample=True`` instead resamples twice with a bilinear warp (the literal
+  reading; torch's ``grid_sample`` has no forward-mode derivative, so gathers are used): it
+  blends obstacle cells with free ones and biases the robot-level minimum of ``h_next`` upwards
+  by ~0.2 m even with a perfect map (measured), so it is off by default.  ``d h_next / d a`` by
+  forward-mode autograd (one dual pass over the batch stacked twice, tangents e_v and e_w).
 - ``"b"`` (default): the network never sees the action and runs once per step in ``prepare``.
   Its predicted occupancy ``p`` (current frame) is a set of obstacle points that move rigidly with
   the ego-motion, so ``h_next`` and its Jacobian are the quasi-static model's exact analytic
@@ -84,7 +90,7 @@ class NetConfig:
     frames: int = 4
     height: int = 64
     width: int = 64
-    channels: int = 8
+    channels: int = 6
 
     def __post_init__(self) -> None:
         if self.variant not in ("a", "b"):
@@ -227,7 +233,8 @@ class DeepWorldModel:
     net: trained network.  reference: ``"nearest"`` / ``"raw"`` / ``"softmin"`` (module docstring).
     match_radius: m, radius of the nearest-occupied-cell match.  p_min: cells with a predicted
     occupancy below this are treated as free.  p_sat: occupancy counted as certain (module
-    docstring).  tau: m, temperature of ``"softmin"``.
+    docstring).  tau: m, temperature of ``"softmin"``.  resample: variant a only, resample
+    the map twice with bilinear warps instead of composing ``T^-1 o T`` exactly.
     """
 
     def __init__(
@@ -239,6 +246,7 @@ class DeepWorldModel:
         p_min: float = 0.05,
         p_sat: float = 0.5,
         tau: float = 0.02,
+        resample: bool = False,
     ) -> None:
         if reference not in REFERENCES:
             raise ValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
@@ -247,6 +255,7 @@ class DeepWorldModel:
         self.match_radius = float(match_radius)
         self.p_min = float(p_min)
         self.p_sat = float(p_sat)
+        self.resample = bool(resample)
         self.tau = float(tau)
         self._qs = QuasiStaticModel()
         self._grid_cache: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
@@ -276,20 +285,20 @@ class DeepWorldModel:
             )
         occupied = costmap[:, -1] > cfg.occupancy_threshold
         h_now = barrier.values(costmap[:, -1], velocity)
-        h_ref = (
-            self._reference_barrier(h_now, occupied, cfg) if self.reference == "nearest" else h_now
-        )
         maps = torch.from_numpy(costmap)
         vel = torch.from_numpy(velocity)
         if self.variant == "a":
+            h_ref = self._reference(h_now, occupied, ~occupied, cfg)
             return DeepPrepared(
                 cfg, h_ref, np.zeros_like(h_now), None, None, {"maps": maps, "velocity": vel}
             )
         dtype = next(self.net.parameters()).dtype
         with torch.no_grad():
             logits, _ = self.net(maps.to(dtype), vel.to(dtype))
-        p = torch.sigmoid(logits).double().numpy()
-        robot, i, j = np.nonzero(p > self.p_min)
+            p = torch.sigmoid(logits).numpy()
+        predicted = p > self.p_min
+        h_ref = self._reference(h_now, occupied, predicted & ~occupied, cfg)
+        robot, i, j = np.nonzero(predicted)
         width = costmap.shape[3]
         cells = QuasiStaticPrepared(
             n=costmap.shape[0],
@@ -303,7 +312,7 @@ class DeepWorldModel:
             r_min=cfg.r_min,
             r_max=cfg.r_max,
         )
-        q = np.minimum(p[robot, i, j] / self.p_sat, 1.0)
+        q = np.minimum(p[robot, i, j].astype(np.float64) / self.p_sat, 1.0)
         return DeepPrepared(cfg, h_ref, p, cells, q)
 
     def predict(
@@ -338,17 +347,21 @@ class DeepWorldModel:
         return BarrierPrediction(prepared.h, h_next, jac, considered)
 
     # ----------------------------------------------------------------- helpers
-    def _reference_barrier(
-        self, h_now: np.ndarray, occupied: np.ndarray, cfg: FilterConfig
+    def _reference(
+        self, h_now: np.ndarray, occupied: np.ndarray, free_cells: np.ndarray, cfg: FilterConfig
     ) -> np.ndarray:
-        """``h`` of the nearest cell occupied now (within ``match_radius``) for every cell."""
-        h_ref = np.full_like(h_now, cfg.r_max)
+        """Reference barrier ``h`` of every cell for ``self.reference`` (module docstring).
+
+        ``"nearest"``: the cells of ``free_cells`` (free now, possibly occupied next) take ``h``
+        of the nearest cell occupied now within ``match_radius``; other cells keep ``h_now``.
+        """
+        if self.reference != "nearest":
+            return h_now
+        h_ref = h_now.copy()
         radius = self.match_radius / cfg.grid.resolution
-        for k in range(h_now.shape[0]):
-            if not occupied[k].any():
-                continue
+        for k in np.flatnonzero(free_cells.any(axis=(1, 2)) & occupied.any(axis=(1, 2))):
             dist, (ii, jj) = ndimage.distance_transform_edt(~occupied[k], return_indices=True)
-            near = dist <= radius
+            near = free_cells[k] & (dist <= radius)
             h_ref[k][near] = h_now[k][ii[near], jj[near]]
         return h_ref
 
@@ -394,23 +407,25 @@ class DeepWorldModel:
     def h_next_torch(
         self, maps: torch.Tensor, velocity: torch.Tensor, action: torch.Tensor, cfg: FilterConfig
     ) -> torch.Tensor:
-        """Variant a, differentiable in ``action``: warp the predicted map into the next frame,
-        smooth barrier with the predicted next speed, warp back (``T^-1``); [N, H, W] m."""
+        """Variant a, differentiable in ``action``: ``T^-1[h(T[p], v_next)]`` on the current
+        grid, [N, H, W] m (module docstring; ``self.resample`` picks the bilinear version)."""
         xs, ys = (g.to(action.dtype) for g in self._grid(cfg))
         logits, v_next = self.net(maps, velocity, action)
-        p = torch.clamp(torch.sigmoid(logits) / self.p_sat, max=1.0)
+        p = torch.sigmoid(logits)
         motion = ego_motion_torch(action, cfg.dt)
         tx, ty, th = (motion[:, k, None, None] for k in range(3))
         ct, st = torch.cos(th), torch.sin(th)
-        # next-frame cell centre d' sits at d = R(th) d' + t in the current frame
-        p_next_frame = bilinear_sample(
-            p, ct * xs - st * ys + tx, st * xs + ct * ys + ty, 0.0, cfg.grid.resolution
-        )
-        h_next_frame = smooth_barrier_torch(p_next_frame, xs, ys, v_next[:, 0], cfg)
         ux, uy = xs - tx, ys - ty  # current cell d sits at d' = R(-th) (d - t) in the next frame
-        return bilinear_sample(
-            h_next_frame, ct * ux + st * uy, -st * ux + ct * uy, cfg.r_max, cfg.grid.resolution
-        )
+        xn, yn = ct * ux + st * uy, -st * ux + ct * uy
+        if not self.resample:
+            q = torch.clamp(p / self.p_sat, max=1.0)
+            return smooth_barrier_torch(q, xn, yn, v_next[:, 0], cfg)
+        # next-frame cell centre d' sits at d = R(th) d' + t in the current frame
+        res = cfg.grid.resolution
+        p_next_frame = bilinear_sample(p, ct * xs - st * ys + tx, st * xs + ct * ys + ty, 0.0, res)
+        q = torch.clamp(p_next_frame / self.p_sat, max=1.0)
+        h_next_frame = smooth_barrier_torch(q, xs, ys, v_next[:, 0], cfg)
+        return bilinear_sample(h_next_frame, xn, yn, cfg.r_max, res)
 
     def _predict_a(
         self, prepared: DeepPrepared, action: np.ndarray, jacobian: bool

@@ -58,7 +58,7 @@ def test_free_and_far_cells_give_r_max() -> None:
 
 def test_obstacle_within_r_min_is_unsafe() -> None:
     h = CostmapBarrier().values(single_cell(30, 31), np.zeros(2))  # centre (0.15, 0.05)
-    assert h[30, 31] == pytest.approx(np.hypot(0.15, 0.05) - 0.3)
+    assert h[30, 31] == pytest.approx(np.hypot(0.15, 0.05) - FilterConfig().r_min)
     assert h[30, 31] < 0
 
 

@@ -1,4 +1,4 @@
-"""Smoke test of ``python -m cbfqp.bench solvers --quick --json``."""
+"""Smoke tests of ``python -m cbfqp.bench solvers|filter --quick --json``."""
 
 from __future__ import annotations
 
@@ -23,3 +23,17 @@ def test_solver_bench_quick(capsys: pytest.CaptureFixture[str]) -> None:
     cmp = results["qp_vs_alm"]
     assert cmp["batches"] > 0 and cmp["alm"]["max_violation_m"] <= 1e-4
     assert cmp["qp_relin0"]["alm_time_ratio"] > 1.0
+
+
+def test_filter_bench_quick(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["filter", "--quick", "--json", "--rounds", "0", "2"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    results = json.loads(out[-1])
+    assert "| rounds |" in "\n".join(out[:-1])
+    assert results["meta"]["quick"]
+    for setting in ("relin0", "relin2"):
+        for inputs in ("random", "recorded"):
+            for size in ("1", "8"):
+                r = results["filter"][setting][inputs][size]
+                assert r["calls"] > 0 and 0 < r["time_us"]["median"] <= r["time_us"]["p90"]
+                assert 0.0 <= r["intervened"] <= 1.0

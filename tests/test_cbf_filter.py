@@ -296,8 +296,11 @@ def test_backends_agree_on_the_safe_action(solver: str) -> None:
 def test_failed_relinearisation_round_keeps_the_first_solution(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    obs = obs_for(wall_ahead(0.9), [1.0, 0.0])
-    first = SafetyFilter()(obs, [1.0, 0.0])
+    # turning fast at a near wall: the round-0 solution violates the nonlinear condition
+    # (by ~6e-6 m, above feasibility_tol), so round 1 runs
+    obs, nominal = obs_for(wall_ahead(0.6), [1.0, 0.0]), [1.0, 1.5]
+    first = SafetyFilter()(obs, nominal)
+    assert -first.margin[first.considered].min() > CFG.feasibility_tol
     real, calls = cbfqp.solvers.solve, []
 
     def only_first_call_works(problem, name, **kw):
@@ -307,9 +310,25 @@ def test_failed_relinearisation_round_keeps_the_first_solution(
         return real(problem, name, **kw)
 
     monkeypatch.setattr(cbfqp.solvers, "solve", only_first_call_works)
-    result = SafetyFilter(FilterConfig(relinearize_rounds=1))(obs, [1.0, 0.0])
+    result = SafetyFilter(FilterConfig(relinearize_rounds=1))(obs, nominal)
     assert result.status == "optimal" and len(calls) == 4  # round 1 tried the whole chain
     np.testing.assert_allclose(result.action, first.action)
+
+
+def test_relinearisation_stops_once_the_nonlinear_condition_holds(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    obs = obs_for(wall_ahead(0.9), [1.0, 0.0])
+    real, calls = cbfqp.solvers.solve, []
+
+    def counting(problem, name, **kw):
+        calls.append(name)
+        return real(problem, name, **kw)
+
+    monkeypatch.setattr(cbfqp.solvers, "solve", counting)
+    result = SafetyFilter(FilterConfig(relinearize_rounds=3))(obs, [1.0, 0.0])
+    assert result.margin[result.considered].min() >= -CFG.feasibility_tol
+    assert calls == ["daqp"]  # round 0 already satisfies it: no re-linearisation
 
 
 class DenseOnlyModel:

@@ -48,10 +48,11 @@ def test_structure_and_objective() -> None:
     assert np.all(np.linalg.eigvalsh(qp.P.toarray()) > 0)
     np.testing.assert_array_equal(qp.cells, np.flatnonzero(pred.considered[0]))
     np.testing.assert_array_equal(qp.lb, [0.0, -1.5, 0.0])
-    # 1/2 x'Px + q'x + ||a_nom||^2 = ||a - a_nom||^2 + rho eps + mu eps^2
+    # 1/2 x'Px + q'x + ||W a_nom||^2 = ||W (a - a_nom)||^2 + rho eps + mu eps^2
     x = np.array([0.3, -0.4, 0.2])
-    expected = np.sum((x[:2] - nominal[0]) ** 2) + 1e3 * 0.2 + 1.0 * 0.04
-    assert qp.objective(x) + np.sum(nominal[0] ** 2) == pytest.approx(expected)
+    weights = np.asarray(CFG.action_weights)
+    expected = np.sum((weights * (x[:2] - nominal[0])) ** 2) + 1e3 * 0.2 + 1.0 * 0.04
+    assert qp.objective(x) + np.sum((weights * nominal[0]) ** 2) == pytest.approx(expected)
 
 
 def test_rows_are_the_linearised_condition() -> None:
@@ -88,7 +89,7 @@ def test_pruning_keeps_the_solution(seed: int, solver: str) -> None:
         assert pruned.num_rows <= full.num_rows
         assert set(pruned.cells) <= set(full.cells)
         x_full, x_pruned = solve(full, solver), solve(pruned, solver)
-        tol = 1e-9 if solver == "daqp" else 1e-6
+        tol = 1e-9 if solver == "daqp" else 1e-5  # clarabel: interior-point accuracy
         np.testing.assert_allclose(x_pruned, x_full, atol=tol)
 
 

@@ -21,7 +21,7 @@ from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError, SolverFailedError, SolverNotFoundError
 from cbfqp.qp import CBFQP, build_qp
-from cbfqp.solvers import _qpsolvers, cvxpy_backend, osqp_backend, proxqp_backend
+from cbfqp.solvers import _qpsolvers, cvxpy_backend, daqp_backend, osqp_backend, proxqp_backend
 from cbfqp.world_model import QuasiStaticModel
 
 BACKENDS = solvers.available()
@@ -163,6 +163,8 @@ def test_backend_exceptions_are_wrapped(name: str, monkeypatch: pytest.MonkeyPat
         monkeypatch.setattr(osqp_backend.osqp.OSQP, "setup", boom)
     elif name == "cvxpy":
         monkeypatch.setattr(cvxpy_backend.cp.Problem, "solve", boom)
+    elif name == "daqp":
+        monkeypatch.setattr(daqp_backend.daqp, "solve", boom)
     elif name == "proxqp":
         stub = SimpleNamespace(proxqp=SimpleNamespace(dense=SimpleNamespace(QP=boom)))
         monkeypatch.setattr(proxqp_backend, "proxsuite", stub)

@@ -105,5 +105,7 @@ def test_validate_runs(shards: Path, tmp_path: Path) -> None:
     assert set(res) == {"sparse_4", "empty_8"}
     for per in res.values():
         assert set(per) == {"quasi_static", "deep_b_nearest", "deep_b_softmin"}
-        for m in per.values():
-            assert 0 <= m["iou"] <= 1 and m["h_next_mae"] >= 0
+        for label, m in per.items():
+            assert 0 <= m["iou"] <= 1 and 0 <= m["infeasible"] <= 1
+            # softmin keeps one robot-level row: no per-cell error
+            assert np.isnan(m["h_next_mae"]) if label.endswith("softmin") else m["h_next_mae"] >= 0

@@ -70,10 +70,10 @@ def test_gradient_flows_to_action(batch: tuple) -> None:
     assert a.grad is not None and torch.all(a.grad.abs().sum(dim=1) > 0)
 
 
-@pytest.mark.parametrize("variant", ["a", "b"])
-def test_jacobian_matches_finite_differences(variant: str, batch: tuple) -> None:
+@pytest.mark.parametrize(("variant", "resample"), [("a", False), ("a", True), ("b", False)])
+def test_jacobian_matches_finite_differences(variant: str, resample: bool, batch: tuple) -> None:
     costmap, velocity, action = batch
-    model = _model(variant, torch.float64)
+    model = _model(variant, torch.float64, resample=resample)
     prepared = model.prepare(costmap, velocity, CostmapBarrier())
     pred = model.predict(prepared, action)
     r_max = prepared.config.r_max
@@ -83,10 +83,9 @@ def test_jacobian_matches_finite_differences(variant: str, batch: tuple) -> None
         hp = model.predict(prepared, action + e, jacobian=False).h_next
         hm = model.predict(prepared, action - e, jacobian=False).h_next
         fd = (hp - hm) / 2e-6
-        if variant == "b":  # the Jacobian is that of the uncapped barrier: compare below the cap
-            mask = (hp < r_max - 1e-6) & (hm < r_max - 1e-6)
-        else:  # bilinear warps have kinks on grid alignment, hit exactly by w = 0 (robot 0)
-            mask = np.ones_like(hp, bool)
+        # b reports the Jacobian of the uncapped barrier: compare below the cap (a: capped too)
+        mask = (hp < r_max - 1e-6) & (hm < r_max - 1e-6)
+        if resample:  # bilinear warps have kinks on grid alignment, hit exactly by w = 0
             mask[0] = False
         err = np.abs(fd - pred.jacobian[..., k])[mask]
         assert mask.sum() > 50

@@ -18,12 +18,17 @@
    ``osqp-fresh`` is OSQP with its workspace cache cleared before every solve (setup each time).
 3. Whole filter. :class:`~cbfqp.filter.SafetyFilter` with one backend and no fallback on every
    recorded batch: median / p90 of the wall time per batch (all robots of a step).
-4. QP path against ALM path, on the batches where some nominal action is unsafe: the filter
-   (daqp) with 0 to 3 re-linearisation rounds against :func:`cbfqp.alm.solve_alm` (from
-   ``prepare`` to the result, default :class:`~cbfqp.alm.ALMSettings`, tol 1e-4 m), both on the
-   nonlinear condition ``h_next(a) - (1 - alpha) h >= 0`` of the quasi-static model: median time
-   per batch, ratio ALM / QP, max violation (m), the fraction of robots within 1e-6 m, and the
-   robots where one path violates (> 1e-6 m) while the other satisfies the condition.
+4. QP path against ALM path, on the batches where some nominal action is unsafe: the whole
+   filter call (:meth:`~cbfqp.filter.SafetyFilter.filter`, daqp, ``FilterResult.filter_time_s``:
+   validation, ``prepare``, the QPs and the dense outputs) with ``relinearize_rounds`` 0 to 3
+   (adaptive: at most that many rounds, see :class:`~cbfqp.config.FilterConfig`) against
+   :func:`cbfqp.alm.solve_alm` (from ``prepare`` to the result, default
+   :class:`~cbfqp.alm.ALMSettings`, tol 1e-4 m), both on the nonlinear condition
+   ``h_next(a) - (1 - alpha) h >= 0`` of the quasi-static model: median time per batch, ratio
+   ALM / QP, max violation (m), the fraction of robots within 1e-6 m, and the robots where one
+   path violates (> 1e-6 m) while the other satisfies the condition. Each batch gets one
+   untimed filter call first and the settings run in a rotating order (no setting always pays
+   for the first touch of the batch's memory).
 5. (full mode) OSQP slack study: the recorded QPs rebuilt for several slack weights (rho, mu):
    OSQP failures and disagreement with daqp, and how often the slack is used although the hard
    problem (eps = 0) is feasible (the linear penalty is then not exact).
@@ -227,8 +232,10 @@ def bench_qp_vs_alm(
         if not np.any(before > 0.0):
             continue
         nominal_viol.append(before)
-        for r, flt in filters.items():
-            result = flt.filter(obs, rec.nominal[t])
+        filters[rounds[0]].filter(obs, rec.nominal[t])  # untimed: first touch of this batch
+        shift = t % len(rounds)  # rotate the order, so that no setting always runs first
+        for r in [*rounds[shift:], *rounds[:shift]]:
+            result = filters[r].filter(obs, rec.nominal[t])
             qp_times[r].append(result.filter_time_s)
             margin = np.where(result.considered, result.margin, np.inf)
             worst = margin.reshape(margin.shape[0], -1).min(axis=1)

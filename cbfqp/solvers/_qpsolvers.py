@@ -66,8 +66,8 @@ def solve_via_qpsolvers(
     start = time.perf_counter()
     arrays = problem_arrays(problem)
     m = arrays.h.shape[0]
-    P = arrays.P.toarray() if dense else arrays.P
-    G = (arrays.G.toarray() if dense else arrays.G) if m else None
+    P = arrays.P if dense else problem.P  # CSC views of the problem (cached there)
+    G = (arrays.G if dense else problem.G) if m else None
     qp = qpsolvers.Problem(P, arrays.q, G, arrays.h if m else None, lb=arrays.lb, ub=arrays.ub)
     initvals = None if warm_start is None else np.asarray(warm_start, dtype=np.float64)
     try:

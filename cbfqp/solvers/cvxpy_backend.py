@@ -100,7 +100,7 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
     start = time.perf_counter()
     arrays = problem_arrays(problem)
     m = arrays.h.shape[0]
-    p = arrays.P.toarray()
+    p = arrays.P
     if np.any(p != np.diag(np.diag(p))) or p.shape != (3, 3):
         raise InputError("the cvxpy reference formulation needs a diagonal 3x3 P")
     w = np.diag(p)[:2] / 2.0
@@ -115,7 +115,7 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
     t.params["lb"].value = np.where(np.isfinite(arrays.lb), arrays.lb, 0.0)
     t.params["ub"].value = np.where(np.isfinite(arrays.ub), arrays.ub, 0.0)
     if m:
-        g = arrays.G.toarray()
+        g = arrays.G
         t.params["g"].value = g[:, :2]
         t.params["c"].value = g[:, 2]
         t.params["h"].value = arrays.h

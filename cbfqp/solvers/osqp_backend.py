@@ -70,10 +70,9 @@ _P_ROWS = np.array([0, 0, 1, 0, 1, 2])  # full upper triangle of a 3x3 matrix, C
 _P_COLS = np.array([0, 1, 1, 2, 2, 2])
 
 
-def _constraint_matrix(G: sp.csc_matrix) -> tuple[sp.csc_matrix, np.ndarray]:
+def _constraint_matrix(dense: np.ndarray) -> tuple[sp.csc_matrix, np.ndarray]:
     """``A = [G; I]`` with a fixed pattern per M: every G entry stored, then the identity."""
-    m, n = G.shape
-    dense = G.toarray()
+    m, n = dense.shape
     data = np.concatenate([np.append(dense[:, c], 1.0) for c in range(n)])
     rows = np.concatenate([np.append(np.arange(m), m + c) for c in range(n)])
     indptr = np.arange(n + 1) * (m + 1)
@@ -112,10 +111,10 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
     kappa = float(options.pop("slack_scale"))
     d = np.ones(n)
     d[-1] = 1.0 / kappa  # x = d * x': the slack is solved for as kappa * eps
-    p_dense = arrays.P.toarray() * np.outer(d, d)
+    p_dense = arrays.P * np.outer(d, d)
     p_data = p_dense[_P_ROWS, _P_COLS]
     P = sp.csc_matrix((p_data, _P_ROWS, np.array([0, 1, 3, 6])), shape=(n, n))
-    A, a_data = _constraint_matrix(arrays.G @ sp.diags(d))
+    A, a_data = _constraint_matrix(arrays.G * d)
     q = arrays.q * d
     lower = np.concatenate([np.full(m, -np.inf), arrays.lb / d])
     upper = np.concatenate([arrays.h, arrays.ub / d])

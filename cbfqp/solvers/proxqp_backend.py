@@ -51,8 +51,8 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
             if not hasattr(qp.settings, key):
                 raise AttributeError(f"unknown ProxQP setting {key!r}")
             setattr(qp.settings, key, value)
-        rows = (arrays.G.toarray(), np.full(m, -_INF), arrays.h) if m else (None, None, None)
-        qp.init(arrays.P.toarray(), arrays.q, None, None, *rows,
+        rows = (arrays.G, np.full(m, -_INF), arrays.h) if m else (None, None, None)
+        qp.init(arrays.P, arrays.q, None, None, *rows,
                 np.maximum(arrays.lb, -_INF), np.minimum(arrays.ub, _INF))  # fmt: skip
         if warm_start is None:
             qp.solve()

@@ -24,11 +24,11 @@ A solve that finds no solution gives ``found=False``, ``x=None`` and NaN figures
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import scipy.sparse as sp
 
 from cbfqp.exceptions import InputError
 
@@ -66,37 +66,47 @@ class Solution:
 
 
 class ProblemArrays(NamedTuple):
-    """Validated problem data: ``P`` and ``G`` as CSC matrices, vectors as float64 arrays."""
+    """Validated problem data, dense float64: ``P [n, n]``, ``G [M, n]`` (C-contiguous) and
+    the vectors. Sparse backends take the CSC views ``problem.P`` / ``problem.G`` instead."""
 
-    P: sp.csc_matrix
+    P: np.ndarray
     q: np.ndarray
-    G: sp.csc_matrix
+    G: np.ndarray
     h: np.ndarray
     lb: np.ndarray
     ub: np.ndarray
 
 
+def _finite(*arrays: np.ndarray) -> bool:
+    """Whether every entry is finite: one sum per array (a NaN or inf makes the sum non-finite),
+    the exact check only when a sum is not finite (an overflowing sum of finite values)."""
+    if math.isfinite(sum(float(a.sum()) for a in arrays)):
+        return True
+    return all(bool(np.isfinite(a).all()) for a in arrays)
+
+
 def problem_arrays(problem: CBFQP) -> ProblemArrays:
     """Check shapes and values of a CBF QP; raise :class:`InputError` on anything malformed."""
     try:
-        P = sp.csc_matrix(problem.P, dtype=np.float64)
-        G = sp.csc_matrix(problem.G, dtype=np.float64)
-        q = np.asarray(problem.q, dtype=np.float64).reshape(-1)
-        h = np.asarray(problem.h, dtype=np.float64).reshape(-1)
-        lb = np.asarray(problem.lb, dtype=np.float64).reshape(-1)
-        ub = np.asarray(problem.ub, dtype=np.float64).reshape(-1)
+        P = problem.P_dense
+        G = problem.G_dense
+        # copies: writable (backends refuse read-only buffers) and private to the solve
+        q = np.array(problem.q, dtype=np.float64).reshape(-1)
+        h = np.array(problem.h, dtype=np.float64).reshape(-1)
+        lb = np.array(problem.lb, dtype=np.float64).reshape(-1)
+        ub = np.array(problem.ub, dtype=np.float64).reshape(-1)
     except (AttributeError, TypeError, ValueError) as exc:
         raise InputError(f"not a CBF QP: {exc}") from exc
     n = q.shape[0]
     if P.shape != (n, n) or lb.shape != (n,) or ub.shape != (n,):
         raise InputError(f"inconsistent shapes: P {P.shape}, q {q.shape}, lb {lb.shape}")
-    if G.shape[1] != n or G.shape[0] != h.shape[0]:
+    if G.ndim != 2 or G.shape[1] != n or G.shape[0] != h.shape[0]:
         raise InputError(f"inconsistent shapes: G {G.shape}, h {h.shape}, n = {n}")
-    if not (np.all(np.isfinite(P.data)) and np.all(np.isfinite(q))):
+    if not _finite(P, q):
         raise InputError("P and q must be finite")
-    if not (np.all(np.isfinite(G.data)) and np.all(np.isfinite(h))):
+    if not _finite(G, h):
         raise InputError("G and h must be finite")
-    if np.any(np.isnan(lb)) or np.any(np.isnan(ub)) or np.any(lb > ub):
+    if not all(lo <= hi for lo, hi in zip(lb.tolist(), ub.tolist(), strict=True)):  # NaN: False
         raise InputError(f"invalid bounds lb={lb}, ub={ub}")
     return ProblemArrays(P, q, G, h, lb, ub)
 
@@ -119,7 +129,7 @@ def make_solution(
     n, m = arrays.q.shape[0], arrays.h.shape[0]
     if x is not None:
         x = np.asarray(x, dtype=np.float64).reshape(-1)
-        if x.shape != (n,) or not np.all(np.isfinite(x)):
+        if x.shape != (n,) or not math.isfinite(sum(x.tolist())):
             x, status = None, f"invalid_output ({status})"
     if x is None:
         nan = float("nan")
@@ -127,25 +137,17 @@ def make_solution(
                         solve_time_s)  # fmt: skip
     z = None if duals_G is None else np.asarray(duals_G, dtype=np.float64).reshape(m)
     zb = None if duals_box is None else np.asarray(duals_box, dtype=np.float64).reshape(n)
-    violation = [0.0, float(np.max(arrays.lb - x)), float(np.max(x - arrays.ub))]
+    # the n = 3 vectors as Python floats (a numpy call per 3-vector costs more than the sums)
+    xs, px, q = x.tolist(), (arrays.P @ x).tolist(), arrays.q.tolist()
+    violation = max(0.0, *(lo - v for lo, v in zip(arrays.lb.tolist(), xs, strict=True)),
+                    *(v - hi for v, hi in zip(xs, arrays.ub.tolist(), strict=True)))  # fmt: skip
     if m:
-        violation.append(float(np.max(arrays.G @ x - arrays.h)))
+        violation = max(violation, float((arrays.G @ x - arrays.h).max()))
     if z is not None and zb is not None:
-        stationarity = arrays.P @ x + arrays.q + arrays.G.T @ z + zb
-        dual_residual = float(np.max(np.abs(stationarity)))
+        terms = zip(px, q, (z @ arrays.G).tolist(), zb.tolist(), strict=True)
+        dual_residual = max(abs(a + b + c + d) for a, b, c, d in terms)
     else:
         dual_residual = float("nan")
-    objective = float(0.5 * x @ (arrays.P @ x) + arrays.q @ x)
-    return Solution(
-        solver=solver,
-        x=x,
-        found=True,
-        status=status,
-        duals_G=z,
-        duals_box=zb,
-        objective=objective,
-        primal_residual=max(violation),
-        dual_residual=dual_residual,
-        iterations=int(iterations),
-        solve_time_s=float(solve_time_s),
-    )
+    objective = sum((0.5 * p + c) * v for p, c, v in zip(px, q, xs, strict=True))
+    return Solution(solver, x, True, status, z, zb, objective, violation, dual_residual,
+                    int(iterations), float(solve_time_s))  # fmt: skip

@@ -1,0 +1,188 @@
+"""Whole-filter benchmark: wall time of ``SafetyFilter.filter`` for 1 robot and batches of 8.
+
+``python -m cbfqp.bench filter [--json] [--quick] [--cache rec.npz] [--rounds 0 1 ...]``
+
+What is timed: one call of :meth:`cbfqp.filter.SafetyFilter.filter` (what ``cbfqp.filter(obs,
+action)`` runs, validation and the dense outputs included) with the quasi-static model and the
+default :class:`~cbfqp.config.FilterConfig` (``relinearize_rounds`` from ``--rounds``), wall
+clock by ``time.perf_counter`` around the call, on two sets of inputs:
+
+* ``random``: 64 x 64 costmaps (all ``K`` frames alike) with 50 to 600 occupied cells drawn
+  uniformly at random, velocity ``(v, w)`` and nominal action uniform in the action box
+  (seeded, ``--cases`` of each size);
+* ``recorded``: robot observations and go-to-goal nominal actions recorded from simulator
+  rollouts (:func:`cbfqp.bench.solvers.record`; ``dense_4`` and ``empty_8`` by default, reused
+  from ``--cache``), pooled over robots: single robots, and batches of 8 consecutive robots of
+  the pool.
+
+Every case is run ``--repeats`` times after one warm-up pass. Reported per setting and input
+set: median and p90 of the call time (us) for 1 robot and for a batch of 8, the batch figures
+per robot, the fraction of robots the filter changed, and ``backend_us``, the median summed
+backend time (``FilterResult.solve_time_s``) of a call. Torch threads are fixed
+(``--threads``) although the quasi-static model does not use torch. The machine may be
+shared: compare medians and ratios within one run. Output: a markdown table, then, as the
+LAST line, one JSON object with every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cbfqp.config import FilterConfig
+
+__all__ = ["add_arguments", "random_cases", "recorded_cases", "run", "time_filter"]
+
+Case = tuple[dict[str, np.ndarray], np.ndarray]
+BATCH = 8
+
+
+def random_cases(config: FilterConfig, count: int, batch: int, seed: int) -> list[Case]:
+    """``count`` random inputs of ``batch`` robots (module docstring); batched if ``batch > 1``."""
+    rng = np.random.default_rng(seed)
+    height, width = config.grid.shape
+    low, high = config.bounds.low, config.bounds.high
+    cases = []
+    for _ in range(count):
+        costmap = np.zeros((batch, 4, height * width), dtype=np.float32)
+        for k in range(batch):
+            costmap[k, :, rng.choice(height * width, rng.integers(50, 601), replace=False)] = 1.0
+        obs = {
+            "costmap": costmap.reshape(batch, 4, height, width),
+            "velocity": rng.uniform(low, high, (batch, 2)).astype(np.float32),
+        }
+        cases.append((obs, rng.uniform(low, high, (batch, 2))))
+    return cases if batch > 1 else [_single(obs, action) for obs, action in cases]
+
+
+def _single(obs: dict[str, np.ndarray], action: np.ndarray) -> Case:
+    return {key: value[0] for key, value in obs.items()}, action[0]
+
+
+def recorded_cases(rec: Any, count: int, batch: int) -> list[Case]:
+    """Up to ``count`` inputs of ``batch`` robots from a :class:`~cbfqp.bench.solvers.Recording`,
+    evenly spread over its robot-steps."""
+    costmap = np.concatenate(rec.costmap).astype(np.float32)
+    velocity = np.concatenate(rec.velocity).astype(np.float32)
+    nominal = np.concatenate(rec.nominal)
+    groups = costmap.shape[0] // batch
+    picks = np.unique(np.linspace(0, groups - 1, min(count, groups)).round().astype(int))
+    cases = []
+    for g in picks:
+        rows = slice(g * batch, (g + 1) * batch)
+        cases.append(({"costmap": costmap[rows], "velocity": velocity[rows]}, nominal[rows]))
+    return cases if batch > 1 else [_single(obs, action) for obs, action in cases]
+
+
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    arr = np.asarray(values) * 1e6
+    return {"median": float(np.median(arr)), "p90": float(np.percentile(arr, 90))}
+
+
+def time_filter(flt: Any, cases: Sequence[Case], repeats: int) -> dict[str, Any]:
+    """Median / p90 wall time (us) of ``flt.filter`` over ``cases`` x ``repeats``."""
+    for obs, action in cases:  # warm-up: imports, caches, allocator
+        flt.filter(obs, action)
+    times, backend, changed, robots = [], [], 0, 0
+    for _ in range(repeats):
+        for obs, action in cases:
+            start = time.perf_counter()
+            result = flt.filter(obs, action)
+            times.append(time.perf_counter() - start)
+            backend.append(float(np.sum(result.solve_time_s)))
+            changed += int(np.sum(result.intervened))
+            robots += int(np.size(result.intervened))
+    return {
+        "time_us": _stats(times),
+        "backend_us": float(np.median(backend) * 1e6),
+        "intervened": changed / max(robots, 1),
+        "calls": len(times),
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="(always) last line is JSON")
+    parser.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
+    parser.add_argument("--cases", type=int, default=300, help="inputs per set and size")
+    parser.add_argument("--repeats", type=int, default=3, help="timed passes over the inputs")
+    parser.add_argument("--rounds", type=int, nargs="+", default=[0],
+                        help="relinearize_rounds settings to time")  # fmt: skip
+    parser.add_argument("--scenarios", nargs="+", default=["dense_4", "empty_8"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--steps", type=int, default=300, help="env steps per rollout")
+    parser.add_argument("--cache", type=Path, default=None, help=".npz of the recording")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+
+
+def _report(results: dict[str, Any]) -> str:
+    header = ["rounds", "inputs", "1 robot median us", "1 robot p90 us", "8 robots median us",
+              "8 robots p90 us", "8 robots median us / robot", "intervened (1 / 8)"]  # fmt: skip
+    lines = ["## Whole filter (quasi-static model, daqp)", "",
+             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]  # fmt: skip
+    for key, sets in results["filter"].items():
+        for name, r in sets.items():
+            one, eight = r["1"], r[str(BATCH)]
+            lines.append("| " + " | ".join([
+                key, name, f"{one['time_us']['median']:.0f}", f"{one['time_us']['p90']:.0f}",
+                f"{eight['time_us']['median']:.0f}", f"{eight['time_us']['p90']:.0f}",
+                f"{eight['time_us']['median'] / BATCH:.0f}",
+                f"{one['intervened']:.2f} / {eight['intervened']:.2f}",
+            ]) + " |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    except ImportError:
+        pass
+    from cbfqp.bench.solvers import Recording, record
+    from cbfqp.filter import SafetyFilter
+
+    config = FilterConfig()
+    if args.quick:
+        args.cases, args.repeats = min(args.cases, 8), 1
+        args.scenarios, args.seeds, args.steps = args.scenarios[:1], args.seeds[:1], 12
+    if args.cache is not None and args.cache.exists():
+        rec = Recording.load(args.cache)
+    else:
+        rec = record(args.scenarios, args.seeds, args.steps, config)
+        if args.cache is not None:
+            rec.save(args.cache)
+    inputs = {
+        size: {
+            "random": random_cases(config, args.cases, size, seed=size),
+            "recorded": recorded_cases(rec, args.cases, size),
+        }
+        for size in (1, BATCH)
+    }
+    results: dict[str, Any] = {
+        "meta": {
+            "cases": args.cases,
+            "repeats": args.repeats,
+            "recorded_robot_steps": int(sum(c.shape[0] for c in rec.costmap)),
+            "scenarios": sorted(set(rec.scenario)),
+            "threads": args.threads,
+            "quick": bool(args.quick),
+        },
+        "filter": {},
+    }
+    for rounds in args.rounds:
+        flt = SafetyFilter(dataclasses.replace(config, relinearize_rounds=rounds))
+        results["filter"][f"relin{rounds}"] = {
+            name: {str(size): time_filter(flt, inputs[size][name], args.repeats)
+                   for size in (1, BATCH)}
+            for name in ("random", "recorded")
+        }  # fmt: skip
+    print(_report(results))
+    print(json.dumps(results))
+    return 0
