@@ -16,9 +16,16 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
    nonlinear condition is evaluated at every new solution (one model prediction for the batch,
    which also gives the next linearisation); a robot whose worst violation
    ``max(0, -(h_next - (1 - alpha) h))`` still exceeds ``feasibility_tol`` is re-linearised at
-   its solution and re-solved, up to R extra rounds; the others stop. Each robot keeps the round
-   of lowest nonlinear violation (the earliest on ties), because one round alone can be worse
-   than none; a round whose solve fails leaves the kept round as it is.
+   its solution and re-solved, up to R extra rounds; the others stop, and so does a robot whose
+   round did not lower its violation (e.g. a relaxed QP: no action satisfies every cell). A
+   re-linearised round also bounds the action to a trust region
+   ``|a - a_lin| <= (0.05 m/s, 0.1 rad/s)`` around its linearisation point: the condition set is not convex (obstacles on both sides), and without
+   it a round could jump to another branch (1 in 25 robots changed ``w`` by more than 1 rad/s
+   in one round on random maps; go-to-goal rollouts, tuning seeds 100..119: dense_4 success
+   92.5% -> 67.5% at R = 1), while the correction that is needed is small (round-0 violations
+   are mostly below 1e-3 m). Each robot keeps the round of lowest nonlinear violation (the
+   earliest on ties), because one round alone can be worse than none; a round whose solve
+   fails leaves the kept round as it is.
 4. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
    ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
    keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
@@ -92,6 +99,8 @@ def _solvers() -> ModuleType:
 
 _FD_STEP = 1e-5  # (m/s, rad/s) central-difference step for models that return no Jacobian
 _ACTIVE_TOL = 1e-7  # m, a row within this of equality (scaled by 1 + |b|) counts as active
+#: (m/s, rad/s) trust region of the re-linearised rounds: |a - a_lin| <= this (module docstring)
+_TRUST_REGION = np.array([0.05, 0.1])
 
 
 @dataclass(frozen=True)
@@ -389,7 +398,8 @@ class SafetyFilter:
         ``cells`` is the prediction at ``nominal`` with its Jacobian. Round 0 linearises at the
         nominal action; each further round (up to ``config.relinearize_rounds``) re-linearises,
         at its last solution, every robot whose nonlinear violation there exceeds
-        ``feasibility_tol``; a robot keeps its round of lowest violation (earliest on ties).
+        ``feasibility_tol`` and is lower than in all its earlier rounds; a robot keeps its round
+        of lowest violation (earliest on ties).
         Rows of all robots of a round are built and pruned at once; only the solves loop.
         """
         cfg = self.config
@@ -417,7 +427,8 @@ class SafetyFilter:
                 m = hi - lo
                 sol = None
                 if m:
-                    problem = make_qp(cfg, q_all[k], G[lo:hi], b[lo:hi], cell[lo:hi], a_lin[k])
+                    problem = make_qp(cfg, q_all[k], G[lo:hi], b[lo:hi], cell[lo:hi], a_lin[k],
+                                      trust=_TRUST_REGION if round_ else None)  # fmt: skip
                     sol, spent, its = self._solve(problem)
                     solve_time[k] += spent
                     iterations[k] += its
@@ -456,8 +467,8 @@ class SafetyFilter:
                     status[k] = "relaxed" if eps > cfg.feasibility_tol else "optimal"
                     solver_name[k], primal[k], dual[k], num_rows[k] = record[:4]
                     kept_rows[k] = record[4:]
-                if violation[k] > cfg.feasibility_tol:
-                    todo.append(k)
+                    if violation[k] > cfg.feasibility_tol:  # improved, not there yet: go on
+                        todo.append(k)
             if not todo:
                 break
             a_lin[todo] = trial[todo]

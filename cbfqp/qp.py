@@ -186,9 +186,18 @@ def make_qp(
     b: np.ndarray,
     cells: np.ndarray,
     a_lin: np.ndarray,
+    *,
+    trust: np.ndarray | None = None,
 ) -> CBFQP:
-    """A :class:`CBFQP` of ``config`` from ``q [3]``, dense ``G [M, 3]``, ``b [M]`` (no checks)."""
+    """A :class:`CBFQP` of ``config`` from ``q [3]``, dense ``G [M, 3]``, ``b [M]`` (no checks).
+
+    ``trust [2]`` (m/s, rad/s), when given, also bounds the action to ``|a - a_lin| <= trust``
+    (a trust region around the linearisation point, intersected with the action box)."""
     P, lb, ub = _constant_parts(config)
+    if trust is not None:
+        lb, ub = lb.copy(), ub.copy()
+        lb[:2] = np.maximum(lb[:2], a_lin - trust)
+        ub[:2] = np.minimum(ub[:2], a_lin + trust)
     return CBFQP(P=P, q=q, G=G, h=b, lb=lb, ub=ub, cells=cells, a_lin=a_lin)
 
 

@@ -7,6 +7,7 @@ the next speed, they give the true ``h_next`` on the current grid (the quasi-sta
 *true* next points).  Metrics (m unless stated), over robots x steps:
 
 - ``h_next_mae``: mean |h_next - h_next_true| over the cells truly occupied next (h_true < r_max);
+  on occupied cells every model's ``h`` is the exact current barrier, so this is the ``dh`` error;
 - ``min_h_err``: mean |min_ij h_next - min_ij h_next_true| (the robot-level safety value);
 - ``iou``: occupancy IoU of the predicted next scan (deep: p > 0.5; quasi-static: the last frame)
   against the true one, in the current frame (unitless);

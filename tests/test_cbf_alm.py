@@ -66,8 +66,9 @@ def _qp_of_linear_toy(model: ToyModel, robot: int, nominal: np.ndarray) -> CBFQP
     b = p.offset[robot, 0] + CONFIG.alpha * p.h[robot, 0]
     m = b.shape[0]
     G = sp.csc_matrix(np.hstack([g, -np.ones((m, 1))]))
-    P = sp.csc_matrix(np.diag([2.0, 2.0, 2.0 * CONFIG.slack_quadratic]))
-    q = np.array([-2 * nominal[0], -2 * nominal[1], CONFIG.slack_weight])
+    w2 = np.square(CONFIG.action_weights)
+    P = sp.csc_matrix(np.diag([2.0 * w2[0], 2.0 * w2[1], 2.0 * CONFIG.slack_quadratic]))
+    q = np.array([-2 * w2[0] * nominal[0], -2 * w2[1] * nominal[1], CONFIG.slack_weight])
     lb = np.array([*CONFIG.bounds.low, 0.0])
     ub = np.array([*CONFIG.bounds.high, CONFIG.slack_max])
     return CBFQP(P, q, G, b, lb, ub, np.arange(m), nominal)

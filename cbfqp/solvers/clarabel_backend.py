@@ -3,9 +3,12 @@
 Clarabel's default tolerances (1e-8 on the gap and feasibility) leave up to 1.7e-6 of error on
 the action on realistic problems (slack weight in q ~ 1e2..1e3); gap and feasibility tolerances
 1e-10 bring it to ~2e-8 (measured against daqp) at no measurable extra time (one or two more
-interior-point iterations). A solve that finds nothing (and had no caller settings) is retried
-once with ``max_step_fraction = 0.9``: Clarabel can cycle at its default 0.99 (seen through
-cvxpy on 1 of 1,500 recorded QPs; see :mod:`cbfqp.solvers.cvxpy_backend`).
+interior-point iterations). The static KKT regularisation is lowered from 1e-8 to 1e-12: at
+``action_weights = (1, 0.1)`` (``P``'s ``w`` entry 0.02) the default biased the action by up to
+1.7e-6 (1.3e-7 with 1e-12, on 24 recorded QPs against daqp). A solve that finds nothing (and
+had no caller settings) is retried once with ``max_step_fraction = 0.9``: Clarabel can cycle at
+its default 0.99 (seen through cvxpy on 1 of 1,500 recorded QPs; see
+:mod:`cbfqp.solvers.cvxpy_backend`).
 """
 
 from __future__ import annotations
@@ -25,7 +28,12 @@ NAME = "clarabel"
 require(NAME)
 #: Settings of the one retry after a stall (Clarabel cycling at its default step fraction 0.99).
 RETRY: dict[str, Any] = {"max_step_fraction": 0.9}
-DEFAULTS: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+DEFAULTS: dict[str, Any] = {
+    "tol_gap_abs": 1e-10,
+    "tol_gap_rel": 1e-10,
+    "tol_feas": 1e-10,
+    "static_regularization_constant": 1e-12,
+}
 
 
 def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: Any) -> Solution:

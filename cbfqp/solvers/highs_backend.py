@@ -1,4 +1,10 @@
-"""HiGHS backend: the HiGHS QP solver (active set), sparse matrices. Default settings."""
+"""HiGHS backend: the HiGHS QP solver (active set), sparse matrices.
+
+``qp_regularization_value = 0``: HiGHS adds 1e-7 to the Hessian diagonal by default, which moved
+the action by up to 7e-6 against the reference once ``action_weights = (1, 0.1)`` made ``P``'s
+``w`` entry 0.02 (2.7e-7 without it, on the test problems); ``P`` is positive definite anyway
+(``mu > 0``), so no regularisation is needed.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +20,7 @@ if TYPE_CHECKING:
 
 NAME = "highs"
 require(NAME)
-DEFAULTS: dict[str, Any] = {}
+DEFAULTS: dict[str, Any] = {"qp_regularization_value": 0.0}
 
 
 def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: Any) -> Solution:
