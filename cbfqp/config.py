@@ -22,16 +22,17 @@ class FilterConfig:
     and the control period ``dt`` (s) used by the world model.
 
     QP (``cbfqp.qp``): objective ``||W (a - a_nom)||^2 + rho * eps + mu * eps^2`` with
-    ``W = diag(action_weights)`` (see "Tuned defaults" below), ``rho = slack_weight`` (linear exact penalty: the slack is zero
-    whenever the linearised conditions are feasible and every multiplier is below ``rho``) and
+    ``W = diag(action_weights)`` (see "Tuned defaults" below), ``rho = slack_weight`` (linear
+    exact penalty: the slack is zero whenever the linearised conditions are feasible and every
+    multiplier is below ``rho``) and
     ``mu = slack_quadratic`` (small, keeps ``P`` positive definite and well conditioned; a stiff
     quadratic slack weight makes OSQP miss the exact solution). Measured on 263 random filter QPs
     (40 seeds x 8 robots, quasi-static model, against daqp at ``rho = 1e7``): the penalty was
     inexact (a positive slack although ``eps = 0`` was feasible) in 18 / 11 / 0 / 0 problems at
     ``rho = 10 / 100 / 1e3 / 1e4``, while OSQP (polished) found 263 / 263 / 240 / 227; ``1e3``
-    is the smallest exact weight, and OSQP's misses are caught by the fallback chain (it is the
-    last backend). ``mu = 1`` gives ``P = 2 diag(1, 1, 1)``; ``mu = 0.1`` changed nothing but
-    OSQP's hit rate (237 / 263 at ``rho = 1e3``). ``eps`` is bounded by
+    is the smallest exact weight. ``mu = 1`` gives ``P = 2 diag(w_v^2, w_w^2, 1)``;
+    ``mu = 0.1`` changed nothing but OSQP's hit rate (237 / 263 at ``rho = 1e3``). ``eps`` is
+    bounded by
     ``[0, slack_max]`` (a finite cap keeps every backend's bound handling simple; any needed
     slack is below ``r_max + r_min + v_max * t_h`` plus linearisation error, far below the cap).
 
@@ -45,9 +46,14 @@ class FilterConfig:
     slower than both and found no solution on 1.2% of them (``python -m cbfqp.bench solvers``).
 
     ``prune`` drops rows that hold for every action in the box (exact, the solution does not
-    change). ``relinearize_rounds`` (0-3) re-linearises the conditions at the QP solution and
-    re-solves. ``feasibility_tol`` (m): a slack above it gives status ``"relaxed"``; a nominal
-    action is kept unchanged only if every nonlinear condition holds with margin ``>= 0``.
+    change). ``relinearize_rounds`` (0-3) is the most extra rounds of adaptive re-linearisation:
+    a robot whose solution still violates the nonlinear condition is re-linearised there and
+    re-solved inside a trust region, keeping its round of lowest violation (``cbfqp.filter``
+    module doc). The default 2 removed the obstacle collisions that 0 left on dense_4 (tuning
+    seeds 100..119: 95% / 0% against 92.5% / 2.5% success / collisions) for 1.3-2.3x the filter
+    time; the paper's formulation has no such rounds. ``feasibility_tol`` (m): a slack above it
+    gives status ``"relaxed"``; a nominal action is kept unchanged only if every nonlinear
+    condition holds with margin ``>= 0``.
 
     Tuned defaults (go-to-goal + filter, tuning seeds 100..119, never the evaluation seeds 0..19;
     success / collision rate per scenario sparse_4, dense_4, empty_8):
@@ -86,7 +92,7 @@ class FilterConfig:
     solver: str = "daqp"
     fallback_solvers: tuple[str, ...] = ("piqp", "clarabel")
     prune: bool = True
-    relinearize_rounds: int = 0
+    relinearize_rounds: int = 2
     feasibility_tol: float = 1.0e-6
     alm_lambda0: float = 1.0
     alm_sigma0: float = 1.0

@@ -7,25 +7,28 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
    ``h_next_ij - h_ij >= -alpha h_ij`` (paper eq. 8 with ``eps = 0``) is checked on every
    considered cell. If it holds everywhere the action is returned unchanged (status
    ``"unchanged"``, no QP: minimal intervention).
-3. Otherwise the condition is linearised at ``a_nom`` (:func:`cbfqp.qp.assemble_qp`), rows that
-   hold over the whole box are pruned exactly, and the QP is solved by ``config.solver``, then
-   each of ``config.fallback_solvers`` in turn if one raises or finds nothing. Status
-   ``"optimal"`` (slack ``<= feasibility_tol``) or ``"relaxed"``. Rows of all robots are built
-   and pruned at once (vectorised); only the solves loop over robots.
+3. Otherwise the condition is linearised at ``a_nom`` (the rows of
+   :func:`cbfqp.qp.assemble_qp`, built and pruned for all robots at once; only the solves loop
+   over robots), rows that hold over the whole box are pruned exactly, and the QP is solved by
+   ``config.solver``, then each of ``config.fallback_solvers`` in turn if one raises or finds
+   nothing. Status ``"optimal"`` (slack ``<= feasibility_tol``) or ``"relaxed"``.
    Adaptive re-linearisation, with ``config.relinearize_rounds = R > 0``: after each round the
    nonlinear condition is evaluated at every new solution (one model prediction for the batch,
    which also gives the next linearisation); a robot whose worst violation
    ``max(0, -(h_next - (1 - alpha) h))`` still exceeds ``feasibility_tol`` is re-linearised at
    its solution and re-solved, up to R extra rounds; the others stop, and so does a robot whose
-   round did not lower its violation (e.g. a relaxed QP: no action satisfies every cell). A
-   re-linearised round also bounds the action to a trust region
-   ``|a - a_lin| <= (0.05 m/s, 0.1 rad/s)`` around its linearisation point: the condition set is not convex (obstacles on both sides), and without
-   it a round could jump to another branch (1 in 25 robots changed ``w`` by more than 1 rad/s
-   in one round on random maps; go-to-goal rollouts, tuning seeds 100..119: dense_4 success
-   92.5% -> 67.5% at R = 1), while the correction that is needed is small (round-0 violations
-   are mostly below 1e-3 m). Each robot keeps the round of lowest nonlinear violation (the
-   earliest on ties), because one round alone can be worse than none; a round whose solve
-   fails leaves the kept round as it is.
+   round did not lower its violation (e.g. a relaxed QP: no action satisfies every cell).
+   Re-linearised round ``r >= 1`` also bounds the action to the trust region
+   ``|a - a_lin| <= 2^(r-1) (0.05 m/s, 0.1 rad/s)`` around its linearisation point: the
+   condition set is not convex (obstacles on both sides) and without it a round could jump to
+   another branch (on random maps 1 robot in 25 changed ``w`` by more than 1 rad/s in one
+   round). Go-to-goal rollouts, tuning seeds 100..119, success / collisions at R = 0, R = 2
+   without a trust region, R = 2 with this one: dense_4 92.5% / 2.5%, 63.8% / 0%, 95% / 0%;
+   sparse_4 97.5% / 0%, 90% / 0%, 98.8% / 0%; empty_8 98.8% / 0%, 92.5% / 0%, 100% / 0%. A
+   fixed (0.05, 0.1) region navigated as well but left more of the nonlinear violation in
+   place; (0.2, 1.0) and no region at all got robots stuck. Each robot keeps its round of
+   lowest nonlinear violation (the earliest on ties), because one round alone can be worse
+   than none; a round whose solve fails leaves the kept round as it is.
 4. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
    ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
    keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
@@ -99,7 +102,7 @@ def _solvers() -> ModuleType:
 
 _FD_STEP = 1e-5  # (m/s, rad/s) central-difference step for models that return no Jacobian
 _ACTIVE_TOL = 1e-7  # m, a row within this of equality (scaled by 1 + |b|) counts as active
-#: (m/s, rad/s) trust region of the re-linearised rounds: |a - a_lin| <= this (module docstring)
+#: (m/s, rad/s) trust region of re-linearised round 1, doubled each further round (module doc)
 _TRUST_REGION = np.array([0.05, 0.1])
 
 
@@ -420,6 +423,7 @@ class SafetyFilter:
                 robot, cell, g, b = robot[rows], cell[rows], g[rows], b[rows]
             G = constraint_matrix(g)
             starts = np.searchsorted(robot, np.arange(n + 1)).tolist()
+            trust = _TRUST_REGION * 2.0 ** (round_ - 1) if round_ else None
             trial = safe.copy()
             found: dict[int, tuple[Any, ...]] = {}
             for k in todo:
@@ -428,7 +432,7 @@ class SafetyFilter:
                 sol = None
                 if m:
                     problem = make_qp(cfg, q_all[k], G[lo:hi], b[lo:hi], cell[lo:hi], a_lin[k],
-                                      trust=_TRUST_REGION if round_ else None)  # fmt: skip
+                                      trust=trust)  # fmt: skip
                     sol, spent, its = self._solve(problem)
                     solve_time[k] += spent
                     iterations[k] += its

@@ -8,7 +8,7 @@ own strided conv encoder (64 -> 32), the two are fused with the current velocity
 next scan **in the current frame** (obstacle motion only; a residual on the last frame is the
 prior "nothing moves").  Variant ``"a"`` also predicts the next velocity.
 
-Two ways for the action to enter (both built and measured; see ``models/README`` and the bench):
+Two ways for the action to enter (both built and measured; see the README and the bench):
 
 - ``"a"`` (the paper's way): the action is a network input; the predicted map is moved into the
   next robot frame by the exact ego-motion affine transform ``T``, the smooth barrier is taken
@@ -31,7 +31,7 @@ With ``p_sat = 1`` it is ``cbfqp.barrier.CostmapBarrier.values(..., soft=True)``
 barrier of a cell occupied with probability ``p``; it is linear in ``q``, hence exactly eq. 6 on
 binary maps for any ``p_sat``.  The default ``p_sat = 0.5`` counts a cell predicted more likely
 occupied than not as fully occupied: the plain expectation is optimistic (a cell at p = 0.9 reads
-0.15 m safer than it is at f = 0.5 m); see the validation numbers in ``models/README.md``.
+0.15 m safer than it is at f = 0.5 m); see the validation numbers in the README.
 As in the quasi-static model, ``jacobian`` is that of the uncapped ``g = q f + (1 - q) r_max``
 (``min(g, r_max) >= (1 - alpha) h`` iff ``g >= (1 - alpha) h``).
 

@@ -80,7 +80,9 @@ def test_alm_satisfies_nonlinear_condition_on_toy_model() -> None:
     nominal = rng.uniform(CONFIG.bounds.low, CONFIG.bounds.high, (30, 2))
     before = nonlinear_violation(model.predict(model.p, nominal), CONFIG.alpha)
     assert np.mean(before > 0) > 0.5
-    result = solve_alm(model, model.p, nominal, ALMSettings.from_config(CONFIG, tol=1e-5))
+    # at action_weights (1, 0.1) this toy needs up to ~60 outer iterations (20 at (1, 1))
+    settings = ALMSettings.from_config(CONFIG, tol=1e-5, outer_steps=80)
+    result = solve_alm(model, model.p, nominal, settings)
     assert np.all(result.violation <= 1e-5) and np.all(result.converged)
     after = nonlinear_violation(model.predict(model.p, result.action), CONFIG.alpha)
     np.testing.assert_allclose(after, result.violation)

@@ -156,7 +156,8 @@ def test_fallback_chain_and_stop_action(monkeypatch: pytest.MonkeyPatch) -> None
 
     monkeypatch.setattr(cbfqp.solvers, "solve", first_fails)
     result = SafetyFilter()(obs, [1.0, 0.4])
-    assert calls[:2] == ["daqp", "clarabel"] and result.solver == "clarabel"
+    second = CFG.solver_chain[1]
+    assert calls[:2] == ["daqp", second] and result.solver == second
     assert result.status == "optimal"
 
     def all_fail(problem, name, **kw):
@@ -282,10 +283,13 @@ def test_r_c_matches_the_alm_module() -> None:
 
 @pytest.mark.parametrize("solver", ["clarabel", "osqp", "quadprog"])
 def test_backends_agree_on_the_safe_action(solver: str) -> None:
+    # one QP round: the backends solve the same QP; with re-linearisation, differences at the
+    # feasibility tolerance may choose different rounds
+    one_round = FilterConfig(relinearize_rounds=0)
     for seed in range(3):
         obs, action = random_obs(40 + seed, 8)
-        ref = cbfqp.filter(obs, action)
-        other = cbfqp.filter(obs, action, solver=solver)
+        ref = cbfqp.filter(obs, action, config=one_round)
+        other = cbfqp.filter(obs, action, solver=solver, config=one_round)
         np.testing.assert_allclose(other.action, ref.action, atol=1e-4)
         assert other.status == ref.status
         used = {s for s in other.solver if s}
@@ -299,7 +303,7 @@ def test_failed_relinearisation_round_keeps_the_first_solution(
     # turning fast at a near wall: the round-0 solution violates the nonlinear condition
     # (by ~6e-6 m, above feasibility_tol), so round 1 runs
     obs, nominal = obs_for(wall_ahead(0.6), [1.0, 0.0]), [1.0, 1.5]
-    first = SafetyFilter()(obs, nominal)
+    first = SafetyFilter(FilterConfig(relinearize_rounds=0))(obs, nominal)
     assert -first.margin[first.considered].min() > CFG.feasibility_tol
     real, calls = cbfqp.solvers.solve, []
 

@@ -92,7 +92,7 @@ def test_prediction_is_geometric_motion() -> None:
     pred = MODEL.predict(prepared, np.array([[1.0, 0.0]]))
     x, y = 1.05 - 0.1, 0.05
     r = np.hypot(x, y)
-    assert pred.h_next[0, 21, 31] == pytest.approx(r - 0.3 * x / r - 0.3)
+    assert pred.h_next[0, 21, 31] == pytest.approx(r - 0.3 * x / r - BAR.config.r_min)
     assert pred.h_next[0, 21, 31] < pred.h[0, 21, 31]  # moving towards lowers h
 
 
@@ -105,7 +105,7 @@ def test_degenerate_cell_has_no_nan() -> None:
     model = QuasiStaticModel(dt=0.1)
     f, jac = model.barrier_next(prepared, np.array([[0.5, 0.0]]))
     assert np.all(np.isfinite(f)) and np.all(np.isfinite(jac))
-    assert f[0] == pytest.approx(-0.3, abs=1e-6)
+    assert f[0] == pytest.approx(-FilterConfig().r_min, abs=1e-6)
 
 
 def test_considered_is_an_exact_superset_of_violable_cells() -> None:
@@ -128,7 +128,7 @@ def test_stopping_moves_no_obstacle_closer() -> None:
         a = np.tile([0.0, w], (3, 1))
         f, _ = MODEL.barrier_next(prepared, a)
         r = BAR.r.reshape(-1)[prepared.cell]
-        np.testing.assert_allclose(f, r - 0.3, atol=1e-12)  # |d'| = |d|, no velocity term
+        np.testing.assert_allclose(f, r - BAR.config.r_min, atol=1e-12)  # |d'| = |d|, no v term
         pred = MODEL.predict(prepared, a, jacobian=False)
         ahead = (BAR.x[None] * velocity[:, 0, None, None] >= 0) & occupied
         assert np.all(pred.h_next[ahead] >= pred.h[ahead] - 1e-12)

@@ -3,7 +3,9 @@
 ``qp_regularization_value = 0``: HiGHS adds 1e-7 to the Hessian diagonal by default, which moved
 the action by up to 7e-6 against the reference once ``action_weights = (1, 0.1)`` made ``P``'s
 ``w`` entry 0.02 (2.7e-7 without it, on the test problems); ``P`` is positive definite anyway
-(``mu > 0``), so no regularisation is needed.
+(``mu > 0``), so no regularisation is needed. ``time_limit = 1 s``: on a few recorded
+re-linearised QPs (trust-region bounds) HiGHS's active-set loop did not return at all; with the
+limit it stops and the filter moves to the next backend of its chain.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ if TYPE_CHECKING:
 
 NAME = "highs"
 require(NAME)
-DEFAULTS: dict[str, Any] = {"qp_regularization_value": 0.0}
+DEFAULTS: dict[str, Any] = {"qp_regularization_value": 0.0, "time_limit": 1.0}
 
 
 def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: Any) -> Solution:
