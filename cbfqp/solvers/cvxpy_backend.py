@@ -12,10 +12,10 @@ The weights are read back from the QP data (``P = diag(2 w_v, 2 w_w, 2 mu)``,
 ``q = (-2 w a_nom, rho)``), the rows from ``G = [g_r^T, c_r]`` and ``h``. One cvxpy problem with
 Parameters is built per (row count, which bounds are finite) and cached, so later solves only
 refresh parameter values (DPP: no re-canonicalisation). ``P`` must be diagonal. Clarabel runs
-with gap / feasibility tolerances 1e-10 and static regularisation 1e-12, as the Clarabel backend
-(see :mod:`cbfqp.solvers.clarabel_backend`; with the default 1e-8 the reference was 2.2e-6 off
-the exact solution, at a bound of the flat ``w`` direction that ``action_weights = (1, 0.1)``
-gives). On 1 of
+with gap / feasibility tolerances 1e-12 and static regularisation 1e-12, as the Clarabel backend
+(see :mod:`cbfqp.solvers.clarabel_backend`: with 1e-10 and the default regularisation the
+reference was up to 2.2e-6 off daqp's exact solution, in the flat ``w`` direction that
+``action_weights = (1, 0.1)`` gives; 1.6e-9 with these). On 1 of
 1,500 recorded QPs Clarabel cycles (gap stuck at 2e-3 until max_iter, at any tolerance) with its
 default step fraction 0.99; when no settings were given, a non-optimal solve is retried once with
 ``max_step_fraction = 0.9``, which solves it in 22 iterations.
@@ -41,9 +41,9 @@ if TYPE_CHECKING:
 NAME = "cvxpy"
 DEFAULTS: dict[str, Any] = {
     "solver": "CLARABEL",
-    "tol_gap_abs": 1e-10,
-    "tol_gap_rel": 1e-10,
-    "tol_feas": 1e-10,
+    "tol_gap_abs": 1e-12,
+    "tol_gap_rel": 1e-12,
+    "tol_feas": 1e-12,
     "static_regularization_constant": 1e-12,
 }
 #: Clarabel settings of the one retry after a stall (see the module docstring).

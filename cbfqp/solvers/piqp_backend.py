@@ -1,7 +1,8 @@
 """PIQP backend: proximal interior point, dense backend (3 variables: dense is the fast path).
 
 At default tolerances the action is off by up to 2.5e-6 (the duality-gap test stops early);
-with residual and duality-gap tolerances 1e-10 it agrees with daqp to ~2e-8.
+with residual and duality-gap tolerances 1e-12 it agrees with daqp to ~3e-9 (at 1e-10 it was
+5e-6 off on one recorded QP, in the flat ``w`` direction of ``action_weights = (1, 0.1)``).
 """
 
 from __future__ import annotations
@@ -20,10 +21,10 @@ NAME = "piqp"
 require(NAME)
 DEFAULTS: dict[str, Any] = {
     "backend": "dense",
-    "eps_abs": 1e-10,
-    "eps_rel": 1e-10,
-    "eps_duality_gap_abs": 1e-10,
-    "eps_duality_gap_rel": 1e-10,
+    "eps_abs": 1e-12,
+    "eps_rel": 1e-12,
+    "eps_duality_gap_abs": 1e-12,
+    "eps_duality_gap_rel": 1e-12,
 }
 
 
