@@ -4,12 +4,12 @@ Every backend module exposes ``solve(problem, *, warm_start=None, **settings) ->
 (see :mod:`cbfqp.solvers.solution`). A backend whose library does not import is left out of
 :data:`SOLVERS`. ``cvxpy`` is the independent reference formulation (slow; for checks).
 
-Measured on 1,500 QPs recorded from filtered rollouts (``python -m cbfqp.bench solvers``; median
-solve time on a shared 2-core machine, max action disagreement with cvxpy, failures):
-daqp 49 us / 1.8e-7 / 0, quadprog 58 us / 1.8e-7 / 0, piqp 75 us / 2.5e-7 / 0,
-proxqp 229 us / 1.8e-7 / 0, clarabel 693 us / 4.5e-7 / 0, highs 725 us / 1.8e-7 / 0,
-osqp 335 us / 1.8e-7 / 18 (found=False, never a wrong answer), scs 852 us / 3.5e-7 / 0.
-Suggested filter chain: daqp, then piqp (a different algorithm family, as fast), then clarabel.
+Measured on 1,265 QPs recorded from filtered rollouts with the default weights (1, 0.1)
+(``python -m cbfqp.bench solvers``; median solve time on a 2-core machine, max action
+disagreement with cvxpy, failures): daqp 27 us / 1.6e-9 / 0, quadprog 62 us / 1.6e-9 / 0,
+piqp 94 us / 4.9e-8 / 0, proxqp 283 us / 3.4e-7 / 0, highs 1110 us / 1.6e-9 / 0,
+clarabel 1388 us / 2.5e-8 / 0, scs 1307 us / 1.0e-6 / 0, osqp 291 us / 9.0e-4 / 113 (found=False).
+Filter chain (``FilterConfig``): daqp, then piqp (a different algorithm family), then clarabel.
 """
 
 from __future__ import annotations
