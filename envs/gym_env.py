@@ -56,7 +56,34 @@ def parse_reset_options(options: dict[str, Any] | None) -> dict[str, Any]:
     return {k: v for k, v in (options or {}).items() if k in RESET_OPTIONS}
 
 
-class MultiRobotNavGymEnv(gymnasium.Env):
+class CoreEnvMixin:
+    """What both APIs share: the :class:`NavCore`, the render mode and its frames."""
+
+    metadata: ClassVar[dict[str, Any]]
+
+    def _init_core(
+        self,
+        scenario: Scenario | str | Path,
+        render_mode: str | None,
+        render_kwargs: dict[str, Any] | None,
+        overrides: dict[str, Any],
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.render_kwargs = dict(render_kwargs or {})
+        self.core = build_core(scenario, overrides)
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame [H, W, 3] uint8 when ``render_mode == "rgb_array"``, else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        from envs.render import render_frame
+
+        return render_frame(self.core, **self.render_kwargs)
+
+
+class MultiRobotNavGymEnv(CoreEnvMixin, gymnasium.Env):
     """Team navigation env: observation Dict with leading robot axis, action Box (N, 2).
 
     Reward: the sum of the robots' rewards (float). ``terminated`` when every robot has arrived
@@ -82,11 +109,7 @@ class MultiRobotNavGymEnv(gymnasium.Env):
         render_kwargs: dict[str, Any] | None = None,
         **overrides: Any,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
-        self.render_kwargs = dict(render_kwargs or {})
-        self.core = build_core(scenario, overrides)
+        self._init_core(scenario, render_mode, render_kwargs, overrides)
         n = self.core.num_robots
         per_robot = robot_observation_space(self.core)
         self.observation_space = spaces.Dict(
@@ -126,11 +149,3 @@ class MultiRobotNavGymEnv(gymnasium.Env):
         info["reward_terms"] = result.reward_terms
         reward = float(result.rewards.sum())
         return self.core.observe(), reward, result.terminated, result.truncated, info
-
-    def render(self) -> np.ndarray | None:
-        """An RGB frame [H, W, 3] uint8 when ``render_mode == "rgb_array"``, else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        from envs.render import render_frame
-
-        return render_frame(self.core, **self.render_kwargs)

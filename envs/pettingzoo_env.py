@@ -11,7 +11,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from envs.gym_env import (
-    build_core,
+    CoreEnvMixin,
     parse_reset_options,
     robot_action_space,
     robot_observation_space,
@@ -20,7 +20,7 @@ from envs.reward import REWARD_TERMS
 from envs.scenario import Scenario
 
 
-class MultiRobotNavEnv(ParallelEnv):
+class MultiRobotNavEnv(CoreEnvMixin, ParallelEnv):
     """Multi-robot navigation, one PettingZoo agent per robot.
 
     Observations per agent: ``costmap`` [K, H, W], ``velocity`` [2], ``goal`` [2], ``scan``
@@ -50,11 +50,7 @@ class MultiRobotNavEnv(ParallelEnv):
         render_kwargs: dict[str, Any] | None = None,
         **overrides: Any,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
-        self.render_kwargs = dict(render_kwargs or {})
-        self.core = build_core(scenario, overrides)
+        self._init_core(scenario, render_mode, render_kwargs, overrides)
         self.possible_agents = [f"robot_{i}" for i in range(self.core.num_robots)]
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -140,14 +136,6 @@ class MultiRobotNavEnv(ParallelEnv):
             entry["reward_terms"] = {k: float(v[i]) for k, v in terms.items()}
             out[agent] = entry
         return out
-
-    def render(self) -> np.ndarray | None:
-        """An RGB frame [H, W, 3] uint8 when ``render_mode == "rgb_array"``, else None."""
-        if self.render_mode != "rgb_array":
-            return None
-        from envs.render import render_frame
-
-        return render_frame(self.core, **self.render_kwargs)
 
     def close(self) -> None:
         """Nothing to release."""

@@ -139,25 +139,18 @@ def _report(results: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        import torch
+    import torch
 
-        torch.set_num_threads(args.threads)
-    except ImportError:
-        pass
-    from cbfqp.bench.solvers import Recording, record
+    from cbfqp.bench.solvers import load_or_record
     from cbfqp.filter import SafetyFilter
+
+    torch.set_num_threads(args.threads)
 
     config = FilterConfig()
     if args.quick:
         args.cases, args.repeats = min(args.cases, 8), 1
         args.scenarios, args.seeds, args.steps = args.scenarios[:1], args.seeds[:1], 12
-    if args.cache is not None and args.cache.exists():
-        rec = Recording.load(args.cache)
-    else:
-        rec = record(args.scenarios, args.seeds, args.steps, config)
-        if args.cache is not None:
-            rec.save(args.cache)
+    rec = load_or_record(args, config)
     inputs = {
         size: {
             "random": random_cases(config, args.cases, size, seed=size),

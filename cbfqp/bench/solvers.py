@@ -376,22 +376,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
 
 
-def run(args: argparse.Namespace) -> int:
-    try:
-        import torch
+def load_or_record(args: argparse.Namespace, config: FilterConfig) -> Recording:
+    """The recording cached at ``args.cache``, else a new one (saved there when given)."""
+    if args.cache is not None and args.cache.exists():
+        return Recording.load(args.cache)
+    rec = record(args.scenarios, args.seeds, args.steps, config)
+    if args.cache is not None:
+        rec.save(args.cache)
+    return rec
 
-        torch.set_num_threads(args.threads)
-    except ImportError:
-        pass
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(args.threads)
     config = FilterConfig()
     if args.quick:
         args.seeds, args.steps, args.max_qps = args.seeds[:1], min(args.steps, 12), 20
-    if args.cache is not None and args.cache.exists():
-        rec = Recording.load(args.cache)
-    else:
-        rec = record(args.scenarios, args.seeds, args.steps, config)
-        if args.cache is not None:
-            rec.save(args.cache)
+    rec = load_or_record(args, config)
     problems = build_problems(rec, config)
     if len(problems) > args.max_qps:  # an even subsample over the whole recording
         keep = np.linspace(0, len(problems) - 1, args.max_qps).round().astype(int)
