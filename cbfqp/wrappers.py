@@ -43,6 +43,11 @@ def _info(result: FilterResult, totals: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _item(value: Any) -> Any:
+    """A numpy scalar as the Python scalar (for PettingZoo's per-agent infos); else as is."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
 class SafetyFilterWrapper(gymnasium.Wrapper):
     """Gymnasium wrapper for a team env (action ``[N, 2]``, SPEC observations with leading N).
 
@@ -147,15 +152,9 @@ class SafetyFilterParallelWrapper(BaseParallelWrapper):
             for k, agent in enumerate(agents):
                 self._totals[agent] = self._totals.get(agent, 0) + int(result.intervened[k])
                 safe_actions[agent] = result.action[k].astype(np.float32)
-                per_agent[agent] = {
-                    "cbf_interventions": bool(result.intervened[k]),
-                    "cbf_interventions_total": self._totals[agent],
-                    "cbf_status": result.status[k],
-                    "cbf_r_c": float(result.r_c[k]),
-                    "cbf_slack": float(result.slack[k]),
-                    "cbf_nominal_action": result.nominal[k].copy(),
-                    "cbf_action": result.action[k].copy(),
-                }
+            batch_info = _info(result, np.array([self._totals[a] for a in agents]))
+            for k, agent in enumerate(agents):
+                per_agent[agent] = {key: _item(values[k]) for key, values in batch_info.items()}
         obs, rewards, terminations, truncations, infos = self.env.step(safe_actions)
         self._obs.update(obs)
         for agent, extra in per_agent.items():

@@ -17,12 +17,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["V_MAX", "W_MAX", "GoToGoalPolicy", "ORCAPolicy", "unicycle_tracking"]
+from envs.core import V_MAX, W_MAX  # the SPEC bounds: v in [0, V_MAX], w in [-W_MAX, W_MAX]
 
-V_MAX = 1.0
-"""SPEC bound on the linear velocity, m/s (v in [0, V_MAX])."""
-W_MAX = 1.5
-"""SPEC bound on the angular velocity, rad/s (w in [-W_MAX, W_MAX])."""
+__all__ = ["V_MAX", "W_MAX", "GoToGoalPolicy", "ORCAPolicy", "unicycle_tracking"]
 
 
 def _wrap_angle(angle: np.ndarray) -> np.ndarray:
