@@ -1,8 +1,9 @@
 """The ``cbfqp`` command line: ``cbfqp evaluate`` (Table I) and ``cbfqp demo`` (one GIF).
 
 ``cbfqp evaluate`` with no arguments runs the SPEC protocol (20 rounds, seeds 0..19) for the
-go-to-goal baseline, ORCA and go-to-goal + CBF safety filter on ``sparse_4``, ``dense_4`` and
-``empty_8``, prints a Table I-style markdown table and writes under ``results/``:
+go-to-goal baseline, ORCA and go-to-goal + CBF safety filter (with the quasi-static and with the
+shipped deep world model) on ``sparse_4``, ``dense_4`` and ``empty_8``, prints a Table I-style
+markdown table and writes under ``results/``:
 
 * ``<method>/<scenario>/`` per setup: ``summary.json``, ``robots.csv`` and ``episodes/`` (one
   file per finished round: rerunning the command resumes instead of starting over);
@@ -30,8 +31,9 @@ __all__ = ["DEFAULT_SCENARIOS", "METHODS", "main"]
 DEFAULT_SCENARIOS = ("sparse_4", "dense_4", "empty_8")
 """The paper's three evaluation scenarios."""
 
-METHODS = ("goal", "orca", "goal+cbf")
-"""Method names: go-to-goal, ORCA (privileged), go-to-goal through the CBF safety filter."""
+METHODS = ("goal", "orca", "goal+cbf", "goal+cbf-deep")
+"""Method names: go-to-goal, ORCA (privileged), go-to-goal through the CBF safety filter with
+the quasi-static world model (the default) and with the shipped deep world model."""
 
 _GIF_SETUP = ("goal+cbf", "dense_4", 0)
 """(method, scenario, seed) of the episode recorded as a GIF and a trajectory plot."""
@@ -44,6 +46,19 @@ def _safety_filter_wrapper() -> Callable[[Any], Any]:
     return SafetyFilterWrapper
 
 
+def _deep_filter_wrapper() -> Callable[[Any], Any]:
+    """``env -> SafetyFilterWrapper(env, world_model=<shipped deep model>)``, one model shared."""
+    from cbfqp.wrappers import SafetyFilterWrapper
+    from models.world_model import DeepWorldModel
+
+    model = DeepWorldModel.load()
+
+    def with_deep_filter(env: Any) -> Any:
+        return SafetyFilterWrapper(env, world_model=model)
+
+    return with_deep_filter
+
+
 def _build_method(name: str) -> tuple[Any, Callable[[Any], Any] | None]:
     """(policy, env wrapper or None) of a method name in :data:`METHODS`."""
     from models.baselines import GoToGoalPolicy, ORCAPolicy
@@ -54,6 +69,8 @@ def _build_method(name: str) -> tuple[Any, Callable[[Any], Any] | None]:
         return ORCAPolicy(), None
     if name == "goal+cbf":
         return GoToGoalPolicy(), _safety_filter_wrapper()
+    if name == "goal+cbf-deep":
+        return GoToGoalPolicy(), _deep_filter_wrapper()
     raise ValueError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")
 
 
@@ -115,7 +132,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             results.setdefault(name, []).append(result)
             s = result.summary()
             print(
-                f"{name:>9} {scenario:>10}: success {100 * s['success_rate']:6.2f}%  "
+                f"{name:>13} {scenario:>10}: success {100 * s['success_rate']:6.2f}%  "
                 f"collision {100 * s['collision_rate']:6.2f}%  time {s['done_time_s']:5.1f} s  "
                 f"({s['wall_time_s']:.1f} s wall)",
                 file=sys.stderr,
@@ -200,7 +217,8 @@ def _parser() -> argparse.ArgumentParser:
         default=list(METHODS),
         choices=METHODS,
         help="goal: go-to-goal; orca: ORCA (privileged state); goal+cbf: go-to-goal through "
-        "the safety filter (default: all)",
+        "the safety filter (quasi-static world model); goal+cbf-deep: the same with the shipped "
+        "deep world model (default: all)",
     )
     ev.add_argument("--seeds", type=int, default=20, metavar="N", help="rounds: seeds 0..N-1")
     ev.add_argument("--out", default="results", help="results directory (resumable)")

@@ -40,8 +40,11 @@ Work happens on the considered cells only: a model with the optional fast path
 ``predict_cells(prepared, action, *, jacobian) -> CellPrediction`` (the quasi-static model)
 is asked for those directly; any other :class:`~cbfqp.world_model.WorldModel` is called through
 ``predict`` and its considered cells are extracted. A model that returns no Jacobian is
-differentiated by central differences (step 1e-5). The dense ``[N, H, W]`` outputs come from
-one ``predict(prepared, safe_action, jacobian=False)`` at the end.
+differentiated by central differences (step 1e-5). A model whose Jacobian costs little next to
+its values (attribute ``analytic_jacobian = True``, both built-in analytic models) gets it with
+the first prediction instead of a second call when a robot needs a QP. The dense
+``[N, H, W]`` outputs come from one ``predict(prepared, safe_action, jacobian=False)`` at the
+end.
 
 Sign convention: ``h >= 0`` safe; ``margin = h_next - (1 - alpha) h >= 0`` means the cell's
 condition holds. The result is never NaN and the safe action always lies in the box.
@@ -257,7 +260,8 @@ class SafetyFilter:
         self.barrier = CostmapBarrier(self.config)
         self._low, self._high = self.config.bounds.low, self.config.bounds.high
         self._weights = np.asarray(self.config.action_weights)
-        self._cheap_jacobian = isinstance(self.world_model, QuasiStaticModel)
+        # optional: analytic_jacobian = True asks for the Jacobian with the first prediction
+        self._cheap_jacobian = bool(getattr(self.world_model, "analytic_jacobian", False))
         # optional fast path: predict_cells(prepared, action, *, jacobian) -> CellPrediction
         self._sparse = callable(getattr(self.world_model, "predict_cells", None))
 

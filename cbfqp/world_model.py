@@ -29,7 +29,9 @@ so the cap can be dropped inside the condition exactly. A cell where ``f > r_max
 Everything is computed on occupied cells only (flat index lists over the whole batch); the
 dense ``[N, H, W]`` arrays of :class:`BarrierPrediction` are filled from them. Beyond the
 protocol, ``QuasiStaticModel.predict_cells`` returns a :class:`CellPrediction` on the
-considered cells only, the filter's fast path (any model may offer it).
+considered cells only, the filter's fast path (any model may offer it), and the class attribute
+``analytic_jacobian = True`` tells the filter the Jacobian is cheap enough to compute with the
+first prediction (optional too; the deep model's variant b offers both).
 """
 
 from __future__ import annotations
@@ -193,6 +195,9 @@ class QuasiStaticModel:
     ``|v| t_h``, so ``f >= r - v_abs_max (dt + t_h) - r_min``; a cell with that lower bound
     ``>= (1 - alpha) h`` holds for every admissible action and is left out.
     """
+
+    #: The Jacobian is a few multiplications next to the values (see :mod:`cbfqp.filter`).
+    analytic_jacobian = True
 
     def __init__(self, dt: float = 0.1) -> None:
         if not dt > 0:

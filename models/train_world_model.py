@@ -44,7 +44,7 @@ class TrainConfig:
     out: str = _doc("run directory: config, log, last.pt (resume), final.pt", "runs/world_model")
     export: str = _doc("also write the final model here, with a .json sidecar ('' = no)", "")
     variant: str = _doc("'b' action-free (default) or 'a' action as network input", "b")
-    channels: int = _doc("base conv width of the network", 6)
+    channels: int = _doc("base conv width of the network", 8)
     steps: int = _doc("optimiser steps", 2000)
     batch_size: int = _doc("samples per step", 32)
     lr: float = _doc("Adam learning rate", 2e-3)

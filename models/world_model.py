@@ -3,10 +3,13 @@ r"""Deep world transition model (paper III-B, Fig. 2) and its :class:`cbfqp.worl
 Network (:class:`WorldNet`, sized for a CPU): the stacked ego-motion-compensated obstacle maps
 ``[N, K, 64, 64]`` (oldest first, all in the current robot frame) are split into *motion* (the
 ``K - 1`` differences of adjacent frames) and *content* (the last frame); each goes through its
-own strided conv encoder (64 -> 32), the two are fused with the current velocity (and, in variant
-``"a"``, the action) at 32 x 32, decoded back to 64 x 64 and read out as occupancy logits of the
-next scan **in the current frame** (obstacle motion only; a residual on the last frame is the
-prior "nothing moves").  Variant ``"a"`` also predicts the next velocity.
+own stride-2 conv encoder (64 -> 32), the two are fused with the current velocity (and, in
+variant ``"a"``, the action) by a dilated conv at 32 x 32, and a head reads out 4 logits per
+2 x 2 block of cells, rearranged (depth-to-space) into occupancy logits of the next scan **in the
+current frame** (obstacle motion only; a residual on the last frame is the prior "nothing
+moves").  Variant ``"a"`` also predicts the next velocity.  No layer runs at 64 x 64: against the
+first design (a transposed-conv decoder and a full-resolution head) this halves the CPU time of
+a pass at a slightly lower validation loss (measured; README).
 
 Two ways for the action to enter (both built and measured; see the README and the bench):
 
@@ -49,6 +52,7 @@ Cells free now but predicted occupied (the SPEC subtlety), option ``reference``:
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -56,18 +60,24 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy import ndimage
 from torch import nn
 from torch.autograd import forward_ad
+from torch.nn import functional as F
 
 from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
-from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, QuasiStaticPrepared
+from cbfqp.world_model import (
+    BarrierPrediction,
+    CellPrediction,
+    QuasiStaticModel,
+    QuasiStaticPrepared,
+    cells_from_dense,
+)
 from models.geometry import bilinear_sample, ego_motion_torch, smooth_barrier_torch
 
 #: Checkpoint header written by :func:`save_checkpoint` and checked by :func:`load_checkpoint`.
 CHECKPOINT_FORMAT = "cbfqp-world-model"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 #: Shipped checkpoint (``DeepWorldModel.load()`` with no path).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "world_model.pt"
 REFERENCES = ("nearest", "raw", "softmin")
@@ -90,7 +100,7 @@ class NetConfig:
     frames: int = 4
     height: int = 64
     width: int = 64
-    channels: int = 6
+    channels: int = 8
 
     def __post_init__(self) -> None:
         if self.variant not in ("a", "b"):
@@ -100,24 +110,19 @@ class NetConfig:
 
 
 class WorldNet(nn.Module):
-    """Motion / content encoders, fusion with velocity (and action), decoder (module docstring)."""
+    """Motion / content encoders, fusion with velocity (and action), head (module docstring)."""
 
     def __init__(self, config: NetConfig) -> None:
         super().__init__()
         self.config = config
         c, k = config.channels, config.frames
         n_cond = 4 if config.variant == "a" else 2
-        self.motion = nn.Sequential(
-            nn.Conv2d(k - 1, c, 4, 2, 1), nn.ReLU(), nn.Conv2d(c, c, 3, 1, 1), nn.ReLU()
-        )
-        self.content = nn.Sequential(nn.Conv2d(1, c, 4, 2, 1), nn.ReLU())
+        # stride-2 6 x 6 encoders: each output sees the 3 x 3 neighbourhood of its 2 x 2 block
+        self.motion = nn.Sequential(nn.Conv2d(k - 1, c, 6, 2, 2), nn.ReLU())
+        self.content = nn.Sequential(nn.Conv2d(1, c, 6, 2, 2), nn.ReLU())
         self.cond = nn.Linear(n_cond, 2 * c)
-        self.fuse_in = nn.Conv2d(2 * c, 2 * c, 1)
-        self.fuse = nn.Sequential(
-            nn.ReLU(), nn.Conv2d(2 * c, 2 * c, 3, 1, 2, dilation=2), nn.ReLU()
-        )
-        self.decode = nn.Sequential(nn.ConvTranspose2d(2 * c, c, 4, 2, 1), nn.ReLU())
-        self.head = nn.Conv2d(c + 2, 1, 3, 1, 1)
+        self.fuse = nn.Sequential(nn.Conv2d(2 * c, 2 * c, 3, 1, 2, dilation=2), nn.ReLU())
+        self.head = nn.Conv2d(2 * c, 4, 3, 1, 1)  # 4 logits per 2 x 2 block
         self.prior = nn.Parameter(torch.tensor(4.0))  # logit scale of "the last frame stays"
         self.velocity_head = (
             nn.Sequential(nn.Linear(2 * c + 4, 32), nn.ReLU(), nn.Linear(32, 2))
@@ -133,17 +138,17 @@ class WorldNet(nn.Module):
         Returns next-scan occupancy logits [N, H, W] in the current frame and, for variant
         ``"a"``, the next velocity [N, 2] (action + a learned correction).
         """
-        last = maps[:, -1:]
-        diffs = maps[:, 1:] - maps[:, :-1]
-        cond_in = velocity if action is None else torch.cat([velocity, action], dim=1)
         if (action is None) != (self.config.variant == "b"):
             raise ValueError(
                 f"variant {self.config.variant!r}: action must be given iff variant 'a'"
             )
+        last = maps[:, -1:]
+        diffs = maps[:, 1:] - maps[:, :-1]
+        cond_in = velocity if action is None else torch.cat([velocity, action], dim=1)
         feats = torch.cat([self.motion(diffs), self.content(last)], dim=1)
-        fused = self.fuse(self.fuse_in(feats) + self.cond(cond_in)[:, :, None, None])
-        up = self.decode(fused)
-        logits = self.head(torch.cat([up, last, diffs[:, -1:]], dim=1))[:, 0]
+        fused = self.fuse(feats + self.cond(cond_in)[:, :, None, None])
+        # NCHW before depth-to-space: pixel_shuffle is ~8x slower on channels-last (measured)
+        logits = F.pixel_shuffle(self.head(fused).contiguous(), 2)[:, 0]
         logits = logits + self.prior * (2.0 * last[:, 0] - 1.0)
         if self.velocity_head is None:
             return logits, None
@@ -215,6 +220,19 @@ def load_checkpoint(path: str | Path) -> tuple[WorldNet, dict[str, Any]]:
 
 
 # --------------------------------------------------------------------------- the world model
+@functools.cache
+def _disc_offsets(radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Integer cell offsets ``(di, dj)`` with ``di^2 + dj^2 <= radius^2`` (cells), nearest first."""
+    r = int(np.floor(radius))
+    di, dj = np.mgrid[-r : r + 1, -r : r + 1].reshape(2, -1)
+    d2 = di * di + dj * dj
+    keep = d2 <= radius * radius
+    order = np.argsort(d2[keep], kind="stable")
+    di, dj = di[keep][order], dj[keep][order]
+    di.flags.writeable = dj.flags.writeable = False  # cached: shared by every call
+    return di, dj
+
+
 @dataclass
 class DeepPrepared:
     """Action-independent state of one batch (see :meth:`DeepWorldModel.prepare`)."""
@@ -270,6 +288,11 @@ class DeepWorldModel:
     def variant(self) -> str:
         return self.net.config.variant
 
+    @property
+    def analytic_jacobian(self) -> bool:
+        """Variant b's Jacobian is analytic and cheap (see :mod:`cbfqp.filter`); a's is not."""
+        return self.variant == "b"
+
     # ----------------------------------------------------------------- protocol
     def prepare(
         self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier | None = None
@@ -293,26 +316,30 @@ class DeepWorldModel:
                 cfg, h_ref, np.zeros_like(h_now), None, None, {"maps": maps, "velocity": vel}
             )
         dtype = next(self.net.parameters()).dtype
-        with torch.no_grad():
-            logits, _ = self.net(maps.to(dtype), vel.to(dtype))
+        with torch.inference_mode():
+            # channels-last runs the small convolutions ~1.5x faster on CPU (measured)
+            logits, _ = self.net(
+                maps.to(dtype).contiguous(memory_format=torch.channels_last), vel.to(dtype)
+            )
             p = torch.sigmoid(logits).numpy()
         predicted = p > self.p_min
         h_ref = self._reference(h_now, occupied, predicted & ~occupied, cfg)
-        robot, i, j = np.nonzero(predicted)
-        width = costmap.shape[3]
+        n, _, height, width = costmap.shape
+        flat = np.flatnonzero(predicted)
+        robot, cell = np.divmod(flat, height * width)
+        x, y, r, _ = barrier.cell_table[cell].T
+        q = np.minimum(p.ravel()[flat].astype(np.float64) / self.p_sat, 1.0)
+        # exact action-independent bound (QuasiStaticModel docstring), weighted like g below
+        lower = q * (r - cfg.bounds.v_abs_max * (cfg.dt + cfg.t_h) - cfg.r_min)
+        lower += (1.0 - q) * cfg.r_max
+        selected = np.flatnonzero(lower < (1.0 - cfg.alpha) * h_ref.ravel()[flat])
+        considered = np.zeros((n, height, width), dtype=bool)
+        considered.ravel()[flat[selected]] = True
         cells = QuasiStaticPrepared(
-            n=costmap.shape[0],
-            robot=robot,
-            cell=i * width + j,
-            x=barrier.x[i, j],
-            y=barrier.y[i, j],
-            h=h_ref,
-            considered=occupied,
-            t_h=cfg.t_h,
-            r_min=cfg.r_min,
-            r_max=cfg.r_max,
+            n, robot, cell, x, y, h_ref, considered, cfg.t_h, cfg.r_min, cfg.r_max, selected
         )
-        q = np.minimum(p[robot, i, j].astype(np.float64) / self.p_sat, 1.0)
+        if self._qs.dt != cfg.dt:
+            self._qs = QuasiStaticModel(cfg.dt)
         return DeepPrepared(cfg, h_ref, p, cells, q)
 
     def predict(
@@ -324,27 +351,37 @@ class DeepWorldModel:
         n, height, width = prepared.h.shape
         if self.variant == "b":
             g, jac_cells = self._qs.barrier_next(prepared.cells, action, jacobian=jacobian)
-            pc, cells = prepared.p_cells, prepared.cells
-            g = pc * g + (1.0 - pc) * cfg.r_max  # uncapped smooth barrier of the moved points
-            h_next = np.full((n, height * width), cfg.r_max)
-            h_next[cells.robot, cells.cell] = np.minimum(g, cfg.r_max)
-            lower = np.full((n, height * width), np.inf)
-            r = np.hypot(cells.x, cells.y)
-            bound = r - cfg.bounds.v_abs_max * (cfg.dt + cfg.t_h) - cfg.r_min
-            lower[cells.robot, cells.cell] = pc * bound + (1.0 - pc) * cfg.r_max
-            considered = lower.reshape(n, height, width) < (1.0 - cfg.alpha) * prepared.h
+            q, cells = prepared.p_cells, prepared.cells
+            flat = cells.robot * (height * width) + cells.cell
+            h_next = np.full((n, height, width), cfg.r_max)
+            # uncapped smooth barrier of the moved points, then the cap
+            h_next.ravel()[flat] = np.minimum(q * g + (1.0 - q) * cfg.r_max, cfg.r_max)
             jac = None
             if jac_cells is not None:
-                jac = np.zeros((n, height * width, 2))
-                jac[cells.robot, cells.cell] = pc[:, None] * jac_cells
-                jac = jac.reshape(n, height, width, 2)
-            h_next = h_next.reshape(n, height, width)
+                jac = np.zeros((n, height, width, 2))
+                jac.reshape(-1, 2)[flat] = q[:, None] * jac_cells
+            considered = cells.considered
         else:
             h_next, jac = self._predict_a(prepared, action, jacobian)
             considered = h_next < cfg.r_max - 1e-9
         if self.reference == "softmin":
             return self._softmin(prepared.h, h_next, jac, cfg)
         return BarrierPrediction(prepared.h, h_next, jac, considered)
+
+    def predict_cells(
+        self, prepared: DeepPrepared, action: np.ndarray, *, jacobian: bool = True
+    ) -> CellPrediction:
+        """:meth:`predict` on the considered cells only (the filter's fast path; variant b
+        computes those cells alone, the others extract them from the dense prediction)."""
+        if self.variant != "b" or self.reference == "softmin":
+            return cells_from_dense(self.predict(prepared, action, jacobian=jacobian))
+        cells = self._qs.predict_cells(prepared.cells, action, jacobian=jacobian)
+        q = prepared.p_cells[prepared.cells.selected]
+        r_max = prepared.config.r_max
+        # min(q f + (1 - q) r_max, r_max) = q min(f, r_max) + (1 - q) r_max for q in [0, 1]
+        h_next = q * cells.h_next + (1.0 - q) * r_max
+        jac = None if cells.jacobian is None else q[:, None] * cells.jacobian
+        return CellPrediction(cells.robot, cells.cell, cells.h, h_next, jac)
 
     # ----------------------------------------------------------------- helpers
     def _reference(
@@ -354,15 +391,32 @@ class DeepWorldModel:
 
         ``"nearest"``: the cells of ``free_cells`` (free now, possibly occupied next) take ``h``
         of the nearest cell occupied now within ``match_radius``; other cells keep ``h_now``.
+        The disc of cell offsets is scanned nearest first (equally near: row-major order first).
         """
         if self.reference != "nearest":
             return h_now
         h_ref = h_now.copy()
-        radius = self.match_radius / cfg.grid.resolution
-        for k in np.flatnonzero(free_cells.any(axis=(1, 2)) & occupied.any(axis=(1, 2))):
-            dist, (ii, jj) = ndimage.distance_transform_edt(~occupied[k], return_indices=True)
-            near = free_cells[k] & (dist <= radius)
-            h_ref[k][near] = h_now[k][ii[near], jj[near]]
+        n, height, width = free_cells.shape
+        flat = np.flatnonzero(free_cells)
+        if flat.size == 0:
+            return h_ref
+        # cells; the relative 1e-9 keeps e.g. 0.3 m / 0.1 m = 2.9999999999999996 at 3 cells
+        di, dj = _disc_offsets(self.match_radius / cfg.grid.resolution * (1.0 + 1e-9))
+        pad = int(np.abs(di).max(initial=0))
+        padded = np.zeros((n, height + 2 * pad, width + 2 * pad), dtype=bool)
+        padded[:, pad : pad + height, pad : pad + width] = occupied
+        padded = padded.ravel()
+        robot, ij = np.divmod(flat, height * width)
+        i, j = np.divmod(ij, width)
+        wp = width + 2 * pad
+        # flat index of each free cell in `padded`, plus the offsets (nearest first)
+        base = robot * ((height + 2 * pad) * wp) + (i + pad) * wp + (j + pad)
+        hit = padded[base[:, None] + (di * wp + dj)]  # [C, O]
+        near = hit.any(axis=1)
+        first = hit.argmax(axis=1)[near]
+        # a hit lies inside its own map (padding is free), so the unpadded index is valid
+        partner = flat[near] + di[first] * width + dj[first]
+        h_ref.ravel()[flat[near]] = h_now.ravel()[partner]
         return h_ref
 
     def _softmin(

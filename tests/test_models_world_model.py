@@ -138,6 +138,50 @@ def test_reference_modes(batch: tuple) -> None:
         _model("b", reference="bogus")
 
 
+def test_nearest_reference_matches_a_distance_transform(batch: tuple) -> None:
+    """Every free cell within match_radius of an occupied cell takes h of an occupied cell at
+    the Euclidean-distance-transform distance; the others keep their own h."""
+    from scipy import ndimage
+
+    costmap, velocity, _ = batch
+    barrier = CostmapBarrier()
+    model = _model("b", reference="nearest")
+    occ = costmap[:, -1] > 0.5
+    free = np.random.default_rng(2).random(occ.shape) < 0.3
+    free &= ~occ
+    h_now = barrier.values(costmap[:, -1], velocity)
+    h_ref = model._reference(h_now, occ, free, barrier.config)
+    radius = model.match_radius / barrier.config.grid.resolution + 1e-6  # 0.3 m is 3 cells
+    for k in range(N):
+        dist = ndimage.distance_transform_edt(~occ[k])
+        near = free[k] & (dist <= radius)
+        np.testing.assert_array_equal(h_ref[k][~near], h_now[k][~near])
+        oi, oj = np.nonzero(occ[k])
+        for i, j in zip(*np.nonzero(near), strict=True):
+            at_dist = np.isclose(np.hypot(oi - i, oj - j), dist[i, j])
+            assert np.any(np.isclose(h_now[k][oi[at_dist], oj[at_dist]], h_ref[k][i, j]))
+        assert near.sum() > 10
+
+
+@pytest.mark.parametrize("reference", ["nearest", "raw", "softmin"])
+@pytest.mark.parametrize("variant", ["a", "b"])
+def test_predict_cells_is_predict_on_considered_cells(
+    variant: str, reference: str, batch: tuple
+) -> None:
+    costmap, velocity, action = batch
+    model = _model(variant, torch.float64, reference=reference)
+    prepared = model.prepare(costmap, velocity, CostmapBarrier())
+    dense = model.predict(prepared, action)
+    cells = model.predict_cells(prepared, action)
+    robot, i, j = np.nonzero(dense.considered)
+    np.testing.assert_array_equal(cells.robot, robot)
+    np.testing.assert_array_equal(cells.cell, i * 64 + j)
+    np.testing.assert_allclose(cells.h, dense.h[robot, i, j], atol=1e-12)
+    np.testing.assert_allclose(cells.h_next, dense.h_next[robot, i, j], atol=1e-12)
+    np.testing.assert_allclose(cells.jacobian, dense.jacobian[robot, i, j], atol=1e-12)
+    assert cells.robot.size > 0
+
+
 def test_checkpoint_round_trip_and_errors(tmp_path, batch: tuple) -> None:
     costmap, velocity, _ = batch
     net = _model("b").net
@@ -189,6 +233,32 @@ def test_shipped_checkpoint_loads_and_filters() -> None:
     ok = np.array([s in ("unchanged", "optimal") for s in result.status])
     margin = np.where(result.considered, result.margin, np.inf).min(axis=(1, 2))
     assert np.all(margin[ok] >= -1e-3)
+
+
+def test_filter_fast_path_equals_the_dense_path() -> None:
+    """The filter through ``predict_cells`` (+ analytic_jacobian) and through the plain
+    protocol (``predict`` only) returns the same actions with the shipped model."""
+    from cbfqp.filter import SafetyFilter
+    from envs.core import NavCore
+
+    class DenseOnly:  # the WorldModel protocol and nothing else
+        def __init__(self, model: DeepWorldModel) -> None:
+            self.prepare, self.predict = model.prepare, model.predict
+
+    model = DeepWorldModel.load()
+    core = NavCore("empty_8")
+    core.reset(np.random.default_rng(5))
+    fast, dense = SafetyFilter(world_model=model), SafetyFilter(world_model=DenseOnly(model))
+    needed_qp = 0
+    for _ in range(30):
+        obs = core.observe()
+        nominal = np.tile([1.0, 0.3], (core.num_robots, 1))
+        a, b = fast.filter(obs, nominal), dense.filter(obs, nominal)
+        np.testing.assert_allclose(a.action, b.action, atol=1e-6)
+        assert a.status == b.status
+        needed_qp += sum(s != "unchanged" for s in a.status)
+        core.step(a.action)
+    assert needed_qp > 0
 
 
 def test_alm_path_runs_on_the_deep_model(batch: tuple) -> None:
