@@ -23,5 +23,10 @@ def test_notebook_runs(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPat
         if cell["cell_type"] == "code":
             exec(compile("".join(cell["source"]), f"{path.name}", "exec"), namespace)
     written = {p.name for p in tmp_path.iterdir()}
-    assert {"activity_over_time.png", "intervention_detail.png", "fig3_barrier.png"} <= written
+    assert {
+        "activity_over_time.png",
+        "intervention_detail.png",
+        "fig3_barrier.png",
+        "deep_vs_quasi_static.png",
+    } <= written
     assert all(os.path.getsize(tmp_path / name) > 1000 for name in written)
