@@ -109,3 +109,21 @@ def test_validate_runs(shards: Path, tmp_path: Path) -> None:
             assert 0 <= m["iou"] <= 1 and 0 <= m["infeasible"] <= 1
             # softmin keeps one robot-level row: no per-cell error
             assert np.isnan(m["h_next_mae"]) if label.endswith("softmin") else m["h_next_mae"] >= 0
+
+
+def test_world_bench_last_line_is_json(shards: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from models.bench import main as bench_main
+
+    threads = torch.get_num_threads()
+    try:
+        argv = ["world", "--data", str(shards), "--per-scenario", "10", "--repeats", "2", "--json"]
+        assert bench_main(argv) == 0
+    finally:
+        torch.set_num_threads(threads)  # the bench runs torch on 2 threads
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["torch_threads"] == 2
+    assert set(report["prediction"]) == {"sparse_4", "empty_8"}
+    assert {"quasi_static", "deep_b"} <= set(report["latency"])
+    for per in report["latency"].values():
+        for m in (per["1"], per["8"]):
+            assert 0 < m["filter_min_ms"] <= m["filter_median_ms"] <= m["filter_p90_ms"]
