@@ -60,6 +60,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy import ndimage
 from torch import nn
 from torch.autograd import forward_ad
 from torch.nn import functional as F
@@ -311,7 +312,10 @@ class DeepWorldModel:
         maps = torch.from_numpy(costmap)
         vel = torch.from_numpy(velocity)
         if self.variant == "a":
-            h_ref = self._reference(h_now, occupied, ~occupied, cfg)
+            # any free cell may fill; only those in the square around an occupied cell can match
+            box = 2 * int(self._match_radius_cells(cfg)) + 1
+            near = ndimage.maximum_filter(occupied, size=(1, box, box))
+            h_ref = self._reference(h_now, occupied, near & ~occupied, cfg)
             return DeepPrepared(
                 cfg, h_ref, np.zeros_like(h_now), None, None, {"maps": maps, "velocity": vel}
             )
@@ -400,8 +404,7 @@ class DeepWorldModel:
         flat = np.flatnonzero(free_cells)
         if flat.size == 0:
             return h_ref
-        # cells; the relative 1e-9 keeps e.g. 0.3 m / 0.1 m = 2.9999999999999996 at 3 cells
-        di, dj = _disc_offsets(self.match_radius / cfg.grid.resolution * (1.0 + 1e-9))
+        di, dj = _disc_offsets(self._match_radius_cells(cfg))
         pad = int(np.abs(di).max(initial=0))
         padded = np.zeros((n, height + 2 * pad, width + 2 * pad), dtype=bool)
         padded[:, pad : pad + height, pad : pad + width] = occupied
@@ -418,6 +421,11 @@ class DeepWorldModel:
         partner = flat[near] + di[first] * width + dj[first]
         h_ref.ravel()[flat[near]] = h_now.ravel()[partner]
         return h_ref
+
+    def _match_radius_cells(self, cfg: FilterConfig) -> float:
+        """``match_radius`` in cells; the relative 1e-9 keeps 0.3 m / 0.1 m (= 2.9999999999999996)
+        at 3 cells."""
+        return self.match_radius / cfg.grid.resolution * (1.0 + 1e-9)
 
     def _softmin(
         self, h: np.ndarray, h_next: np.ndarray, jac: np.ndarray | None, cfg: FilterConfig
