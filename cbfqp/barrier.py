@@ -35,11 +35,34 @@ if TYPE_CHECKING:
 
 
 def barrier_at_points(
-    x: np.ndarray, y: np.ndarray, v: np.ndarray, t_h: float, r_min: float
+    x: np.ndarray,
+    y: np.ndarray,
+    v: np.ndarray,
+    t_h: float,
+    r_min: float,
+    *,
+    closing_only: bool = True,
 ) -> np.ndarray:
-    """Uncapped eq. 6, ``r - v * t_h * x / r - r_min``, at robot-frame points (broadcasting)."""
+    """Uncapped eq. 6, ``r - v * t_h * c - r_min`` with ``c = x / r`` (``max(x / r, 0)`` when
+    ``closing_only``), at robot-frame points (broadcasting)."""
     r = np.hypot(x, y)
-    return r - v * t_h * (x / r) - r_min
+    c = x / r
+    if closing_only:
+        c = np.maximum(c, 0.0)
+    return r - v * t_h * c - r_min
+
+
+def required_next(h: np.ndarray, config: FilterConfig) -> np.ndarray:
+    """Lower bound (m) that the CBF condition puts on ``h_next`` of cells with barrier ``h``.
+
+    ``unsafe_cells = "paper"``: ``(1 - alpha) h`` (eq. 8 with ``eps = 0``); for ``h < 0`` this
+    asks ``h`` to grow by ``alpha |h|`` in one step. ``"no_worse"``: ``h - alpha max(h, 0)``, the
+    same for ``h >= 0`` and "do not make it worse" (``h_next >= h``) for a cell already inside
+    the safe distance, so that braking stays admissible there.
+    """
+    if config.unsafe_cells == "paper":
+        return (1.0 - config.alpha) * h
+    return h - config.alpha * np.maximum(h, 0.0)
 
 
 class CostmapBarrier:
@@ -52,8 +75,13 @@ class CostmapBarrier:
         self.y = y
         self.r = np.hypot(x, y)  # [H, W] m, never 0 (the robot sits on a cell corner)
         self.cos = x / self.r  # [H, W] cosine of the bearing of each cell
-        # [H * W, 4] (x, y, r, cos) per flat cell index i * W + j, for sparse gathers
-        self.cell_table = np.stack([a.ravel() for a in (x, y, self.r, self.cos)], axis=1)
+        self.closing_only = self.config.velocity_term == "closing"
+        # [H, W] the factor of v t_h in eq. 6: the cosine, or its closing part max(cos, 0)
+        self.velocity_factor = np.maximum(self.cos, 0.0) if self.closing_only else self.cos
+        # [H * W, 4] (x, y, r, velocity factor) per flat cell index i * W + j, for sparse gathers
+        self.cell_table = np.stack(
+            [a.ravel() for a in (x, y, self.r, self.velocity_factor)], axis=1
+        )
         self._torch_cache: dict[tuple[Any, Any], tuple[torch.Tensor, torch.Tensor]] = {}
 
     def _check_shapes(
@@ -74,7 +102,7 @@ class CostmapBarrier:
         self._check_shapes(occupancy.shape, velocity.shape)
         c = self.config
         v = velocity[..., 0][..., None, None]
-        f = np.minimum(self.r - v * c.t_h * self.cos - c.r_min, c.r_max)
+        f = np.minimum(self.r - v * c.t_h * self.velocity_factor - c.r_min, c.r_max)
         if soft:
             p = np.clip(occupancy.astype(np.float64), 0.0, 1.0)
             return p * f + (1.0 - p) * c.r_max
@@ -93,7 +121,7 @@ class CostmapBarrier:
         if key not in self._torch_cache:
             self._torch_cache[key] = (
                 torch.as_tensor(self.r, dtype=velocity.dtype, device=velocity.device),
-                torch.as_tensor(self.cos, dtype=velocity.dtype, device=velocity.device),
+                torch.as_tensor(self.velocity_factor, dtype=velocity.dtype, device=velocity.device),
             )
         r, cos = self._torch_cache[key]
         v = velocity[..., 0][..., None, None]

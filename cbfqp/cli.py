@@ -2,13 +2,19 @@
 
 ``cbfqp evaluate`` with no arguments runs the SPEC protocol (20 rounds, seeds 0..19) for the
 go-to-goal baseline, ORCA and go-to-goal + CBF safety filter (with the quasi-static and with the
-shipped deep world model) on ``sparse_4``, ``dense_4`` and ``empty_8``, prints a Table I-style
-markdown table and writes under ``results/``:
+shipped deep world model) on ``sparse_4``, ``dense_4``, ``empty_8`` and circle crossing with 8
+and 16 robots (``circle_crossing``, ``circle_crossing_16``), prints a Table I-style markdown
+table and writes under ``results/``:
 
-* ``<method>/<scenario>/`` per setup: ``summary.json``, ``robots.csv`` and ``episodes/`` (one
-  file per finished round: rerunning the command resumes instead of starting over);
+* ``<method>/<scenario>/`` per setup, ``<scenario>`` being the built-in name or the file stem of
+  a TOML path: ``summary.json``, ``robots.csv`` and ``episodes/`` (one file per finished round,
+  with the per-step filter log when the filter ran: rerunning the command resumes instead of
+  starting over);
 * ``results.json`` and ``results.csv`` (one row per method and scenario) and ``table.md``;
 * a GIF and a trajectory plot (paper Fig. 4 style) of go-to-goal + filter on dense_4, seed 0.
+
+``--seeds`` takes a count ``20`` (seeds 0..19), a half-open range ``100:120`` (seeds 100..119)
+or a comma list ``1,5,9``.
 
 This module imports only the standard library at import time: ``envs`` and ``models`` (which
 need the simulator) are imported inside the commands, so ``cbfqp`` itself stays simulator-free.
@@ -26,10 +32,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DEFAULT_SCENARIOS", "METHODS", "main"]
+__all__ = ["DEFAULT_SCENARIOS", "METHODS", "main", "parse_seeds"]
 
-DEFAULT_SCENARIOS = ("sparse_4", "dense_4", "empty_8")
-"""The paper's three evaluation scenarios."""
+DEFAULT_SCENARIOS = ("sparse_4", "dense_4", "empty_8", "circle_crossing", "circle_crossing_16")
+"""The paper's three evaluation scenarios and circle crossing with N = 8 and N = 16 robots."""
 
 METHODS = ("goal", "orca", "goal+cbf", "goal+cbf-deep")
 """Method names: go-to-goal, ORCA (privileged), go-to-goal through the CBF safety filter with
@@ -99,11 +105,71 @@ def _results_csv(summaries: Sequence[dict[str, Any]]) -> str:
     return buffer.getvalue()
 
 
+def parse_seeds(text: str) -> range | list[int]:
+    """Seeds of ``--seeds``: ``"20"`` -> 0..19, ``"100:120"`` -> 100..119, ``"1,5,9"``.
+
+    Raises:
+        argparse.ArgumentTypeError: anything else (negative, empty range, repeated seed).
+    """
+    usage = (
+        "expected a count N (seeds 0..N-1), a range A:B (seeds A..B-1) or a comma list A,B,C "
+        "of integers >= 0"
+    )
+
+    def integer(part: str) -> int:
+        try:
+            value = int(part.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {part.strip()!r} is not an integer; {usage}"
+            ) from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"{text!r}: {value} is negative; {usage}")
+        return value
+
+    if ":" in text:
+        parts = text.split(":")
+        if len(parts) != 2:
+            raise argparse.ArgumentTypeError(f"{text!r}: {usage}")
+        first, stop = (integer(p) for p in parts)
+        if stop <= first:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: the range A:B is empty (B must be > A; B itself is not included)"
+            )
+        return range(first, stop)
+    if "," in text:
+        seeds = [integer(p) for p in text.split(",")]
+        repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+        if repeated:
+            raise argparse.ArgumentTypeError(f"{text!r}: seed(s) {repeated} given twice")
+        return seeds
+    count = integer(text)
+    if count < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: the count must be >= 1")
+    return range(count)
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from models.evaluation import EvaluationResult, evaluate, format_table, write_text_atomic
+    from models.evaluation import (
+        EvaluationResult,
+        evaluate,
+        format_table,
+        scenario_label,
+        write_text_atomic,
+    )
 
     out = Path(args.out)
-    seeds = range(args.seeds)
+    seeds = args.seeds
+    labels = [scenario_label(s) for s in args.scenarios]
+    for k, label in enumerate(labels):
+        if label in labels[:k]:
+            first = args.scenarios[labels.index(label)]
+            print(
+                f"cbfqp evaluate: --scenarios {first} and {args.scenarios[k]} would both write "
+                f"to {out}/<method>/{label}/; give one of them another file name",
+                file=sys.stderr,
+            )
+            return 2
     results: dict[str, list[EvaluationResult]] = {}
     skipped: list[str] = []
     start = time.perf_counter()
@@ -114,16 +180,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             print(f"cbfqp evaluate: skipping {name}: {exc}", file=sys.stderr)
             skipped.append(name)
             continue
-        for scenario in args.scenarios:
+        for scenario, label in zip(args.scenarios, labels, strict=True):
             gif_seed = None
-            if not args.no_gif and (name, scenario) == _GIF_SETUP[:2] and _GIF_SETUP[2] in seeds:
+            if not args.no_gif and (name, label) == _GIF_SETUP[:2] and _GIF_SETUP[2] in seeds:
                 gif_seed = _GIF_SETUP[2]
             result = evaluate(
                 policy,
                 scenario,
                 seeds,
                 env_wrapper=wrapper,
-                out_dir=out / name / scenario,
+                out_dir=out / name / label,
                 record_gif_seed=gif_seed,
                 progress=not args.no_progress,
                 method=name,
@@ -132,7 +198,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             results.setdefault(name, []).append(result)
             s = result.summary()
             print(
-                f"{name:>13} {scenario:>10}: success {100 * s['success_rate']:6.2f}%  "
+                f"{name:>13} {label:>18}: success {100 * s['success_rate']:6.2f}%  "
                 f"collision {100 * s['collision_rate']:6.2f}%  time {s['done_time_s']:5.1f} s  "
                 f"({s['wall_time_s']:.1f} s wall)",
                 file=sys.stderr,
@@ -202,14 +268,15 @@ def _parser() -> argparse.ArgumentParser:
     ev = sub.add_parser(
         "evaluate",
         help="run the SPEC evaluation protocol and print a Table I-style table",
-        description="Evaluate methods on scenarios (seeds 0..N-1, every robot an episode).",
+        description="Evaluate methods on scenarios (one round per seed, every robot an episode).",
     )
     ev.add_argument(
         "--scenarios",
         nargs="+",
         default=list(DEFAULT_SCENARIOS),
         metavar="NAME",
-        help="built-in scenario names or TOML paths (default: %(default)s)",
+        help="built-in scenario names or TOML paths; results go to OUT/<method>/<name or file "
+        "stem>/ (default: %(default)s)",
     )
     ev.add_argument(
         "--methods",
@@ -220,7 +287,14 @@ def _parser() -> argparse.ArgumentParser:
         "the safety filter (quasi-static world model); goal+cbf-deep: the same with the shipped "
         "deep world model (default: all)",
     )
-    ev.add_argument("--seeds", type=int, default=20, metavar="N", help="rounds: seeds 0..N-1")
+    ev.add_argument(
+        "--seeds",
+        type=parse_seeds,
+        default=range(20),
+        metavar="N|A:B|A,B,..",
+        help="one round per seed: N = seeds 0..N-1, A:B = seeds A..B-1, A,B,C = those seeds "
+        "(default: 20)",
+    )
     ev.add_argument("--out", default="results", help="results directory (resumable)")
     ev.add_argument("--no-gif", action="store_true", help="skip the episode GIF and plot")
     ev.add_argument(
@@ -242,9 +316,6 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cbfqp`` console script; returns the exit status."""
     args = _parser().parse_args(argv)
-    if getattr(args, "seeds", 1) < 1:
-        print("cbfqp evaluate: --seeds must be >= 1", file=sys.stderr)
-        return 2
     return int(args.func(args))
 
 

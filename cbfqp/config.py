@@ -1,11 +1,139 @@
-"""Filter configuration: barrier parameters, QP weights, solver chain and tolerances."""
+"""Filter configuration: barrier parameters, QP weights, solver chain and tolerances.
+
+Every field is validated at construction by its entry in ``_FIELD_SPECS`` (type, finiteness and
+range; ints given for float fields are stored as float, lists as tuples); a bad value raises a
+``ValueError`` naming the field, e.g. ``FilterConfig.t_h must be a finite number >= 0 s``.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+import numbers
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, NoReturn
 
 from cbfqp.actions import ActionBounds
 from cbfqp.grid import GridSpec
+
+
+def _fail(name: str, requirement: str, value: object) -> NoReturn:
+    raise ValueError(f"FilterConfig.{name} must be {requirement}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class _Interval:
+    """Admissible values ``low .. high`` of a numeric field, in ``unit`` (open or closed ends)."""
+
+    low: float
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+    unit: str = ""
+
+    def __contains__(self, x: float) -> bool:
+        above = x > self.low if self.low_open else x >= self.low
+        below = x < self.high if self.high_open else x <= self.high
+        return above and below
+
+    def __str__(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        if math.isinf(self.high):
+            return f"{'>' if self.low_open else '>='} {self.low:g}{unit}"
+        left, right = "(" if self.low_open else "[", ")" if self.high_open else "]"
+        return f"in {left}{self.low:g}, {self.high:g}{right}{unit}"
+
+
+@dataclass(frozen=True)
+class _Real:
+    """Finite real number in ``interval`` (int accepted, bool and str rejected); stored as float."""
+
+    interval: _Interval
+
+    def check(self, name: str, value: object) -> float:
+        requirement = f"a finite number {self.interval}"
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            _fail(name, requirement, value)
+        x = float(value)
+        if not (math.isfinite(x) and x in self.interval):
+            _fail(name, requirement, value)
+        return x
+
+
+@dataclass(frozen=True)
+class _Int:
+    """An integer (bool and 1.5 rejected) in ``interval``; stored as int."""
+
+    interval: _Interval
+
+    def check(self, name: str, value: object) -> int:
+        requirement = f"an integer {self.interval}"
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            _fail(name, requirement, value)
+        if int(value) not in self.interval:
+            _fail(name, requirement, value)
+        return int(value)
+
+
+@dataclass(frozen=True)
+class _RealTuple:
+    """A tuple or list of ``length`` finite real numbers, each in ``interval``; stored as tuple."""
+
+    length: int
+    interval: _Interval
+
+    def check(self, name: str, value: object) -> tuple[float, ...]:
+        requirement = f"a tuple of {self.length} finite numbers {self.interval}"
+        if not isinstance(value, tuple | list) or len(value) != self.length:
+            _fail(name, requirement, value)
+        element = _Real(self.interval)
+        try:
+            return tuple(element.check(name, x) for x in value)
+        except ValueError:
+            _fail(name, requirement, value)
+
+
+@dataclass(frozen=True)
+class _Str:
+    """A non-empty str; with ``choices``, one of them."""
+
+    choices: tuple[str, ...] = ()
+
+    def check(self, name: str, value: object) -> str:
+        if not isinstance(value, str) or value == "":
+            _fail(name, "a non-empty str", value)
+        if self.choices and value not in self.choices:
+            _fail(name, f"one of {self.choices}", value)
+        return value
+
+
+@dataclass(frozen=True)
+class _StrTuple:
+    """A tuple or list (may be empty) of non-empty str, not a bare str; stored as tuple."""
+
+    def check(self, name: str, value: object) -> tuple[str, ...]:
+        if isinstance(value, str):
+            _fail(name, f"a tuple of names such as ({value!r},), not a bare str", value)
+        if not isinstance(value, tuple | list) or not all(
+            isinstance(x, str) and x != "" for x in value
+        ):
+            _fail(name, "a tuple of non-empty str", value)
+        return tuple(value)
+
+
+@dataclass(frozen=True)
+class _Instance:
+    """An instance of ``cls`` (``bool`` for flags: 0 and 1 are rejected)."""
+
+    cls: type
+
+    def check(self, name: str, value: object) -> Any:
+        if not isinstance(value, self.cls):
+            _fail(name, f"a {self.cls.__name__}", value)
+        return value
+
+
+_Spec = _Real | _Int | _RealTuple | _Str | _StrTuple | _Instance
 
 
 @dataclass(frozen=True)
@@ -17,6 +145,9 @@ class FilterConfig:
     (robot radius 0.2 m + 0.15 m margin for the 0.1 m cells and for obstacles that move, which
     the quasi-static model does not foresee), ``r_max`` (m) the maximum considered distance,
     ``t_h`` (s) the look-ahead time of the velocity term (the paper's ``Delta t`` in eq. 6).
+    ``robot_radius`` (m): the robot is a disc of this radius; an occupied cell whose centre is
+    within it (``r_ij <= robot_radius``) is reported as ``FilterResult.contact`` and left out of
+    the conditions (no action can move the robot away from its own disc; see ``cbfqp.filter``).
 
     Condition (paper eq. 8): ``h_next_ij(a) - h_ij >= -alpha * h_ij - eps`` with ``0 < alpha <= 1``
     and the control period ``dt`` (s) used by the world model.
@@ -72,6 +203,27 @@ class FilterConfig:
     ``t_h`` 0.1 / 0.5 and ``alpha`` 0.2 / 0.5 were no better at weights (1, 0.1). The figures
     come from ``models.evaluation.evaluate`` with ``SafetyFilterWrapper``.
 
+    Crowd safety (our departures from the paper; ``FilterConfig.paper()`` restores it):
+
+    - ``velocity_term``: ``"closing"`` uses ``max(v cos, 0)`` in eq. 6, so a cell behind a
+      moving robot gets no bonus from its speed and braking never lowers any ``h`` under the
+      quasi-static model; ``"signed"`` is eq. 6 as written.
+    - ``unsafe_cells``: ``"no_worse"`` asks a cell with ``h < 0`` only not to get worse
+      (``h_next >= h``); ``"paper"`` asks it to grow by ``alpha |h|``, which a robot at rest
+      cannot do, so its QP turns infeasible and the relaxed optimum drove on.
+    - ``distance_floor``: an extra row per cell on ``h0 = r - r_min`` (eq. 6 without the velocity
+      term), on ``"moving"`` cells (occupied now but not in every earlier frame), ``"all"``
+      cells, or ``"off"``; see :func:`cbfqp.world_model.floor_cells` for why two robots that
+      both trade distance for braking collide without it.
+    - ``stop_check``: compare a violating solution with the stop actions under the nonlinear
+      condition (:mod:`cbfqp.filter`, step 4).
+
+    Measured on circle_crossing (go-to-goal, quasi-static model, N = 8 and 16, seeds 0..4):
+    the paper's formulation, ``no_worse`` alone, ``closing`` alone, both, and both with the
+    floor but no stop check collided in 100% of robot-episodes; ``t_h = 0`` with ``no_worse``
+    in 0% (0.11 m smallest clearance at N = 16) and ``t_h = 0.1`` in 0% (0.003 m); the defaults
+    in 0% (0.108 m). The figures and the success they cost are in the README ("Crowds").
+
     Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, the negated initial value of the
     augmented Lagrangian (eq. 9) with multipliers ``alm_lambda0``, penalty ``alm_sigma0`` and the
     dynamics normalisation ``alm_gamma``.
@@ -79,6 +231,7 @@ class FilterConfig:
 
     r_min: float = 0.35
     r_max: float = 2.0
+    robot_radius: float = 0.2
     t_h: float = 0.3
     alpha: float = 0.3
     dt: float = 0.1
@@ -97,40 +250,69 @@ class FilterConfig:
     alm_lambda0: float = 1.0
     alm_sigma0: float = 1.0
     alm_gamma: float = 1.0
+    velocity_term: str = "closing"
+    unsafe_cells: str = "no_worse"
+    distance_floor: str = "moving"
+    stop_check: bool = True
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> FilterConfig:
+        """The paper's formulation (eqs. 6-8): signed velocity term, ``(1 - alpha) h`` on every
+        cell, no distance floor, no nonlinear comparison with the stop action; ``overrides``
+        replace any field (e.g. ``relinearize_rounds=0`` for the single linearisation)."""
+        base: dict[str, Any] = {
+            "velocity_term": "signed",
+            "unsafe_cells": "paper",
+            "distance_floor": "off",
+            "stop_check": False,
+        }
+        return cls(**(base | overrides))
 
     def __post_init__(self) -> None:
-        checks = [
-            (self.r_min >= 0, f"r_min must be >= 0 m, got {self.r_min}"),
-            (self.r_max > 0, f"r_max must be > 0 m, got {self.r_max}"),
-            (self.t_h >= 0, f"t_h must be >= 0 s, got {self.t_h}"),
-            (0 < self.alpha <= 1, f"alpha must be in (0, 1], got {self.alpha}"),
-            (self.dt > 0, f"dt must be > 0 s, got {self.dt}"),
-            (0 <= self.occupancy_threshold < 1, "occupancy_threshold must be in [0, 1)"),
-            (
-                len(self.action_weights) == 2 and min(self.action_weights) > 0,
-                f"action_weights must be two positive numbers, got {self.action_weights}",
-            ),
-            (self.slack_weight > 0, f"slack_weight must be > 0, got {self.slack_weight}"),
-            (self.slack_quadratic > 0, f"slack_quadratic must be > 0, got {self.slack_quadratic}"),
-            (self.slack_max > 0, f"slack_max must be > 0, got {self.slack_max}"),
-            (
-                0 <= self.relinearize_rounds <= 3,
-                f"relinearize_rounds must be in 0..3, got {self.relinearize_rounds}",
-            ),
-            (self.feasibility_tol >= 0, "feasibility_tol must be >= 0"),
-            (
-                self.alm_lambda0 >= 0 and self.alm_sigma0 > 0,
-                "need alm_lambda0 >= 0, alm_sigma0 > 0",
-            ),
-            (isinstance(self.solver, str) and self.solver != "", "solver must be a solver name"),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise ValueError(f"FilterConfig: {message}")
-        object.__setattr__(self, "fallback_solvers", tuple(self.fallback_solvers))
-        object.__setattr__(self, "action_weights", tuple(float(x) for x in self.action_weights))
+        for f in fields(self):
+            value = _FIELD_SPECS[f.name].check(f.name, getattr(self, f.name))
+            object.__setattr__(self, f.name, value)
+        if self.r_max < self.r_min:
+            raise ValueError(
+                f"FilterConfig.r_max must be >= r_min = {self.r_min} m, got {self.r_max}"
+            )
 
     @property
     def solver_chain(self) -> tuple[str, ...]:
         """``solver`` followed by the fallbacks, without duplicates."""
         return tuple(dict.fromkeys((self.solver, *self.fallback_solvers)))
+
+
+_NONNEGATIVE_M = _Interval(0.0, unit="m")
+_POSITIVE_M = _Interval(0.0, low_open=True, unit="m")
+_POSITIVE = _Interval(0.0, low_open=True)
+
+# Every FilterConfig field's check (``__post_init__`` needs an entry for each field). A field
+# of str choices gets ``_Str(choices=("a", "b"))``; cross-field checks live in ``__post_init__``.
+_FIELD_SPECS: Mapping[str, _Spec] = {
+    "r_min": _Real(_NONNEGATIVE_M),
+    "r_max": _Real(_POSITIVE_M),
+    "robot_radius": _Real(_POSITIVE_M),
+    "t_h": _Real(_Interval(0.0, unit="s")),
+    "alpha": _Real(_Interval(0.0, 1.0, low_open=True)),
+    "dt": _Real(_Interval(0.0, low_open=True, unit="s")),
+    "bounds": _Instance(ActionBounds),
+    "grid": _Instance(GridSpec),
+    "occupancy_threshold": _Real(_Interval(0.0, 1.0, high_open=True)),
+    "action_weights": _RealTuple(2, _POSITIVE),
+    "slack_weight": _Real(_POSITIVE),
+    "slack_quadratic": _Real(_POSITIVE),
+    "slack_max": _Real(_POSITIVE_M),
+    "solver": _Str(),
+    "fallback_solvers": _StrTuple(),
+    "prune": _Instance(bool),
+    "relinearize_rounds": _Int(_Interval(0, 3)),
+    "feasibility_tol": _Real(_NONNEGATIVE_M),
+    "alm_lambda0": _Real(_Interval(0.0)),
+    "alm_sigma0": _Real(_POSITIVE),
+    "alm_gamma": _Real(_POSITIVE),
+    "velocity_term": _Str(choices=("closing", "signed")),
+    "unsafe_cells": _Str(choices=("no_worse", "paper")),
+    "distance_floor": _Str(choices=("moving", "all", "off")),
+    "stop_check": _Instance(bool),
+}

@@ -4,9 +4,12 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
 
 1. ``a_nom`` is projected onto the action box (``projected`` flags it).
 2. The world model predicts ``h_next(a_nom)`` on the current grid; the nonlinear condition
-   ``h_next_ij - h_ij >= -alpha h_ij`` (paper eq. 8 with ``eps = 0``) is checked on every
-   considered cell. If it holds everywhere the action is returned unchanged (status
-   ``"unchanged"``, no QP: minimal intervention).
+   ``h_next_ij >= required_ij`` (:func:`cbfqp.barrier.required_next`: ``(1 - alpha) h`` for
+   ``h >= 0``, paper eq. 8 with ``eps = 0``; ``h`` itself for a cell already inside the safe
+   distance, ``config.unsafe_cells``) is checked on every considered cell and on every row of
+   the distance floor (``config.distance_floor``, :func:`cbfqp.world_model.floor_cells`). If
+   it holds everywhere the action is returned unchanged (status ``"unchanged"``, no QP:
+   minimal intervention).
 3. Otherwise the condition is linearised at ``a_nom`` (the rows of
    :func:`cbfqp.qp.assemble_qp`, built and pruned for all robots at once; only the solves loop
    over robots), rows that hold over the whole box are pruned exactly, and the QP is solved by
@@ -29,7 +32,16 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
    place; (0.2, 1.0) and no region at all got robots stuck. Each robot keeps its round of
    lowest nonlinear violation (the earliest on ties), because one round alone can be worse
    than none; a round whose solve fails leaves the kept round as it is.
-4. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
+4. Stop check (``config.stop_check``, not in the paper): a kept solution that still violates
+   the nonlinear condition (a relaxed QP, or a linearisation that misled it) is compared, under
+   the nonlinear condition, with the stop actions ``(clip(0, v_min, v_max), w)`` for ``w`` in
+   ``{w_nom, 0, w_min, w_max}``; the least worst violation wins (then the lower cost). A winning
+   stop action is moved back towards the QP solution by bisection (6 steps) as far as its
+   violation allows: status ``"stop"`` (no step) or ``"scaled"``. Under the quasi-static model
+   with the default rules stopping violates no row, so the filter never returns an action that
+   violates its own nonlinear conditions there. Measured (go-to-goal, quasi-static model,
+   circle_crossing N = 8 / 16, seeds 0..4): without it every robot collided, with it none did.
+5. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
    ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
    keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
    for every cell the robot was not moving away from; turning in place moves nothing for a
@@ -61,7 +73,45 @@ on the raw nominal action; the sign convention of :mod:`cbfqp.alm`),
          + sigma / 2 (sum C_ij^2 + D_up^2 + D_low^2)
 
 ``L0 >= 0`` and is 0 iff the nominal action is safe and in the box; the reward is its negative
-so that ``r = r_g + r_c`` penalises unsafe nominal actions.
+so that ``r = r_g + r_c`` penalises unsafe nominal actions. ``r_c`` is finite for every finite
+input: ``L0`` is capped at ``1e12`` (see :func:`augmented_lagrangian0`).
+
+Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
+
+* Measured velocity. ``obs["velocity"] = (v0, w0)`` outside the action box is clipped into it
+  before the world model sees it (``velocity_clipped`` flags the robot). ``h = r - v0 t_h
+  max(cos, 0) - r_min`` falls as ``v0`` grows, and a lower ``h`` lowers ``required_next(h)``
+  (:func:`cbfqp.barrier.required_next`), i.e. loosens the condition: with a wall 0.45 m ahead,
+  ``a_nom = (1, 0)`` and ``distance_floor = "off"``, an unclipped ``v0 = 2`` left ``a_nom``
+  unchanged where ``v0 = 1`` brakes (the floor has no velocity term). Clipped to ``v_max``,
+  ``h`` is higher and the condition tighter. A ``v0 < v_min`` (rolling backwards with
+  ``v_min = 0``) is raised to ``v_min``, which LOWERS ``h`` on the cells ahead (moving away
+  from them raised it): looser there, on purpose. With ``v0 >= 0`` every closing-term ``h`` is
+  ``<= r - r_min``, what the stop action gives, so stopping stays admissible (``unsafe_cells =
+  "no_worse"``); with the measured ``v0 < 0`` the cells just ahead would ask ``h_next >= (1 -
+  alpha) (r - r_min + |v0| t_h cos)``, more than stopping gives, for a speed that no action in
+  the box commands (with ``velocity_term = "signed"`` the clip raises ``h`` on the cells behind
+  instead). ``w0`` is clipped to ``[w_min, w_max]`` too: the quasi-static barrier ignores it,
+  and a learned model only saw velocities in the box.
+* Contact. An occupied cell of the last frame whose centre lies within
+  ``config.robot_radius`` of the robot centre (``r <= robot_radius``) is inside the robot's
+  own disc: the robot already touches it, or the sensor sees the robot itself. ``contact``
+  flags the robot, and such cells enter no condition (no barrier or distance-floor row): no
+  action moves the robot off its own disc, and their ``h ~ r - r_min < 0`` would make every
+  action look infeasible. :class:`~cbfqp.world_model.QuasiStaticModel` never considers them;
+  the filter drops them from any other model's considered cells. The robot is filtered on its
+  other cells as usual; the dense outputs still show these cells, with ``considered`` False.
+* Non-finite predictions (e.g. a corrupted learned model). A NaN or inf in ``h``, ``h_next``
+  or the Jacobian of a considered cell, in any prediction the filter asks for (the dense one
+  at the safe action included), is an error for that robot alone: its cells are dropped from
+  every later step and it gets the stop action of step 4 with status ``"fallback"`` (never
+  ``"unchanged"``), ``slack`` 0, no solver, rows, duals or residuals; its ``r_c`` lacks the
+  cell terms when the prediction at the nominal action was the non-finite one (they are
+  unknown). The other robots are filtered as usual. Any non-finite entry of the dense ``h`` /
+  ``h_next`` is reported as ``r_max`` (the value that carries no obstacle information, as for
+  free space) and ``margin`` is computed from those.
+* An empty batch (``costmap [0, K, H, W]``, ``velocity`` and ``action`` ``[0, 2]``) gives a
+  batched result whose arrays all have leading axis 0 (lists empty).
 
 Batch rule: an observation whose ``costmap`` is ``[K, H, W]`` (one robot) gives an unbatched
 :class:`FilterResult` (no leading axis, ``status`` a str); ``[N, K, H, W]`` gives arrays with a
@@ -80,7 +130,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cbfqp.barrier import CostmapBarrier
+from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError, SolverError, SolverNotFoundError
 from cbfqp.qp import CBFQP, condition_rows, constraint_matrix, make_qp, objective_vector, prunable
@@ -90,12 +140,15 @@ from cbfqp.world_model import (
     QuasiStaticModel,
     WorldModel,
     cells_from_dense,
+    floor_cells,
 )
 
 if TYPE_CHECKING:
     from cbfqp.solvers import Solution
 
-STATUSES = ("unchanged", "optimal", "relaxed", "fallback")
+#: Filter statuses: nominal kept; QP solution without / with slack; no solver succeeded (stop
+#: action); stop action, or QP solution scaled back towards it, chosen by the stop check.
+STATUSES = ("unchanged", "optimal", "relaxed", "fallback", "stop", "scaled")
 
 
 def _solvers() -> ModuleType:
@@ -107,6 +160,8 @@ _FD_STEP = 1e-5  # (m/s, rad/s) central-difference step for models that return n
 _ACTIVE_TOL = 1e-7  # m, a row within this of equality (scaled by 1 + |b|) counts as active
 #: (m/s, rad/s) trust region of re-linearised round 1, doubled each further round (module doc)
 _TRUST_REGION = np.array([0.05, 0.1])
+_LINE_SEARCH_STEPS = 6  # bisection steps from the stop action towards a QP solution (1/64)
+_LAGRANGIAN_CAP = 1e12  # cap of L0 and of each |constraint| in it (augmented_lagrangian0)
 
 
 @dataclass(frozen=True)
@@ -119,7 +174,9 @@ class FilterResult:
     action: np.ndarray  # [N, 2] safe action (v m/s, w rad/s), always inside the box
     nominal: np.ndarray  # [N, 2] nominal action as given (before projection)
     projected: np.ndarray  # [N] bool: the nominal action was outside the box and was projected
-    status: list[str]  # [N] "unchanged" | "optimal" | "relaxed" | "fallback"
+    velocity_clipped: np.ndarray  # [N] bool: obs["velocity"] was outside the box, clipped into it
+    contact: np.ndarray  # [N] bool: an occupied cell's centre is within robot_radius (module doc)
+    status: list[str]  # [N] one of STATUSES; "fallback" also for a non-finite prediction
     slack: np.ndarray  # [N] eps of the QP solution (m), 0 when unchanged or fallback
     h: np.ndarray  # [N, H, W] current barrier
     h_next: np.ndarray  # [N, H, W] predicted barrier at the safe action (current grid)
@@ -205,6 +262,13 @@ def augmented_lagrangian0(
 
     ``margin [N, H, W]`` is ``dh + alpha h`` at the projected nominal action and ``nominal
     [N, 2]`` the raw nominal action.
+
+    Finite for every finite input: each constraint value (``C_ij``, ``D_up``, ``D_low``, in m
+    and m/s-or-rad/s) is bounded below by ``-1e12`` before it is squared, the box norms are
+    computed with ``hypot`` (no squared overflow), and ``L0`` itself is capped at ``1e12``, so
+    ``r_c >= -1e12`` (a nominal action ``(1e200, -1e200)`` gives ``-1e12``, not ``-inf``).
+    Realistic inputs are far below the caps (``|C_ij| <= r_max + r_min + v_max t_h`` plus
+    model error, box excess O(1)) and get the exact value.
     """
     flat = np.flatnonzero(considered)
     robot = flat // (margin.shape[1] * margin.shape[2])
@@ -217,15 +281,16 @@ def _lagrangian0_cells(
     """:func:`augmented_lagrangian0` from the margins ``[C]`` of considered cells of ``robot``."""
     lam, sigma, gamma = config.alm_lambda0, config.alm_sigma0, config.alm_gamma
     n = nominal.shape[0]
-    c = np.minimum(margin, 0.0)
+    c = np.clip(margin, -_LAGRANGIAN_CAP, 0.0)
     sum_c = np.bincount(robot, weights=c, minlength=n)
     sum_c2 = np.bincount(robot, weights=c * c, minlength=n)
     b = config.bounds
     out = np.minimum(np.concatenate([b.high - nominal, nominal - b.low], axis=1), 0.0)
-    out *= out
-    up = gamma * np.sqrt(out[:, 0] + out[:, 1])  # gamma ||min(a_max - a, 0)||
-    low = gamma * np.sqrt(out[:, 2] + out[:, 3])  # gamma ||min(a - a_min, 0)||
-    return -lam * (sum_c - up - low) + 0.5 * sigma * (sum_c2 + up**2 + low**2)
+    # gamma ||min(a_max - a, 0)|| and gamma ||min(a - a_min, 0)||, capped (docstring above)
+    up = np.minimum(gamma * np.hypot(out[:, 0], out[:, 1]), _LAGRANGIAN_CAP)
+    low = np.minimum(gamma * np.hypot(out[:, 2], out[:, 3]), _LAGRANGIAN_CAP)
+    value = -lam * (sum_c - up - low) + 0.5 * sigma * (sum_c2 + up**2 + low**2)
+    return np.minimum(value, _LAGRANGIAN_CAP)
 
 
 class SafetyFilter:
@@ -262,8 +327,18 @@ class SafetyFilter:
         self._weights = np.asarray(self.config.action_weights)
         # optional: analytic_jacobian = True asks for the Jacobian with the first prediction
         self._cheap_jacobian = bool(getattr(self.world_model, "analytic_jacobian", False))
-        # optional fast path: predict_cells(prepared, action, *, jacobian) -> CellPrediction
+        # optional fast path: predict_cells(prepared, action, *, jacobian) -> CellPrediction,
+        # distance-floor rows included; other models are asked for the floor at t_h = 0
         self._sparse = callable(getattr(self.world_model, "predict_cells", None))
+        self._floor_barrier = CostmapBarrier(
+            dataclasses.replace(self.config, t_h=0.0, distance_floor="off")
+        )
+        self._floor: tuple[Any, np.ndarray] | None = None  # per call: (prepared, flat cells)
+        # [H * W] bool: cells whose centre is inside the robot's own disc (module doc, Contact)
+        self._inner = self.barrier.r.ravel() <= self.config.robot_radius
+        self._inner_cells = np.flatnonzero(self._inner)
+        # per call [N] bool: robots with a non-finite considered-cell prediction (set by _cells)
+        self._nonfinite = np.zeros(0, dtype=bool)
 
     def __call__(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
         return self.filter(obs, action)
@@ -291,12 +366,32 @@ class SafetyFilter:
         else:
             dense = self._predict(prepared, action, jacobian)
             cells = cells_from_dense(dense)
+            if self._floor is not None:  # the floor rows, from the model at t_h = 0
+                floor_prepared, flat = self._floor
+                floor = self._predict(floor_prepared, action, jacobian)
+                jac = None
+                if cells.jacobian is not None and floor.jacobian is not None:
+                    jac = np.concatenate([cells.jacobian, floor.jacobian.reshape(-1, 2)[flat]])
+                robot, cell = np.divmod(flat, floor.h.shape[1] * floor.h.shape[2])
+                cells = CellPrediction(
+                    np.concatenate([cells.robot, robot]),
+                    np.concatenate([cells.cell, cell]),
+                    np.concatenate([cells.h, floor.h.ravel()[flat]]),
+                    np.concatenate([cells.h_next, floor.h_next.ravel()[flat]]),
+                    jac,
+                )
         if action.shape[0] > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
-            order = np.argsort(cells.robot, kind="stable")
-            jac = None if cells.jacobian is None else cells.jacobian[order]
-            cells = CellPrediction(
-                cells.robot[order], cells.cell[order], cells.h[order], cells.h_next[order], jac
-            )
+            cells = _take(cells, np.argsort(cells.robot, kind="stable"))
+        # a robot with a non-finite value on a considered cell is flagged for the fallback and
+        # loses its cells; cells inside the robot's own disc enter no condition (module doc)
+        finite = np.isfinite(cells.h) & np.isfinite(cells.h_next)
+        if cells.jacobian is not None:
+            finite &= np.isfinite(cells.jacobian).all(axis=1)
+        if not finite.all():
+            self._nonfinite[cells.robot[~finite]] = True
+        inner = self._inner[cells.cell]
+        if inner.any() or self._nonfinite.any():
+            cells = _take(cells, ~(inner | self._nonfinite[cells.robot]))
         return cells, dense
 
     def _solve(self, problem: CBFQP) -> tuple[Solution | None, float, int]:
@@ -309,7 +404,7 @@ class SafetyFilter:
                 continue
             spent += sol.solve_time_s
             iterations += max(sol.iterations, 0)
-            if sol.found:  # make_solution: found iff x is a finite [3]
+            if sol.acceptable():  # found, finite, primal residual <= solvers.PRIMAL_TOL
                 return sol, spent, iterations
         return None, spent, iterations
 
@@ -317,16 +412,32 @@ class SafetyFilter:
         """Filter nominal action(s) ``[2]`` or ``[N, 2]`` given SPEC observation(s)."""
         start = time.perf_counter()
         cfg = self.config
-        costmap, velocity, raw, batched = _validate(obs, action, cfg)
+        costmap, measured, raw, batched = _validate(obs, action, cfg)
         n = raw.shape[0]
+        if n == 0:
+            return _empty_result(cfg.grid.shape, start)
         low, high = self._low, self._high
         nominal = np.minimum(np.maximum(raw, low), high)
         projected = np.any(nominal != raw, axis=1)
+        # the measured velocity clipped into the box (module doc: never loosens for v0 > v_max)
+        velocity = np.minimum(np.maximum(measured, low), high)
+        velocity_clipped = np.any(velocity != measured, axis=1)
+        hw = costmap.shape[2] * costmap.shape[3]
+        last = costmap[:, -1].reshape(n, hw)[:, self._inner_cells]
+        contact = np.any(last > cfg.occupancy_threshold, axis=1)
+        self._nonfinite = np.zeros(n, dtype=bool)
 
         prepared = self.world_model.prepare(costmap, velocity, self.barrier)
+        self._floor = None
+        if not self._sparse and cfg.distance_floor != "off":
+            floor = floor_cells(costmap, self.barrier, cfg.dt)
+            if floor is not None and floor.robot.size:
+                self._floor = (
+                    self.world_model.prepare(costmap, velocity, self._floor_barrier),
+                    floor.robot * hw + floor.cell,
+                )
         cells, dense = self._cells(prepared, nominal, self._cheap_jacobian)
-        keep = 1.0 - cfg.alpha
-        margin_cells = cells.h_next - keep * cells.h
+        margin_cells = cells.h_next - required_next(cells.h, cfg)
         violated = np.bincount(cells.robot, weights=margin_cells < 0.0, minlength=n) > 0
         r_c = 0.0 - _lagrangian0_cells(margin_cells, cells.robot, raw, cfg)
 
@@ -336,7 +447,6 @@ class SafetyFilter:
         # per-robot scalars as Python lists (numpy scalar writes cost more than the arithmetic)
         slack, solve_time, primal, dual = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
         iterations, num_rows = [0] * n, [0] * n
-        hw = costmap.shape[2] * costmap.shape[3]
         duals = np.zeros((n, hw))
         active = np.zeros((n, hw), dtype=bool)
 
@@ -349,25 +459,48 @@ class SafetyFilter:
                 primal, dual, iterations, num_rows, duals, active,
             )  # fmt: skip
 
-        slack = np.array(slack)
+        # a robot with a non-finite prediction gets the stop action of step 4 (module doc)
+        bad = self._nonfinite
+        stop_v = min(max(0.0, float(low[0])), float(high[0]))
+        safe[bad, 0], safe[bad, 1] = stop_v, nominal[bad, 1]
         # the dense outputs: one prediction at the safe action (reused when nothing changed)
-        if dense is None or violated.any():
+        if dense is None or violated.any() or bad.any():
             dense = self.world_model.predict(prepared, safe, jacobian=False)
-        margin = np.multiply(dense.h, -keep)
-        margin += dense.h_next
+        considered = dense.considered & ~self._inner.reshape(dense.considered.shape[1:])
+        h, h_next = dense.h, dense.h_next
+        broken = ~(np.isfinite(h) & np.isfinite(h_next))
+        if broken.any():
+            late = np.any(broken & considered, axis=(1, 2)) & ~bad
+            if late.any():  # non-finite at a safe action no _cells call had predicted
+                bad |= late
+                safe[late, 0], safe[late, 1] = stop_v, nominal[late, 1]
+                dense = self.world_model.predict(prepared, safe, jacobian=False)
+                considered = dense.considered & ~self._inner.reshape(considered.shape[1:])
+                h, h_next = dense.h, dense.h_next
+            h = np.where(np.isfinite(h), h, cfg.r_max)  # no NaN in the result: r_max (doc)
+            h_next = np.where(np.isfinite(h_next), h_next, cfg.r_max)
+        for k in np.flatnonzero(bad).tolist():
+            status[k], solver_name[k], num_rows[k] = "fallback", "", 0
+            slack[k], primal[k], dual[k] = 0.0, 0.0, 0.0
+        duals[bad] = 0.0
+        active[bad] = False
+        slack = np.array(slack)
+        margin = h_next - required_next(h, cfg)
         d = (safe - nominal) * self._weights
         objective = (d * d).sum(axis=1) + (cfg.slack_weight + cfg.slack_quadratic * slack) * slack
-        shape = dense.considered.shape
+        shape = considered.shape
         result = FilterResult(
             action=safe,
             nominal=raw,
             projected=projected,
+            velocity_clipped=velocity_clipped,
+            contact=contact,
             status=status,
             slack=slack,
-            h=dense.h,
-            h_next=dense.h_next,
+            h=h,
+            h_next=h_next,
             margin=margin,
-            considered=dense.considered,
+            considered=considered,
             active=active.reshape(shape),
             duals=duals.reshape(shape),
             objective=objective,
@@ -419,8 +552,8 @@ class SafetyFilter:
         best = [np.inf] * n  # nonlinear violation (m) of the kept round of each robot
         kept_rows: dict[int, tuple[np.ndarray, np.ndarray | None, np.ndarray]] = {}
         for round_ in range(rounds + 1):
-            g, b = condition_rows(cells.h_next, cells.jacobian, cells.h, a_lin[cells.robot],
-                                  cfg.alpha)  # fmt: skip
+            g, b = condition_rows(cells.h_next, cells.jacobian, required_next(cells.h, cfg),
+                                  a_lin[cells.robot])  # fmt: skip
             robot, cell = cells.robot, cells.cell
             if cfg.prune:
                 rows = ~prunable(g, b, self._low, self._high)
@@ -462,7 +595,7 @@ class SafetyFilter:
                 found[k] = (v, w, eps, record)
             if rounds:  # the nonlinear condition at this round's solutions
                 cells, _ = self._cells(prepared, trial, round_ < rounds)
-                worst = _worst_margin(cells.robot, cells.h_next - (1.0 - cfg.alpha) * cells.h, n)
+                worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
                 violation = np.maximum(-worst, 0.0).tolist()
             else:
                 violation = [0.0] * n
@@ -480,10 +613,84 @@ class SafetyFilter:
             if not todo:
                 break
             a_lin[todo] = trial[todo]
+        if cfg.stop_check and kept_rows:
+            if rounds == 0:  # the nonlinear condition at the solutions
+                cells, _ = self._cells(prepared, safe, False)
+                worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
+                for k in kept_rows:
+                    best[k] = max(-float(worst[k]), 0.0)
+            # where the kept action violates the nonlinear condition, a stop action may not
+            candidates = [k for k in kept_rows if best[k] > cfg.feasibility_tol]
+            if candidates:
+                self._compare_stop(prepared, nominal, candidates, best, safe, status, slack)
         for k, (row_cells, z, tight) in kept_rows.items():
             if z is not None:
                 duals[k, row_cells] = z
             active[k, row_cells] = tight
+
+    def _compare_stop(
+        self,
+        prepared: Any,
+        nominal: np.ndarray,
+        unsafe: list[int],
+        best: list[float],
+        safe: np.ndarray,
+        status: list[str],
+        slack: list[float],
+    ) -> None:
+        """Step 4 of the module docstring for the robots ``unsafe`` (in place on the outputs).
+
+        Stop candidates ``v = clip(0, v_min, v_max)`` with ``w`` in ``{w_nom, 0, w_min, w_max}``
+        are compared with the kept solution under the nonlinear condition: the least worst
+        violation wins, then the least ``||W (a - a_nom)||``. A winning stop action is then moved
+        back towards the kept solution by bisection, as far as its violation allows."""
+        cfg = self.config
+        n = nominal.shape[0]
+        (v_lo, w_lo), (v_hi, w_hi) = self._low.tolist(), self._high.tolist()
+        stop_v = min(max(0.0, v_lo), v_hi)
+        rows = np.array(unsafe)
+        choices = [(safe[k].copy(), best[k]) for k in unsafe]
+        for w in (None, min(max(0.0, w_lo), w_hi), w_lo, w_hi):
+            trial = safe.copy()
+            trial[rows, 0] = stop_v
+            trial[rows, 1] = nominal[rows, 1] if w is None else w
+            cells, _ = self._cells(prepared, trial, False)
+            worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
+            for i, k in enumerate(unsafe):
+                violation = max(-float(worst[k]), 0.0)
+                kept, kept_violation = choices[i]
+                d_new = (trial[k] - nominal[k]) * self._weights
+                d_old = (kept - nominal[k]) * self._weights
+                if violation < kept_violation - 1e-9 or (
+                    violation <= max(kept_violation, cfg.feasibility_tol)
+                    and d_new @ d_new < d_old @ d_old
+                ):
+                    choices[i] = (trial[k].copy(), violation)
+        moved = [i for i, k in enumerate(unsafe) if not np.array_equal(choices[i][0], safe[k])]
+        if not moved:
+            return
+        # bisection from the stop action towards the QP solution: the largest step whose
+        # worst violation stays at the stop action's (or feasibility_tol)
+        idx = rows[moved]
+        start = np.array([choices[i][0] for i in moved])
+        end = safe[idx].copy()
+        limit = np.array([max(choices[i][1], cfg.feasibility_tol) for i in moved])
+        lo_t, hi_t = np.zeros(len(moved)), np.ones(len(moved))
+        for _ in range(_LINE_SEARCH_STEPS):
+            mid = 0.5 * (lo_t + hi_t)
+            trial = safe.copy()
+            trial[idx] = start + mid[:, None] * (end - start)
+            cells, _ = self._cells(prepared, trial, False)
+            worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
+            ok = np.maximum(-worst[idx], 0.0) <= limit
+            lo_t = np.where(ok, mid, lo_t)
+            hi_t = np.where(ok, hi_t, mid)
+        for j, i in enumerate(moved):
+            k = unsafe[i]
+            safe[k] = start[j] + lo_t[j] * (end[j] - start[j])
+            status[k] = "stop" if lo_t[j] == 0.0 else "scaled"
+            slack[k] = 0.0
+            best[k] = choices[i][1]
 
 
 def _worst_margin(robot: np.ndarray, margin: np.ndarray, n: int) -> np.ndarray:
@@ -494,6 +701,46 @@ def _worst_margin(robot: np.ndarray, margin: np.ndarray, n: int) -> np.ndarray:
     if nonempty.any():
         worst[nonempty] = np.minimum.reduceat(margin, starts[:-1][nonempty])
     return worst
+
+
+def _take(cells: CellPrediction, index: np.ndarray) -> CellPrediction:
+    """The cells of ``cells`` picked by ``index`` (positions or a bool mask ``[C]``)."""
+    jac = None if cells.jacobian is None else cells.jacobian[index]
+    return CellPrediction(
+        cells.robot[index], cells.cell[index], cells.h[index], cells.h_next[index], jac
+    )
+
+
+def _empty_result(grid: tuple[int, int], start: float) -> FilterResult:
+    """The batched result of an empty batch: every array has leading axis 0, lists are empty."""
+
+    def empty(*shape: int, dtype: type = np.float64) -> np.ndarray:
+        return np.zeros((0, *shape), dtype=dtype)
+
+    return FilterResult(
+        action=empty(2),
+        nominal=empty(2),
+        projected=empty(dtype=bool),
+        velocity_clipped=empty(dtype=bool),
+        contact=empty(dtype=bool),
+        status=[],
+        slack=empty(),
+        h=empty(*grid),
+        h_next=empty(*grid),
+        margin=empty(*grid),
+        considered=empty(*grid, dtype=bool),
+        active=empty(*grid, dtype=bool),
+        duals=empty(*grid),
+        objective=empty(),
+        r_c=empty(),
+        solver=[],
+        solve_time_s=empty(),
+        iterations=empty(dtype=np.int64),
+        primal_residual=empty(),
+        dual_residual=empty(),
+        num_rows=empty(dtype=np.int64),
+        filter_time_s=time.perf_counter() - start,
+    )
 
 
 def _unbatch(result: FilterResult) -> FilterResult:

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from cbfqp.barrier import required_next
 from cbfqp.config import FilterConfig
 from cbfqp.world_model import BarrierPrediction
 
@@ -142,16 +143,18 @@ def _constant_parts(config: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def condition_rows(
-    h_next: np.ndarray, jacobian: np.ndarray, h: np.ndarray, a_lin: np.ndarray, alpha: float
+    h_next: np.ndarray, jacobian: np.ndarray, required: np.ndarray, a_lin: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rows ``g [M, 2]`` and right-hand sides ``b [M]`` of ``g . a - eps <= b``.
 
-    ``a_lin`` is one action ``[2]`` or one per row ``[M, 2]`` (a batch of robots at once)."""
+    ``required [M]`` is the bound on ``h_next`` of each row
+    (:func:`cbfqp.barrier.required_next`, ``(1 - alpha) h`` in the paper); ``a_lin`` is one
+    action ``[2]`` or one per row ``[M, 2]`` (a batch of robots at once)."""
     g = -jacobian
     if a_lin.ndim == 1:
         a_lin = a_lin[None]
     b = h_next - (jacobian[:, 0] * a_lin[:, 0] + jacobian[:, 1] * a_lin[:, 1])
-    b -= (1.0 - alpha) * h
+    b -= required
     return g, b
 
 
@@ -245,7 +248,7 @@ def assemble_qp(
     at ``a_lin`` (default ``nominal``) and the current ``h [M]`` (what :func:`build_qp` gathers)."""
     nominal = np.asarray(nominal, dtype=np.float64).reshape(2)
     a_lin = nominal if a_lin is None else np.asarray(a_lin, dtype=np.float64).reshape(2)
-    g, b = condition_rows(h_next, jacobian, h, a_lin, config.alpha)
+    g, b = condition_rows(h_next, jacobian, required_next(h, config), a_lin)
     if prune and cells.size:
         _, lb, ub = _constant_parts(config)
         keep = ~prunable(g, b, lb[:2], ub[:2])

@@ -42,7 +42,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from cbfqp.barrier import CostmapBarrier
+from cbfqp.barrier import CostmapBarrier, required_next
 
 _TAYLOR_PHI = 1e-2  # below this |w dt| the arc uses its Taylor series
 _SCALAR_BATCH = 32  # robots; up to this many the arc is computed with math, not numpy
@@ -185,6 +185,53 @@ class QuasiStaticPrepared:
     r_min: float  # m
     r_max: float  # m
     selected: np.ndarray | None = None  # [C] positions in the lists above of considered cells
+    closing_only: bool = True  # velocity term on the closing part of the bearing only
+    floor: FloorCells | None = None  # the distance-floor rows (None: no floor)
+
+
+@dataclass(frozen=True)
+class FloorCells:
+    """Occupied cells that get a distance-floor row (see :func:`floor_cells`), flat lists."""
+
+    robot: np.ndarray  # [F] robot index
+    cell: np.ndarray  # [F] flat cell index i * W + j
+    x: np.ndarray  # [F] robot-frame cell centre, m
+    y: np.ndarray  # [F]
+    h: np.ndarray  # [F] current distance barrier min(r - r_min, r_max), m
+
+
+def floor_cells(costmap: np.ndarray, barrier: CostmapBarrier, dt: float) -> FloorCells | None:
+    r"""The cells of the distance floor for a batch ``costmap [N, K, H, W]`` (None when off).
+
+    The floor is the barrier without its velocity term, ``h0 = min(r - r_min, r_max)`` (m),
+    with the same condition (:func:`cbfqp.barrier.required_next`) as an extra row per cell.
+    Eq. 6 trades distance for speed: inside ``r_min + v t_h`` a robot may keep closing in as
+    long as it brakes, which is sound for a static obstacle but not when the obstacle is
+    another robot doing the same (both close in; measured: every robot of circle_crossing
+    collided). ``h0`` cannot be traded, and its condition bounds each robot's own approach to
+    ``alpha h0`` per step, so two robots that both hold it close in by at most ``2 alpha h0``
+    (``alpha <= 0.5`` keeps ``h0 >= 0``). ``config.distance_floor``: ``"all"`` occupied
+    cells of the last frame, ``"moving"`` only those not occupied in every earlier frame of the
+    stack (static obstacles keep their cells in the ego-motion-compensated stack, so they are
+    left to eq. 6 alone), ``"off"``. Cells whose floor holds for every action in the box
+    (``r - v_max dt - r_min >= required``) are left out, and so are cells inside the robot's
+    own disc (``r <= config.robot_radius``, see :class:`QuasiStaticModel`).
+    """
+    c = barrier.config
+    if c.distance_floor == "off":
+        return None
+    n, _, height, width = costmap.shape
+    hw = height * width
+    occupied = costmap[:, -1].reshape(n, hw) > c.occupancy_threshold
+    if c.distance_floor == "moving":
+        occupied &= ~(costmap[:, :-1].reshape(n, -1, hw) > c.occupancy_threshold).all(axis=1)
+    flat = np.flatnonzero(occupied)
+    robot, cell = np.divmod(flat, hw)
+    x, y, r, _ = barrier.cell_table[cell].T
+    h0 = np.minimum(r - c.r_min, c.r_max)
+    violable = r - c.bounds.v_abs_max * dt - c.r_min < required_next(h0, c)
+    keep = np.flatnonzero(violable & (r > c.robot_radius))  # not inside the robot's own disc
+    return FloorCells(robot[keep], cell[keep], x[keep], y[keep], h0[keep])
 
 
 class QuasiStaticModel:
@@ -193,7 +240,10 @@ class QuasiStaticModel:
     ``considered`` marks the occupied cells whose condition can fail for SOME action in the
     box, by an exact bound: the robot moves at most ``|v| dt`` and the velocity term is at most
     ``|v| t_h``, so ``f >= r - v_abs_max (dt + t_h) - r_min``; a cell with that lower bound
-    ``>= (1 - alpha) h`` holds for every admissible action and is left out.
+    ``>= (1 - alpha) h`` holds for every admissible action and is left out. So is every cell
+    inside the robot's own disc (``r <= config.robot_radius``; no distance-floor row either):
+    no action moves the robot off it. Such a cell keeps its ``h`` and ``h_next`` in the dense
+    arrays (it is still an occupied cell) but enters no condition.
     """
 
     #: The Jacobian is a few multiplications next to the values (see :mod:`cbfqp.filter`).
@@ -219,12 +269,14 @@ class QuasiStaticModel:
         h = np.full((n, height, width), c.r_max)
         h.ravel()[flat] = h_cells
         lower = r - c.bounds.v_abs_max * (self.dt + c.t_h) - c.r_min
-        selected = np.flatnonzero(lower < (1.0 - c.alpha) * h_cells)
+        # a cell inside the robot's own disc cannot be avoided by any action: never considered
+        selected = np.flatnonzero((lower < required_next(h_cells, c)) & (r > c.robot_radius))
         considered = np.zeros((n, height, width), dtype=bool)
         considered.ravel()[flat[selected]] = True
         return QuasiStaticPrepared(
-            n, robot, cell, x, y, h, considered, c.t_h, c.r_min, c.r_max, selected
-        )
+            n, robot, cell, x, y, h, considered, c.t_h, c.r_min, c.r_max, selected,
+            barrier.closing_only, floor_cells(costmap, barrier, self.dt),
+        )  # fmt: skip
 
     def predict(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
@@ -256,10 +308,22 @@ class QuasiStaticModel:
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
         f, jac = _points_next(
             robot, prepared.x[sel], prepared.y[sel], a, self.dt, prepared.t_h, prepared.r_min,
-            jacobian,
+            jacobian, prepared.closing_only,
         )  # fmt: skip
         h = prepared.h.reshape(prepared.n, -1)[robot, cell]
-        return CellPrediction(robot, cell, h, np.minimum(f, prepared.r_max), jac)
+        h_next = np.minimum(f, prepared.r_max)
+        fl = prepared.floor
+        if fl is not None and fl.robot.size:
+            f0, jac0 = _points_next(
+                fl.robot, fl.x, fl.y, a, self.dt, 0.0, prepared.r_min, jacobian
+            )  # fmt: skip
+            robot = np.concatenate([robot, fl.robot])
+            cell = np.concatenate([cell, fl.cell])
+            h = np.concatenate([h, fl.h])
+            h_next = np.concatenate([h_next, np.minimum(f0, prepared.r_max)])
+            if jac is not None:
+                jac = np.concatenate([jac, jac0])
+        return CellPrediction(robot, cell, h, h_next, jac)
 
     def barrier_next(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
@@ -268,7 +332,7 @@ class QuasiStaticModel:
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
         return _points_next(
             prepared.robot, prepared.x, prepared.y, a, self.dt, prepared.t_h, prepared.r_min,
-            jacobian,
+            jacobian, prepared.closing_only,
         )  # fmt: skip
 
 
@@ -281,8 +345,12 @@ def _points_next(
     t_h: float,
     r_min: float,
     jacobian: bool,
+    closing_only: bool = True,
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Uncapped ``f`` and ``df / d(v, w)`` of obstacle points ``(x, y)`` of robots ``robot``."""
+    """Uncapped ``f`` and ``df / d(v, w)`` of obstacle points ``(x, y)`` of robots ``robot``.
+
+    ``closing_only``: the velocity term uses ``max(d'_x / |d'|, 0)`` (points behind the robot
+    get no bonus from its speed), else the signed bearing of eq. 6."""
     if robot.size == 0:
         return np.zeros(0), (np.zeros((0, 2)) if jacobian else None)
     consts = _robot_constants(action, dt, t_h)
@@ -295,6 +363,10 @@ def _points_next(
     rho = np.maximum(np.hypot(dx, dy), _RHO_FLOOR)
     inv = 1.0 / rho
     ux = dx * inv
+    ahead = ux
+    if closing_only:
+        ahead = np.maximum(ux, 0.0)
+        vth = vth * (ux > 0.0)  # the velocity term and its derivative vanish behind the robot
     f = rho - vth * ux - r_min
     if not jacobian:
         return f, None
@@ -304,6 +376,6 @@ def _points_next(
     gyw = -dt * dx - rwy
     # d|d'| = u . g,   d(d'_x / |d'|) = u_y (u_y g_x - u_x g_y) / |d'|
     jac = np.empty((f.shape[0], 2))
-    jac[:, 0] = ux * gxv + uy * gyv - t_h * ux - vth * uy * (uy * gxv - ux * gyv) * inv
+    jac[:, 0] = ux * gxv + uy * gyv - t_h * ahead - vth * uy * (uy * gxv - ux * gyv) * inv
     jac[:, 1] = ux * gxw + uy * gyw - vth * uy * (uy * gxw - ux * gyw) * inv
     return f, jac

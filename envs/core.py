@@ -196,10 +196,10 @@ class NavCore:
         """Start an episode: sample starts, headings and goals from ``rng`` (or use those given).
 
         ``rng`` is also the source of lidar noise during the episode. Explicit ``starts`` /
-        ``goals`` ([N, 2], world frame, m) and ``headings`` ([N], rad) replace the sampled ones.
+        ``goals`` ([N, 2], world frame, m) and ``headings`` ([N], rad) are used as given and
+        only the missing ones are sampled (see :func:`envs.scenario.sample_starts_goals`: with
+        ``heading = "goal"`` the robots face the given goals from the given starts).
         """
-        self._rng = rng
-        s_start, s_head, s_goal = sample_starts_goals(self.scenario, rng)
         n = self.num_robots
         for label, value, shape in (
             ("starts", starts, (n, 2)),
@@ -212,10 +212,9 @@ class NavCore:
                     raise ValueError(
                         f"{label}: expected finite array of shape {shape}, got {value!r}"
                     )
+        self._rng = rng
         self._reset_state(
-            s_start if starts is None else starts,
-            s_head if headings is None else headings,
-            s_goal if goals is None else goals,
+            *sample_starts_goals(self.scenario, rng, starts=starts, headings=headings, goals=goals)
         )
         self.min_clearance_m = self.clearances()
         self._ready = True

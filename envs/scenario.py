@@ -13,13 +13,25 @@ border:
 - ``[[obstacles]]``: ``type = "circle"`` with ``center = [x, y]``, ``radius``;
   ``type = "polygon"`` with convex ``vertices = [[x, y], ...]`` (either orientation, stored CCW);
   ``type = "box"`` with ``center``, ``size = [sx, sy]`` and optional ``angle`` (rad, CCW)
-- ``[sampling]``: ``mode = "random"`` (rejection sampling) with ``min_start_separation``,
-  ``min_goal_separation`` (centre-to-centre, m), ``min_start_goal_distance`` (m),
-  ``obstacle_clearance`` and ``wall_clearance`` (gap between the robot's edge and the obstacle /
-  wall, m), ``max_tries``; or ``mode = "circle"`` (robots evenly spaced on a circle, each goal
-  diametrically opposite) with ``radius`` (m), optional ``center`` (default the arena centre) and
-  ``random_rotation`` (bool: rotate the layout by a random angle). ``heading`` is ``"random"``
-  or ``"goal"`` (initial heading towards the goal).
+- ``[sampling]``: where the robots start and go. ``obstacle_clearance`` and ``wall_clearance``
+  (gap between the robot's edge and the obstacle / wall, m, default 0.3 each) apply to every
+  mode. The modes:
+
+  - ``mode = "random"`` (the default; rejection sampling) with ``min_start_separation``,
+    ``min_goal_separation`` (centre-to-centre, m), ``min_start_goal_distance`` (m) and
+    ``max_tries`` (candidates per robot);
+  - ``mode = "circle"`` (robots evenly spaced on a circle, each goal diametrically opposite)
+    with ``radius`` (m), optional ``center`` (default the arena centre) and ``random_rotation``
+    (bool: rotate the layout by a random angle);
+  - ``mode = "fixed"`` with ``starts = [[x, y], ...]`` and ``goals = [[x, y], ...]`` (m, one
+    per robot) and optionally ``headings = [rad, ...]`` (one per robot; then leave ``heading``
+    out). Checked on loading: one entry per robot, every start and goal at least
+    ``robot_radius + wall_clearance`` from the walls and ``robot_radius + obstacle_clearance``
+    from the obstacles, starts more than ``2 * robot_radius`` apart (centre to centre, so no
+    two robots touch). Nothing random is drawn except the headings with ``heading = "random"``.
+
+  ``heading`` is ``"random"`` (uniform in [-pi, pi), drawn from the reset generator; the
+  default) or ``"goal"`` (initial heading towards the goal).
 - ``[reward]``: overrides of :class:`envs.reward.RewardConfig`.
 """
 
@@ -63,7 +75,11 @@ _SAMPLING_DEFAULTS: dict[str, Any] = {
     "radius": 4.0,
     "center": None,
     "random_rotation": True,
+    "starts": None,
+    "goals": None,
+    "headings": None,
 }
+_FIXED_KEYS = ("starts", "goals", "headings")
 
 
 @dataclass(frozen=True)
@@ -83,7 +99,12 @@ class PolygonObstacle:
 
 @dataclass(frozen=True)
 class SamplingConfig:
-    """How starts and goals are drawn (see the module docstring for each field)."""
+    """How starts and goals are drawn (see the module docstring for each field).
+
+    ``heading`` is ``"random"``, ``"goal"`` or ``"fixed"`` (the file gives ``headings``).
+    ``starts``, ``goals`` ((x, y) per robot, m) and ``headings`` (rad per robot) are set only in
+    ``mode = "fixed"`` (``headings`` only when given).
+    """
 
     mode: str
     heading: str
@@ -96,6 +117,9 @@ class SamplingConfig:
     radius: float
     center: tuple[float, float] | None
     random_rotation: bool
+    starts: tuple[tuple[float, float], ...] | None = None
+    goals: tuple[tuple[float, float], ...] | None = None
+    headings: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -117,14 +141,20 @@ class Scenario:
     @property
     def geometry(self) -> ObstacleGeometry:
         """The static obstacles as arrays for distance queries."""
-        circles = [(o.center, o.radius) for o in self.obstacles if isinstance(o, CircleObstacle)]
-        polys = [np.array(o.vertices) for o in self.obstacles if isinstance(o, PolygonObstacle)]
-        return ObstacleGeometry.build(circles, polys)
+        return _obstacle_geometry(self.obstacles)
 
     @property
     def max_steps(self) -> int:
         """Number of 0.1 s steps in the time limit."""
         return round(self.time_limit_s / 0.1)
+
+
+def _obstacle_geometry(
+    obstacles: tuple[CircleObstacle | PolygonObstacle, ...],
+) -> ObstacleGeometry:
+    circles = [(o.center, o.radius) for o in obstacles if isinstance(o, CircleObstacle)]
+    polys = [np.array(o.vertices) for o in obstacles if isinstance(o, PolygonObstacle)]
+    return ObstacleGeometry.build(circles, polys)
 
 
 def available_scenarios() -> list[str]:
@@ -240,7 +270,7 @@ def _validate(raw: dict[str, Any]) -> Scenario:
     sampling_raw = raw.get("sampling", {})
     if not isinstance(sampling_raw, Mapping):
         raise ValueError("field 'sampling': expected a table")
-    sampling = _sampling(sampling_raw, arena)
+    sampling = _sampling(sampling_raw, arena, num, radius, _obstacle_geometry(obstacles))
 
     reward_raw = raw.get("reward", {})
     if not isinstance(reward_raw, Mapping):
@@ -314,16 +344,22 @@ def _obstacle(raw: Any, k: int, arena: tuple[float, float]) -> CircleObstacle | 
     return PolygonObstacle(tuple((float(x), float(y)) for x, y in verts))
 
 
-def _sampling(raw: Mapping[str, Any], arena: tuple[float, float]) -> SamplingConfig:
+def _sampling(
+    raw: Mapping[str, Any],
+    arena: tuple[float, float],
+    num_robots: int,
+    robot_radius: float,
+    geometry: ObstacleGeometry,
+) -> SamplingConfig:
     unknown = sorted(set(raw) - set(_SAMPLING_DEFAULTS))
     if unknown:
         raise ValueError(
             f"field 'sampling': unknown key(s) {unknown}; valid keys: {sorted(_SAMPLING_DEFAULTS)}"
         )
     merged = {**_SAMPLING_DEFAULTS, **raw}
-    if merged["mode"] not in ("random", "circle"):
+    if merged["mode"] not in ("random", "circle", "fixed"):
         raise ValueError(
-            f"field 'sampling.mode': expected 'random' or 'circle', got {merged['mode']!r}"
+            f"field 'sampling.mode': expected 'random', 'circle' or 'fixed', got {merged['mode']!r}"
         )
     if merged["heading"] not in ("random", "goal"):
         raise ValueError(
@@ -350,45 +386,184 @@ def _sampling(raw: Mapping[str, Any], arena: tuple[float, float]) -> SamplingCon
             "field 'sampling.random_rotation': expected true/false, "
             f"got {merged['random_rotation']!r}"
         )
+    heading = merged["heading"]
+    fixed: dict[str, Any] = dict.fromkeys(_FIXED_KEYS)
+    if merged["mode"] == "fixed":
+        for key in ("starts", "goals"):
+            if merged[key] is None:
+                raise ValueError(f"field 'sampling.{key}': missing (required with mode = 'fixed')")
+            fixed[key] = _placements(
+                merged[key],
+                key,
+                arena,
+                num_robots,
+                robot_radius,
+                geometry,
+                values["wall_clearance"],
+                values["obstacle_clearance"],
+            )
+        _check_start_gaps(fixed["starts"], robot_radius)
+        if merged["headings"] is not None:
+            if raw.get("heading") is not None:
+                raise ValueError(
+                    "field 'sampling.heading': leave it out when 'sampling.headings' is given"
+                )
+            fixed["headings"] = _headings(merged["headings"], num_robots)
+            heading = "fixed"
+    else:
+        given = [k for k in _FIXED_KEYS if merged[k] is not None]
+        if given:
+            raise ValueError(
+                f"field 'sampling.{given[0]}': only allowed with mode = 'fixed' "
+                f"(mode is {merged['mode']!r})"
+            )
     return SamplingConfig(
         mode=merged["mode"],
-        heading=merged["heading"],
+        heading=heading,
         max_tries=tries,
         center=center,
         random_rotation=merged["random_rotation"],
         **values,
+        **fixed,
     )
 
 
-def sample_starts_goals(
-    scenario: Scenario, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Draw start positions [N, 2], start headings [N] (rad) and goals [N, 2] (world frame, m).
+def _placements(
+    value: Any,
+    key: str,
+    arena: tuple[float, float],
+    num_robots: int,
+    robot_radius: float,
+    geometry: ObstacleGeometry,
+    wall_clearance: float,
+    obstacle_clearance: float,
+) -> tuple[tuple[float, float], ...]:
+    """Validated fixed ``sampling.starts`` / ``sampling.goals``: one free point per robot."""
+    where = f"'sampling.{key}'"
+    if not isinstance(value, list) or len(value) != num_robots:
+        count = len(value) if isinstance(value, list) else value
+        raise ValueError(
+            f"field {where}: expected {num_robots} points [x, y] (one per robot, num_robots = "
+            f"{num_robots}), got {count!r}"
+        )
+    points = tuple(_point(v, f"{where}[{i}]") for i, v in enumerate(value))
+    array = np.array(points)
+    walls = wall_distance(array, arena)
+    obstacles = geometry.signed_distance(array)
+    for i, p in enumerate(points):
+        need = robot_radius + wall_clearance
+        if walls[i] < need:
+            raise ValueError(
+                f"field {where}[{i}]: {list(p)} is {walls[i]:.3f} m from the arena walls "
+                f"(negative: outside [0, {arena[0]}] x [0, {arena[1]}]); needs >= {need:.3f} m "
+                "(robot_radius + sampling.wall_clearance)"
+            )
+        need = robot_radius + obstacle_clearance
+        if obstacles[i] < need:
+            raise ValueError(
+                f"field {where}[{i}]: {list(p)} is {obstacles[i]:.3f} m from the nearest obstacle "
+                f"(negative: inside it); needs >= {need:.3f} m "
+                "(robot_radius + sampling.obstacle_clearance)"
+            )
+    return points
 
-    Randomness comes only from ``rng``. ``random`` mode uses rejection sampling; it raises
-    RuntimeError when ``sampling.max_tries`` candidates per robot do not suffice.
+
+def _check_start_gaps(starts: tuple[tuple[float, float], ...], robot_radius: float) -> None:
+    """Fixed starts must leave every pair of robot discs apart (centre gap > 2 radii)."""
+    array = np.array(starts)
+    gaps = np.linalg.norm(array[:, None] - array[None], axis=-1)
+    gaps[np.diag_indices(len(array))] = np.inf
+    i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
+    if gaps[i, j] <= 2.0 * robot_radius:
+        i, j = sorted((int(i), int(j)))
+        raise ValueError(
+            f"field 'sampling.starts': robots {i} and {j} start {gaps[i, j]:.3f} m apart "
+            f"(centre to centre); robots of robot_radius {robot_radius} m need more than "
+            f"{2.0 * robot_radius:.3f} m"
+        )
+
+
+def _headings(value: Any, num_robots: int) -> tuple[float, ...]:
+    """Validated fixed ``sampling.headings``: one finite angle (rad) per robot."""
+    ok = isinstance(value, list) and len(value) == num_robots
+    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    if not ok or not all(math.isfinite(v) for v in value):
+        raise ValueError(
+            f"field 'sampling.headings': expected {num_robots} finite numbers (rad, one per "
+            f"robot, num_robots = {num_robots}), got {value!r}"
+        )
+    return tuple(float(v) for v in value)
+
+
+def sample_starts_goals(
+    scenario: Scenario,
+    rng: np.random.Generator,
+    *,
+    starts: np.ndarray | None = None,
+    headings: np.ndarray | None = None,
+    goals: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start positions [N, 2], start headings [N] (rad) and goals [N, 2] (world frame, m).
+
+    ``starts``, ``headings`` and ``goals``, when given, are used as they are (not checked) and
+    only the missing ones are drawn, with the scenario's mode:
+
+    * ``random``: rejection sampling (raises RuntimeError when ``sampling.max_tries``
+      candidates per robot do not suffice); given starts (goals) are the reference for
+      ``min_start_goal_distance`` of the drawn goals (starts);
+    * ``circle``: the layout; when only one of starts / goals is given, the other is its
+      reflection through the circle's centre;
+    * ``fixed``: the file's points.
+
+    Headings: ``heading = "goal"`` faces each goal from its start (the given ones when given),
+    ``"fixed"`` takes the file's, ``"random"`` draws them. Randomness comes only from ``rng``;
+    with nothing given it is drawn in the same order as always (starts, goals, headings), so a
+    seed keeps its layout.
     """
     s = scenario.sampling
     n = scenario.num_robots
-    if s.mode == "circle":
-        starts, goals = _circle_layout(scenario, rng)
+    starts = None if starts is None else np.array(starts, dtype=float)
+    goals = None if goals is None else np.array(goals, dtype=float)
+    if s.mode == "fixed":
+        starts = np.array(s.starts, dtype=float) if starts is None else starts
+        goals = np.array(s.goals, dtype=float) if goals is None else goals
+    elif s.mode == "circle":
+        center = _circle_center(scenario)
+        if starts is None and goals is None:
+            starts, goals = _circle_layout(scenario, rng)
+        elif goals is None:
+            goals = 2.0 * center - starts
+        elif starts is None:
+            starts = 2.0 * center - goals
     else:
         geometry = scenario.geometry
-        starts = _rejection(scenario, geometry, rng, None, s.min_start_separation, "start")
-        goals = _rejection(scenario, geometry, rng, starts, s.min_goal_separation, "goal")
-    if s.heading == "goal":
+        if starts is None:
+            starts = _rejection(scenario, geometry, rng, goals, s.min_start_separation, "start")
+        if goals is None:
+            goals = _rejection(scenario, geometry, rng, starts, s.min_goal_separation, "goal")
+    if headings is not None:
+        headings = np.array(headings, dtype=float)
+    elif s.heading == "goal":
         delta = goals - starts
         headings = np.arctan2(delta[:, 1], delta[:, 0])
+    elif s.heading == "fixed":
+        headings = np.array(s.headings, dtype=float)
     else:
         headings = rng.uniform(-np.pi, np.pi, size=n)
     return starts, headings, goals
 
 
+def _circle_center(scenario: Scenario) -> np.ndarray:
+    """Centre (m) of the circle layout: ``sampling.center`` or the arena centre."""
+    w, h = scenario.arena_size
+    center = scenario.sampling.center
+    return np.array(center if center is not None else (w / 2.0, h / 2.0))
+
+
 def _circle_layout(scenario: Scenario, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     s = scenario.sampling
     n = scenario.num_robots
-    w, h = scenario.arena_size
-    center = np.array(s.center if s.center is not None else (w / 2.0, h / 2.0))
+    center = _circle_center(scenario)
     offset = rng.uniform(0.0, 2.0 * np.pi) if s.random_rotation else 0.0
     angles = offset + 2.0 * np.pi * np.arange(n) / n
     ring = np.stack([np.cos(angles), np.sin(angles)], axis=-1) * s.radius
@@ -417,10 +592,12 @@ def _rejection(
     scenario: Scenario,
     geometry: ObstacleGeometry,
     rng: np.random.Generator,
-    starts: np.ndarray | None,
+    anchors: np.ndarray | None,
     separation: float,
     what: str,
 ) -> np.ndarray:
+    """Draw one ``what`` point per robot; robot ``i``'s stays ``min_start_goal_distance`` from
+    ``anchors[i]`` (its goal when drawing starts, its start when drawing goals) if given."""
     s = scenario.sampling
     n = scenario.num_robots
     r = scenario.robot_radius
@@ -438,8 +615,8 @@ def _rejection(
             if len(chosen):
                 gap = np.linalg.norm(cand[:, None] - chosen[None], axis=-1)
                 ok &= np.all(gap >= separation, axis=1)
-            if starts is not None:
-                ok &= np.linalg.norm(cand - starts[i], axis=1) >= s.min_start_goal_distance
+            if anchors is not None:
+                ok &= np.linalg.norm(cand - anchors[i], axis=1) >= s.min_start_goal_distance
             hits = np.flatnonzero(ok)
             if len(hits):
                 found = cand[hits[0]]

@@ -18,6 +18,30 @@ With ``out_dir`` every finished round is stored at once (``episodes/seed_XXXX.js
 and a rerun with the same ``out_dir`` skips the rounds already there, so an interrupted run
 resumes where it stopped. The aggregates go to ``summary.json`` and the per-robot rows to
 ``robots.csv``.
+
+Per-step log (:attr:`EpisodeOutcome.steps_log`), so that a collision can be analysed without a
+rerun. Entry ``t`` of every array is env step ``t`` (0-based: the step from observation ``t`` to
+``t + 1``), robot axis ``N`` next; every robot is logged at every step, also once it is done
+(the filter still runs for it; the env ignores its action). Keys, each present when every
+step's info offers it (the ``cbf_*`` ones come from :mod:`cbfqp.wrappers`):
+
+* ``status`` [T, N] str: the filter status (one of ``cbfqp.filter.STATUSES``, e.g.
+  ``"unchanged"``, ``"optimal"``, ``"relaxed"``, ``"fallback"``);
+* ``slack`` [T, N]: the QP slack eps (m); ``r_c`` [T, N]: the CBF reward (<= 0);
+* ``nominal``, ``action`` [T, N, 2]: the policy's nominal and the filtered action
+  (v m/s, w rad/s);
+* ``intervention`` [T, N]: ``|action - nominal|``, the Euclidean norm over (v, w), which adds
+  m/s and rad/s as plain numbers (so 1 reads as 1 m/s or 1 rad/s of change); it includes the
+  projection of a nominal action outside the bounds;
+* ``clearance_m`` [T, N]: the current surface distance (m) to the nearest obstacle, wall or
+  other robot at the end of the step, from ``env.unwrapped.core.clearances()`` when the env
+  has a :class:`envs.core.NavCore` (for every method, filtered or not).
+
+Floats are rounded to :data:`LOG_DIGITS` significant digits (magnitudes below :data:`LOG_ZERO`
+to 0). In the episode file the statuses are codes: ``status`` [T][N] int indexes
+``status_names`` (``cbfqp.filter.STATUSES`` first, in their order); NaN is ``null``.
+``summary.json`` does not hold the logs (only the per-episode ``status_counts``); read them
+with ``EpisodeOutcome.from_dict(json.load(f)["episode"])``.
 """
 
 from __future__ import annotations
@@ -30,7 +54,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +62,8 @@ import numpy as np
 
 __all__ = [
     "ENV_ID",
+    "LOG_DIGITS",
+    "LOG_ZERO",
     "EpisodeOutcome",
     "EvaluationResult",
     "RobotOutcome",
@@ -46,14 +72,30 @@ __all__ = [
     "format_table",
     "make_env",
     "run_episode",
+    "scenario_label",
     "write_text_atomic",
 ]
 
 ENV_ID = "cbfqp/MultiRobotNav-v0"
 """Gymnasium id of the team env (registered on ``import envs``)."""
 
+LOG_DIGITS = 4
+"""Significant digits of the floats in the per-step log."""
+
+LOG_ZERO = 1e-9
+"""Floats in the per-step log smaller than this in magnitude are stored as 0 (solver noise)."""
+
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 EnvWrapper = Callable[[Any], Any]
+
+_INFO_LOG_KEYS = {
+    "cbf_status": "status",
+    "cbf_slack": "slack",
+    "cbf_r_c": "r_c",
+    "cbf_nominal_action": "nominal",
+    "cbf_action": "action",
+}
+"""Step-info key -> per-step log key."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +141,9 @@ class EpisodeOutcome:
         truncated: ended by the time limit (rather than every robot being done).
         wall_time_s: real time the round took, s.
         robots: per-robot outcomes.
+        status_counts: robot-steps per filter status (``{}`` without a filter log).
+        steps_log: the per-step log (see the module docstring) or None (no loggable info, or
+            a round stored before logs existed). Not compared by ``==``.
     """
 
     seed: int
@@ -107,18 +152,25 @@ class EpisodeOutcome:
     truncated: bool
     wall_time_s: float
     robots: tuple[RobotOutcome, ...]
+    status_counts: dict[str, int] = field(default_factory=dict)
+    steps_log: dict[str, np.ndarray] | None = field(default=None, compare=False, repr=False)
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (nan becomes null)."""
-        return _json_ready(asdict(self))
+    def to_dict(self, *, include_log: bool = True) -> dict[str, Any]:
+        """JSON-ready dict (nan becomes null); ``steps_log`` only with ``include_log``."""
+        data = _json_ready(asdict(replace(self, steps_log=None)))
+        del data["steps_log"]
+        if include_log and self.steps_log is not None:
+            data["steps_log"] = _log_to_json(self.steps_log)
+        return data
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EpisodeOutcome:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict` (also reads files without ``status_counts`` / log)."""
         robots = tuple(
             RobotOutcome(**{k: (math.nan if v is None else v) for k, v in r.items()})
             for r in data["robots"]
         )
+        log = data.get("steps_log")
         return cls(
             seed=int(data["seed"]),
             duration_s=float(data["duration_s"]),
@@ -126,7 +178,55 @@ class EpisodeOutcome:
             truncated=bool(data["truncated"]),
             wall_time_s=float(data["wall_time_s"]),
             robots=robots,
+            status_counts={k: int(v) for k, v in data.get("status_counts", {}).items()},
+            steps_log=None if log is None else _log_from_json(log),
         )
+
+
+def _log_to_json(log: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """The per-step log as JSON-ready lists, statuses as codes into ``status_names``."""
+    out: dict[str, Any] = {}
+    for key, values in log.items():
+        if key == "status":
+            names = _status_names(values)
+            code = {name: k for k, name in enumerate(names)}
+            out["status_names"] = names
+            out["status"] = [[code[v] for v in row] for row in np.asarray(values).tolist()]
+        else:
+            out[key] = _json_ready(np.asarray(values).tolist())
+    return out
+
+
+def _log_from_json(data: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """Inverse of :func:`_log_to_json`."""
+    log: dict[str, np.ndarray] = {}
+    for key, values in data.items():
+        if key == "status_names":
+            continue
+        if key == "status":
+            log[key] = np.asarray(data["status_names"], dtype=str)[np.asarray(values, dtype=int)]
+        else:
+            log[key] = np.asarray(values, dtype=float)
+    return log
+
+
+def _status_names(statuses: np.ndarray) -> list[str]:
+    """The filter's statuses in their order, then any other name seen, in order of appearance."""
+    from cbfqp.filter import STATUSES
+
+    names = list(STATUSES)
+    for value in np.asarray(statuses).ravel().tolist():
+        if value not in names:
+            names.append(value)
+    return names
+
+
+def _rounded(values: Any, digits: int = LOG_DIGITS) -> np.ndarray:
+    """``values`` (floats) rounded to ``digits`` significant digits, tiny ones to 0."""
+    array = np.asarray(values, dtype=float)
+    array = np.where(np.abs(array) < LOG_ZERO, 0.0, array)
+    flat = [float(f"{v:.{digits}g}") for v in array.ravel().tolist()]
+    return np.array(flat, dtype=float).reshape(array.shape)
 
 
 def _json_ready(value: Any) -> Any:
@@ -173,8 +273,9 @@ class EvaluationResult:
         successful robots), ``path_length_m`` (mean), ``mean_min_clearance_m`` (mean over
         robot-episodes of the episode minimum), ``min_clearance_m`` (smallest over all),
         ``collisions_by_kind``, ``interventions_per_robot_episode`` and ``intervention_rate``
-        (interventions per robot-step; both nan without a filter), ``num_episodes``,
-        ``num_robot_episodes``, ``seeds``, ``wall_time_s``.
+        (interventions per robot-step; both nan without a filter), ``filter_status_counts``
+        (robot-steps per filter status, summed over the rounds that have a filter log; ``{}``
+        when none has), ``num_episodes``, ``num_robot_episodes``, ``seeds``, ``wall_time_s``.
         """
         robots = self.robots
         count = len(robots)
@@ -185,6 +286,10 @@ class EvaluationResult:
                 kinds[kind] = kinds.get(kind, 0) + 1
         interventions = [r.interventions for r in robots if math.isfinite(r.interventions)]
         robot_steps = sum(e.steps * len(e.robots) for e in self.episodes)
+        status_counts: dict[str, int] = {}
+        for e in self.episodes:
+            for status, num in e.status_counts.items():
+                status_counts[status] = status_counts.get(status, 0) + num
         return {
             "method": self.method,
             "scenario": self.scenario,
@@ -203,6 +308,7 @@ class EvaluationResult:
             "intervention_rate": (
                 sum(interventions) / robot_steps if interventions and robot_steps else math.nan
             ),
+            "filter_status_counts": status_counts,
             "num_episodes": len(self.episodes),
             "num_robot_episodes": count,
             "seeds": [e.seed for e in self.episodes],
@@ -210,14 +316,14 @@ class EvaluationResult:
         }
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict: summary, env kwargs and every episode."""
+        """JSON-ready dict: summary, env kwargs and every episode (without the per-step logs)."""
         return _json_ready(
             {
                 "method": self.method,
                 "scenario": self.scenario,
                 "env_kwargs": self.env_kwargs,
                 "summary": self.summary(),
-                "episodes": [e.to_dict() for e in self.episodes],
+                "episodes": [e.to_dict(include_log=False) for e in self.episodes],
             }
         )
 
@@ -289,7 +395,8 @@ def run_episode(
     Calls ``policy.reset(env)`` after the reset when the policy has one. Outcomes are read from
     the final step's info (keys ``arrived``, ``collided``, ``collision_kind``, ``done_time_s``,
     ``path_length_m``, ``min_clearance_m``, ``time_s`` and, if present,
-    ``cbf_interventions_total``).
+    ``cbf_interventions_total``). The per-step log (module docstring) is collected from every
+    step's ``cbf_*`` info keys and the core's current clearances, where present.
 
     Args:
         env: a gymnasium env with the team API (actions ``[N, 2]``).
@@ -312,20 +419,61 @@ def run_episode(
         from envs.render import render_frame
 
         frames.append(render_frame(env.unwrapped.core, pixels_per_metre=pixels_per_metre))
+    clearances = getattr(getattr(env.unwrapped, "core", None), "clearances", None)
+    records: dict[str, list[Any]] = {}
     steps = 0
     terminated = truncated = False
     while not (terminated or truncated):
         obs, _, terminated, truncated, info = env.step(policy(obs))
         steps += 1
+        for info_key, log_key in _INFO_LOG_KEYS.items():
+            if info_key in info:
+                records.setdefault(log_key, []).append(info[info_key])
+        if callable(clearances):
+            records.setdefault("clearance_m", []).append(clearances())
         if frames is not None:
             frames.append(render_frame(env.unwrapped.core, pixels_per_metre=pixels_per_metre))
-    return episode_outcome(seed, info, steps, bool(truncated) and not bool(terminated), start)
+    return episode_outcome(
+        seed,
+        info,
+        steps,
+        bool(truncated) and not bool(terminated),
+        start,
+        steps_log=_steps_log(records, steps),
+    )
+
+
+def _steps_log(records: Mapping[str, list[Any]], steps: int) -> dict[str, np.ndarray] | None:
+    """The per-step log from the collected values (keys seen at every step), or None."""
+    full = {key: values for key, values in records.items() if len(values) == steps}
+    if not full:
+        return None
+    log: dict[str, np.ndarray] = {}
+    for key, values in full.items():
+        if key == "status":
+            log[key] = np.asarray(values, dtype=str)
+        else:
+            log[key] = _rounded(np.stack([np.asarray(v, dtype=float) for v in values]))
+    if "nominal" in full and "action" in full:
+        change = np.stack(full["action"]).astype(float) - np.stack(full["nominal"]).astype(float)
+        log["intervention"] = _rounded(np.linalg.norm(change, axis=-1))
+    return log
 
 
 def episode_outcome(
-    seed: int, info: Mapping[str, Any], steps: int, truncated: bool, start_time: float
+    seed: int,
+    info: Mapping[str, Any],
+    steps: int,
+    truncated: bool,
+    start_time: float,
+    *,
+    steps_log: dict[str, np.ndarray] | None = None,
 ) -> EpisodeOutcome:
-    """Build the round's outcome from the last step's ``info`` (see :func:`run_episode`)."""
+    """Build the round's outcome from the last step's ``info`` (see :func:`run_episode`).
+
+    ``steps_log`` (see the module docstring) is kept with it; its ``status`` gives the
+    ``status_counts``.
+    """
     arrived = np.asarray(info["arrived"], dtype=bool)
     collided = np.asarray(info["collided"], dtype=bool)
     kinds = list(info["collision_kind"])
@@ -353,6 +501,11 @@ def episode_outcome(
         )
         for n in range(num)
     )
+    status_counts: dict[str, int] = {}
+    if steps_log is not None and "status" in steps_log:
+        names, counts = np.unique(steps_log["status"], return_counts=True)
+        found = dict(zip(names.tolist(), counts.tolist(), strict=True))
+        status_counts = {name: found.get(name, 0) for name in _status_names(names)}
     return EpisodeOutcome(
         seed=int(seed),
         duration_s=float(info["time_s"]),
@@ -360,13 +513,16 @@ def episode_outcome(
         truncated=truncated,
         wall_time_s=time.perf_counter() - start_time,
         robots=robots,
+        status_counts=status_counts,
+        steps_log=steps_log,
     )
 
 
-def _scenario_name(scenario: Any) -> str:
+def scenario_label(scenario: Any) -> str:
+    """Short name of a scenario for tables and folders: a built-in name as is, the file stem of
+    a path (``"/x/circle_12.toml"`` -> ``"circle_12"``), the ``name`` of a ``Scenario``."""
     if isinstance(scenario, str | os.PathLike):
-        path = Path(scenario)
-        return path.stem if path.suffix else str(scenario)
+        return Path(scenario).stem
     return str(getattr(scenario, "name", scenario))
 
 
@@ -438,7 +594,7 @@ def evaluate(
 
     seeds = [int(s) for s in seeds]
     method = method or type(policy).__name__
-    scenario_name = _scenario_name(scenario)
+    scenario_name = scenario_label(scenario)
     if record_gif_seed is not None and out_dir is None:
         raise ValueError("record_gif_seed needs an out_dir to write the GIF to")
     fingerprint = _fingerprint(method, scenario_name, policy, env_wrapper, env_kwargs)
@@ -471,7 +627,8 @@ def evaluate(
             episode = run_episode(env, policy, seed, frames=frames)
             if out is not None:
                 record = {"fingerprint": fingerprint, "episode": episode.to_dict()}
-                write_text_atomic(_episode_path(out, seed), json.dumps(record) + "\n")
+                text = json.dumps(record, separators=(",", ":"))
+                write_text_atomic(_episode_path(out, seed), text + "\n")
                 if frames is not None:
                     _save_recording(env.unwrapped.core, frames, out, seed, method, scenario_name)
             done[seed] = episode

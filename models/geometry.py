@@ -77,5 +77,8 @@ def smooth_barrier_torch(
     """Smooth barrier (module docstring) of occupancy probabilities p at robot-frame points (x, y)
     (m), robot speed v [N] (m/s); p / x / y broadcast to [N, H, W]; returns metres."""
     r = torch.sqrt(x**2 + y**2)
-    h_occ = r - v.reshape(-1, 1, 1) * config.t_h * x / r - config.r_min
+    bearing = x / r
+    if config.velocity_term == "closing":
+        bearing = torch.relu(bearing)
+    h_occ = r - v.reshape(-1, 1, 1) * config.t_h * bearing - config.r_min
     return config.r_max - p * torch.relu(config.r_max - h_occ)

@@ -53,6 +53,7 @@ Cells free now but predicted occupied (the SPEC subtlety), option ``reference``:
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -65,7 +66,7 @@ from torch import nn
 from torch.autograd import forward_ad
 from torch.nn import functional as F
 
-from cbfqp.barrier import CostmapBarrier
+from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 from cbfqp.world_model import (
     BarrierPrediction,
@@ -73,19 +74,22 @@ from cbfqp.world_model import (
     QuasiStaticModel,
     QuasiStaticPrepared,
     cells_from_dense,
+    floor_cells,
 )
 from models.geometry import bilinear_sample, ego_motion_torch, smooth_barrier_torch
 
 #: Checkpoint header written by :func:`save_checkpoint` and checked by :func:`load_checkpoint`.
 CHECKPOINT_FORMAT = "cbfqp-world-model"
-CHECKPOINT_VERSION = 2
+#: 3: adds ``checksum``, the SHA-256 of the weights (2 had none; such files are refused).
+CHECKPOINT_VERSION = 3
 #: Shipped checkpoint (``DeepWorldModel.load()`` with no path).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "world_model.pt"
 REFERENCES = ("nearest", "raw", "softmin")
 
 
 class CheckpointError(ValueError):
-    """A file is not a world-model checkpoint, has another version, or does not fit the network."""
+    """A file is not a readable world-model checkpoint of this version, its weights are corrupted
+    (checksum mismatch) or non-finite, or they do not fit the network."""
 
 
 @dataclass(frozen=True)
@@ -158,24 +162,40 @@ class WorldNet(nn.Module):
 
 
 # --------------------------------------------------------------------------- checkpoints
+def _weights_checksum(state_dict: dict[str, torch.Tensor]) -> str:
+    """SHA-256 hex digest of a state dict: names sorted, each name, dtype, shape and raw bytes."""
+    digest = hashlib.sha256()
+    for name in sorted(state_dict):
+        tensor = state_dict[name].detach().cpu().contiguous()
+        raw = tensor.reshape(-1).view(torch.uint8).numpy().tobytes()
+        header = f"{name}\0{tensor.dtype}\0{tuple(tensor.shape)}\0{len(raw)}\0"
+        digest.update(header.encode())
+        digest.update(raw)
+    return digest.hexdigest()
+
+
 def save_checkpoint(
     path: str | Path,
     net: WorldNet,
     meta: dict[str, Any] | None = None,
     extra: dict[str, Any] | None = None,
 ) -> None:
-    """Write ``{format, version, config, state_dict, meta, extra}`` atomically (tmp + rename).
+    """Write ``{format, version, config, state_dict, checksum, meta, extra}`` atomically.
 
-    ``meta`` (JSON-able: training config, metrics) is also written next to it as ``<path>.json``
-    when ``extra`` is None (``extra`` holds optimiser state etc. for resuming).
+    ``checksum`` is the SHA-256 of the weights (:func:`_weights_checksum`), checked by
+    :func:`load_checkpoint`. The file is written to ``<path>.tmp`` and renamed. ``meta``
+    (JSON-able: training config, metrics) is also written next to it as ``<path>.json`` when
+    ``extra`` is None (``extra`` holds optimiser state etc. for resuming).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    state_dict = net.state_dict()
     blob = {
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
         "config": asdict(net.config),
-        "state_dict": net.state_dict(),
+        "state_dict": state_dict,
+        "checksum": _weights_checksum(state_dict),
         "meta": meta or {},
         "extra": extra or {},
     }
@@ -189,11 +209,37 @@ def save_checkpoint(
         tmp_json.replace(side)
 
 
+def _is(value: object, kind: type, expected: object) -> bool:
+    """``value == expected`` for a ``value`` of type ``kind`` (a tensor never compares)."""
+    return isinstance(value, kind) and value == expected
+
+
+def _checked_state_dict(path: Path, blob: dict[Any, Any]) -> dict[str, torch.Tensor]:
+    """The blob's state dict after the checksum and finiteness checks (else CheckpointError)."""
+    state_dict = blob.get("state_dict")
+    if not (
+        isinstance(state_dict, dict)
+        and all(isinstance(k, str) and isinstance(t, torch.Tensor) for k, t in state_dict.items())
+    ):
+        raise CheckpointError(f"{path}: state_dict is not a dict of named tensors")
+    if not _is(blob.get("checksum"), str, _weights_checksum(state_dict)):
+        raise CheckpointError(
+            f"{path}: weights checksum mismatch: the weights are corrupted (stored SHA-256 "
+            f"{blob.get('checksum')!r}); restore the file or retrain"
+        )
+    for name, tensor in state_dict.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise CheckpointError(f"{path}: tensor {name!r} has non-finite values (NaN or inf)")
+    return state_dict
+
+
 def load_checkpoint(path: str | Path) -> tuple[WorldNet, dict[str, Any]]:
     """Load a checkpoint written by :func:`save_checkpoint`; returns (net in eval mode, blob).
 
-    Raises :class:`CheckpointError` with the reason for a missing file, a file that is not a
-    checkpoint, another format version, or weights that do not fit the stored config.
+    Raises :class:`CheckpointError` with the reason for a missing, unreadable or truncated file,
+    a file that is not a checkpoint, another format version, weights whose SHA-256 differs from
+    the stored checksum (corrupted bytes), a non-finite weight, or weights that do not fit the
+    stored config.
     """
     path = Path(path)
     if not path.is_file():
@@ -202,16 +248,17 @@ def load_checkpoint(path: str | Path) -> tuple[WorldNet, dict[str, Any]]:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for garbage files
         raise CheckpointError(f"{path} is not a readable torch checkpoint: {exc}") from exc
-    if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+    if not (isinstance(blob, dict) and _is(blob.get("format"), str, CHECKPOINT_FORMAT)):
         raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT!r} checkpoint")
-    if blob.get("version") != CHECKPOINT_VERSION:
+    if not _is(blob.get("version"), int, CHECKPOINT_VERSION):
         raise CheckpointError(
             f"{path} has checkpoint version {blob.get('version')}, this code reads "
             f"{CHECKPOINT_VERSION}; retrain with `python -m models.train_world_model`"
         )
+    state_dict = _checked_state_dict(path, blob)
     try:
         net = WorldNet(NetConfig(**blob["config"]))
-        net.load_state_dict(blob["state_dict"])
+        net.load_state_dict(state_dict)
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointError(
             f"{path}: weights do not match the stored network config: {exc}"
@@ -336,12 +383,13 @@ class DeepWorldModel:
         # exact action-independent bound (QuasiStaticModel docstring), weighted like g below
         lower = q * (r - cfg.bounds.v_abs_max * (cfg.dt + cfg.t_h) - cfg.r_min)
         lower += (1.0 - q) * cfg.r_max
-        selected = np.flatnonzero(lower < (1.0 - cfg.alpha) * h_ref.ravel()[flat])
+        selected = np.flatnonzero(lower < required_next(h_ref.ravel()[flat], cfg))
         considered = np.zeros((n, height, width), dtype=bool)
         considered.ravel()[flat[selected]] = True
         cells = QuasiStaticPrepared(
-            n, robot, cell, x, y, h_ref, considered, cfg.t_h, cfg.r_min, cfg.r_max, selected
-        )
+            n, robot, cell, x, y, h_ref, considered, cfg.t_h, cfg.r_min, cfg.r_max, selected,
+            barrier.closing_only, floor_cells(costmap, barrier, cfg.dt),
+        )  # fmt: skip
         if self._qs.dt != cfg.dt:
             self._qs = QuasiStaticModel(cfg.dt)
         return DeepPrepared(cfg, h_ref, p, cells, q)
@@ -381,10 +429,15 @@ class DeepWorldModel:
             return cells_from_dense(self.predict(prepared, action, jacobian=jacobian))
         cells = self._qs.predict_cells(prepared.cells, action, jacobian=jacobian)
         q = prepared.p_cells[prepared.cells.selected]
+        m = q.size  # the distance-floor rows follow, on cells observed now (q = 1)
         r_max = prepared.config.r_max
+        h_next = cells.h_next.copy()
         # min(q f + (1 - q) r_max, r_max) = q min(f, r_max) + (1 - q) r_max for q in [0, 1]
-        h_next = q * cells.h_next + (1.0 - q) * r_max
-        jac = None if cells.jacobian is None else q[:, None] * cells.jacobian
+        h_next[:m] = q * cells.h_next[:m] + (1.0 - q) * r_max
+        jac = cells.jacobian
+        if jac is not None:
+            jac = jac.copy()
+            jac[:m] *= q[:, None]
         return CellPrediction(cells.robot, cells.cell, cells.h, h_next, jac)
 
     # ----------------------------------------------------------------- helpers

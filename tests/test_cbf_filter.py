@@ -54,7 +54,7 @@ def check_rows(result: FilterResult, obs: dict, index: int | None = None) -> Non
     action, slack = np.atleast_2d(result.action), np.atleast_1d(result.slack)
     status = [result.status] if isinstance(result.status, str) else result.status
     for k in range(nominal.shape[0]):
-        if status[k] == "fallback":
+        if status[k] not in ("optimal", "relaxed"):  # no QP solution (fallback, stop action)
             continue
         qp = build_qp(pred, k, nominal[k], CFG, prune=False)
         if qp.num_rows:
@@ -92,10 +92,27 @@ def test_fast_towards_a_wall_is_slowed_down() -> None:
 
 def test_inside_r_min_is_relaxed_and_finite() -> None:
     costmap = np.zeros((4, 64, 64))
-    costmap[-1, 30, 31] = 1  # 0.16 m from the centre, inside r_min
-    result = cbfqp.filter(obs_for(costmap, [0.0, 0.0]), [0.5, 0.0])
+    costmap[-1, 29, 31] = 1  # 0.25 m from the centre: outside the robot, inside r_min
+    # the paper's condition asks h < 0 to grow, which no action can: relaxed
+    result = cbfqp.filter(obs_for(costmap, [0.0, 0.0]), [0.5, 0.0], config=FilterConfig.paper())
     assert result.status == "relaxed" and result.slack > 0
     assert np.all(np.isfinite(result.h_next)) and np.all(np.isfinite(result.action))
+    # "do not make it worse" admits stopping, which the filter returns
+    result = cbfqp.filter(obs_for(costmap, [0.0, 0.0]), [0.5, 0.0])
+    assert result.status in ("optimal", "stop") and result.action[0] == pytest.approx(0.0)
+    assert np.all(np.isfinite(result.h_next))
+
+
+def test_ring_of_cells_around_a_robot_at_rest_stops_it() -> None:
+    # the hand-made case: occupied cells 0.2-0.3 m around a robot at rest, nominal
+    # (1, 0); the paper's formulation drives on, the default stops (no row is made worse)
+    costmap = np.zeros((4, 64, 64))
+    r = np.hypot(*cbfqp.GridSpec().cell_centers())
+    costmap[-1][(r >= 0.2) & (r <= 0.3)] = 1
+    obs = obs_for(costmap, [0.0, 0.0])
+    assert cbfqp.filter(obs, [1.0, 0.0], config=FilterConfig.paper()).action[0] > 0.2
+    result = cbfqp.filter(obs, [1.0, 0.0])
+    assert result.action[0] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_batch_equals_single_calls() -> None:
@@ -119,8 +136,9 @@ def test_projection_is_flagged_and_in_box() -> None:
 
 def test_r_c_is_minus_the_initial_augmented_lagrangian() -> None:
     obs = obs_for(wall_ahead(0.6), [1.0, 0.0])
-    result = cbfqp.filter(obs, [1.0, 0.0])
-    model, bar = QuasiStaticModel(), cbfqp.CostmapBarrier(CFG)
+    paper = FilterConfig.paper()
+    result = cbfqp.filter(obs, [1.0, 0.0], config=paper)
+    model, bar = QuasiStaticModel(), cbfqp.CostmapBarrier(paper)
     pred = model.predict(
         model.prepare(obs["costmap"][None], obs["velocity"][None], bar), np.array([[1.0, 0.0]])
     )
@@ -128,7 +146,9 @@ def test_r_c_is_minus_the_initial_augmented_lagrangian() -> None:
     c = np.minimum(margin[pred.considered], 0.0)
     expected = c.sum() - 0.5 * (c * c).sum()  # -( -lambda sum C + sigma/2 sum C^2 ), lambda=sigma=1
     assert result.r_c == pytest.approx(expected)
-    assert augmented_lagrangian0(margin, pred.considered, np.array([[1.0, 0.0]]), CFG)[0] >= 0
+    assert augmented_lagrangian0(margin, pred.considered, np.array([[1.0, 0.0]]), paper)[0] >= 0
+    # the default adds the distance-floor rows (the wall is seen in one frame only: moving)
+    assert cbfqp.filter(obs, [1.0, 0.0]).r_c < result.r_c
 
 
 def test_relinearisation_does_not_hurt_the_nonlinear_margin() -> None:
@@ -274,11 +294,12 @@ def test_r_c_matches_the_alm_module() -> None:
 
     obs, action = random_obs(21, 6)
     action[0] = [1.4, -2.0]  # outside the box: the dynamics terms count
-    result = cbfqp.filter(obs, action)
-    model, bar = QuasiStaticModel(), cbfqp.CostmapBarrier(CFG)
+    paper = FilterConfig.paper()  # the ALM module solves the paper's formulation
+    result = cbfqp.filter(obs, action, config=paper)
+    model, bar = QuasiStaticModel(), cbfqp.CostmapBarrier(paper)
     nominal = np.clip(action, CFG.bounds.low, CFG.bounds.high)
     pred = model.predict(model.prepare(obs["costmap"], obs["velocity"], bar), nominal)
-    np.testing.assert_allclose(result.r_c, cbf_reward(pred, action, CFG), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(result.r_c, cbf_reward(pred, action, paper), rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("solver", ["clarabel", "osqp", "quadprog"])
@@ -303,7 +324,7 @@ def test_failed_relinearisation_round_keeps_the_first_solution(
     # turning fast at a near wall: the round-0 solution violates the nonlinear condition
     # (by ~6e-6 m, above feasibility_tol), so round 1 runs
     obs, nominal = obs_for(wall_ahead(0.6), [1.0, 0.0]), [1.0, 1.5]
-    first = SafetyFilter(FilterConfig(relinearize_rounds=0))(obs, nominal)
+    first = SafetyFilter(FilterConfig.paper(relinearize_rounds=0))(obs, nominal)
     assert -first.margin[first.considered].min() > CFG.feasibility_tol
     real, calls = cbfqp.solvers.solve, []
 
@@ -314,7 +335,7 @@ def test_failed_relinearisation_round_keeps_the_first_solution(
         return real(problem, name, **kw)
 
     monkeypatch.setattr(cbfqp.solvers, "solve", only_first_call_works)
-    result = SafetyFilter(FilterConfig(relinearize_rounds=1))(obs, nominal)
+    result = SafetyFilter(FilterConfig.paper(relinearize_rounds=1))(obs, nominal)
     assert result.status == "optimal" and len(calls) == 4  # round 1 tried the whole chain
     np.testing.assert_allclose(result.action, first.action)
 

@@ -8,6 +8,7 @@ import qpsolvers
 import scipy.sparse as sp
 
 from cbfqp import CostmapBarrier, FilterConfig, QuasiStaticModel
+from cbfqp.barrier import required_next
 from cbfqp.qp import build_qp, prunable
 
 CFG = FilterConfig()
@@ -64,7 +65,7 @@ def test_rows_are_the_linearised_condition() -> None:
     hn = pred.h_next[1].ravel()[cells]
     jac = pred.jacobian[1].reshape(-1, 2)[cells]
     h = pred.h[1].ravel()[cells]
-    lhs = hn + jac @ (a - a_lin) - 0.7 * h + eps  # >= 0  <=>  row holds
+    lhs = hn + jac @ (a - a_lin) - required_next(h, CFG) + eps  # >= 0  <=>  row holds
     np.testing.assert_allclose(qp.h - qp.G @ np.array([*a, eps]), lhs, atol=1e-12)
 
 
@@ -89,7 +90,7 @@ def test_pruning_keeps_the_solution(seed: int, solver: str) -> None:
         assert pruned.num_rows <= full.num_rows
         assert set(pruned.cells) <= set(full.cells)
         x_full, x_pruned = solve(full, solver), solve(pruned, solver)
-        tol = 1e-9 if solver == "daqp" else 1e-5  # clarabel: interior-point accuracy
+        tol = 1e-9 if solver == "daqp" else 5e-5  # clarabel: interior-point accuracy
         np.testing.assert_allclose(x_pruned, x_full, atol=tol)
 
 

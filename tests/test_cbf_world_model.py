@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from cbfqp import BarrierPrediction, CostmapBarrier, FilterConfig, QuasiStaticModel, WorldModel
-from cbfqp.world_model import _arc_scalar, _robot_constants, unicycle_arc
+from cbfqp.barrier import required_next
+from cbfqp.world_model import _arc_scalar, _robot_constants, floor_cells, unicycle_arc
 
 BAR = CostmapBarrier()
 MODEL = QuasiStaticModel()
@@ -115,7 +116,8 @@ def test_considered_is_an_exact_superset_of_violable_cells() -> None:
     grid = np.stack(np.meshgrid(np.linspace(0, 1, 11), np.linspace(-1.5, 1.5, 13)), -1)
     for a in grid.reshape(-1, 2):
         pred = MODEL.predict(prepared, np.tile(a, (2, 1)), jacobian=False)
-        fails = pred.h_next - 0.7 * pred.h < 0
+        fails = pred.h_next - required_next(pred.h, BAR.config) < 0
+        fails &= BAR.r > BAR.config.robot_radius  # cells inside the robot are left out
         assert not np.any(fails & ~pred.considered)
         assert not np.any(fails & ~occupied)
 
@@ -156,10 +158,27 @@ def test_cell_prediction_matches_the_dense_one() -> None:
 
     costmap, velocity = random_batch(9, n=5, density=0.04)
     costmap[2] = 0  # a robot with no obstacle at all
-    prepared = MODEL.prepare(costmap, velocity, BAR)
     action = np.column_stack([np.linspace(0, 1, 5), np.linspace(-1.5, 1.5, 5)])
+    no_floor = CostmapBarrier(FilterConfig(distance_floor="off"))
+    prepared = MODEL.prepare(costmap, velocity, no_floor)
     cells = MODEL.predict_cells(prepared, action)
     dense = cells_from_dense(MODEL.predict(prepared, action))
     for name in ("robot", "cell", "h", "h_next", "jacobian"):
         np.testing.assert_array_equal(getattr(cells, name), getattr(dense, name))
     assert not np.any(cells.robot == 2)
+    # with the distance floor, its rows follow: the dense prediction of the t_h = 0 barrier
+    # on the floor cells (costmap frames differ, so every occupied cell counts as moving)
+    with_floor = MODEL.predict_cells(MODEL.prepare(costmap, velocity, BAR), action)
+    m = cells.robot.size
+    floor = floor_cells(costmap, BAR, MODEL.dt)
+    assert floor is not None and with_floor.robot.size == m + floor.robot.size > m
+    for name in ("robot", "cell", "h", "h_next", "jacobian"):
+        np.testing.assert_array_equal(getattr(with_floor, name)[:m], getattr(cells, name))
+    bar0 = CostmapBarrier(FilterConfig(t_h=0.0, distance_floor="off"))
+    dense0 = MODEL.predict(MODEL.prepare(costmap, velocity, bar0), action)
+    flat = floor.robot * 64 * 64 + floor.cell
+    np.testing.assert_allclose(with_floor.h[m:], dense0.h.ravel()[flat], atol=1e-12)
+    np.testing.assert_allclose(with_floor.h_next[m:], dense0.h_next.ravel()[flat], atol=1e-12)
+    np.testing.assert_allclose(
+        with_floor.jacobian[m:], dense0.jacobian.reshape(-1, 2)[flat], atol=1e-12
+    )

@@ -27,8 +27,29 @@ radius = 0.4
 """
 
 
+BUILTIN = ["circle_crossing", "circle_crossing_16", "dense_4", "empty_8", "sparse_4"]
+
+FIXED = """
+name = "fixed3"
+num_robots = 3
+arena_size = [6.0, 5.0]
+time_limit_s = 20.0
+
+[[obstacles]]
+type = "circle"
+center = [3.0, 2.5]
+radius = 0.4
+
+[sampling]
+mode = "fixed"
+starts = [[1.0, 1.0], [1.0, 4.0], [5.0, 1.0]]
+goals = [[5.0, 4.0], [5.0, 2.0], [1.0, 2.5]]
+headings = [0.5, -1.0, 3.0]
+"""
+
+
 def test_builtin_scenarios():
-    assert available_scenarios() == ["circle_crossing", "dense_4", "empty_8", "sparse_4"]
+    assert available_scenarios() == BUILTIN
     sparse, dense, empty = (load_scenario(n) for n in ("sparse_4", "dense_4", "empty_8"))
     assert (sparse.num_robots, dense.num_robots, empty.num_robots) == (4, 4, 8)
     assert len(empty.obstacles) == 0 and len(dense.obstacles) > 2 * len(sparse.obstacles)
@@ -38,7 +59,7 @@ def test_builtin_scenarios():
 
 
 def test_unknown_name_lists_available():
-    with pytest.raises(ValueError, match="available: circle_crossing, dense_4, empty_8, sparse_4"):
+    with pytest.raises(ValueError, match="available: " + ", ".join(BUILTIN)):
         load_scenario("nope")
 
 
@@ -146,3 +167,135 @@ def test_signed_distance_matches_pymunk_point_queries():
     for p, d in zip(points, ours, strict=True):
         q = space.point_query_nearest(tuple(p), 20.0, pymunk.ShapeFilter())
         assert abs(q.distance - d) < 1e-9
+
+
+@pytest.mark.parametrize(
+    ("name", "start0", "heading_last", "goal_last"),
+    [
+        ("sparse_4", [1.270843, 2.631295], 2.97077, [0.600798, 3.065524]),
+        ("dense_4", [1.270843, 2.631295], 2.97077, [4.624183, 0.538732]),
+        ("empty_8", [1.270843, 2.631295], -0.203117, [3.040342, 1.70832]),
+        ("circle_crossing", [8.434634, 7.050192], 2.894344, [1.121642, 5.978949]),
+    ],
+)
+def test_seed_layouts_are_stable(name, start0, heading_last, goal_last):
+    # Stored evaluation rounds are reused by seed: a seed must keep its layout.
+    starts, headings, goals = sample_starts_goals(load_scenario(name), np.random.default_rng(3))
+    np.testing.assert_allclose(starts[0], start0, atol=1e-6)
+    assert headings[-1] == pytest.approx(heading_last, abs=1e-6)
+    np.testing.assert_allclose(goals[-1], goal_last, atol=1e-6)
+
+
+def test_circle_crossing_16():
+    scenario = load_scenario("circle_crossing_16")
+    assert scenario.num_robots == 16 and scenario.sampling.mode == "circle"
+    base = load_scenario("circle_crossing")
+    assert scenario.sampling == base.sampling and scenario.arena_size == base.arena_size
+    starts, _, goals = sample_starts_goals(scenario, np.random.default_rng(0))
+    gaps = np.linalg.norm(starts[:, None] - starts[None], axis=-1) + np.eye(16) * 1e9
+    assert gaps.min() >= scenario.sampling.min_start_separation
+    np.testing.assert_allclose(goals, 10.0 - starts)
+
+
+def test_fixed_mode_uses_the_file_points(tmp_path):
+    path = tmp_path / "fixed3.toml"
+    path.write_text(FIXED)
+    scenario = load_scenario(path)
+    assert scenario.sampling.mode == "fixed" and scenario.sampling.heading == "fixed"
+    for seed in (0, 1):
+        rng = np.random.default_rng(seed)
+        starts, headings, goals = sample_starts_goals(scenario, rng)
+        np.testing.assert_array_equal(starts, [[1.0, 1.0], [1.0, 4.0], [5.0, 1.0]])
+        np.testing.assert_array_equal(goals, [[5.0, 4.0], [5.0, 2.0], [1.0, 2.5]])
+        np.testing.assert_array_equal(headings, [0.5, -1.0, 3.0])
+        # nothing was drawn
+        assert rng.random() == np.random.default_rng(seed).random()
+    core = NavCore(scenario)
+    core.reset(np.random.default_rng(0))
+    np.testing.assert_array_equal(core.positions, [[1.0, 1.0], [1.0, 4.0], [5.0, 1.0]])
+
+    towards = load_scenario(path, sampling={"headings": None, "heading": "goal"})
+    starts, headings, goals = sample_starts_goals(towards, np.random.default_rng(0))
+    delta = goals - starts
+    np.testing.assert_allclose(headings, np.arctan2(delta[:, 1], delta[:, 0]))
+
+    spin = load_scenario(path, sampling={"headings": None, "heading": "random"})
+    a = sample_starts_goals(spin, np.random.default_rng(0))
+    b = sample_starts_goals(spin, np.random.default_rng(1))
+    np.testing.assert_array_equal(a[0], b[0])
+    assert not np.allclose(a[1], b[1])
+    np.testing.assert_array_equal(a[1], sample_starts_goals(spin, np.random.default_rng(0))[1])
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (("[5.0, 1.0]]\ngoals", "]\ngoals"), r"'sampling.starts': expected 3 points"),
+        (("headings = [0.5, -1.0, 3.0]", "headings = [0.5]"), r"'sampling.headings': expected 3"),
+        (("[1.0, 2.5]]", "[7.0, 2.5]]"), r"'sampling.goals'\[2\]: .* from the arena walls"),
+        (
+            ("[1.0, 2.5]]", "[0.3, 2.5]]"),
+            r"goals'\[2\]: .* needs >= 0.500 m \(robot_radius \+ sampling.wall_clearance",
+        ),
+        (("[1.0, 2.5]]", "[3.0, 3.0]]"), r"'sampling.goals'\[2\]: .* nearest obstacle"),
+        (("[1.0, 4.0]", "[1.0, 1.3]"), r"'sampling.starts': robots 0 and 1 start 0.300 m"),
+        (("[1.0, 4.0]", "[1.0, 4.0, 2.0]"), r"'sampling.starts'\[1\]: expected \[x, y\]"),
+        (("goals = ", "goal_points = "), r"unknown key\(s\) \['goal_points'\]"),
+        (("headings = ", 'heading = "goal"\nheadings = '), "'sampling.heading': leave it out"),
+        (('mode = "fixed"', 'mode = "random"'), "'sampling.starts': only allowed with mode"),
+        (('mode = "fixed"', 'mode = "fix"'), "'sampling.mode': expected 'random', 'circle' or"),
+    ],
+)
+def test_fixed_mode_validation_names_the_field(tmp_path, edit, match):
+    path = tmp_path / "bad.toml"
+    assert edit[0] in FIXED
+    path.write_text(FIXED.replace(*edit))
+    with pytest.raises(ValueError, match=match):
+        load_scenario(path)
+
+
+def test_fixed_mode_requires_goals_and_robot_count(tmp_path):
+    path = tmp_path / "fixed3.toml"
+    path.write_text(FIXED)
+    with pytest.raises(ValueError, match=r"'sampling.goals': missing \(required with mode"):
+        load_scenario(path, sampling={"goals": None})
+    with pytest.raises(ValueError, match=r"'sampling.starts': expected 4 points .*num_robots = 4"):
+        load_scenario(path, num_robots=4)
+
+
+def test_reset_with_given_points_skips_the_sampler():
+    # Starts cannot be drawn here (5 m apart in a 10 m arena), given ones need no draw.
+    crowded = load_scenario("empty_8", sampling={"min_start_separation": 5.0, "max_tries": 256})
+    with pytest.raises(RuntimeError, match="could not place the start"):
+        sample_starts_goals(crowded, np.random.default_rng(0))
+    starts = np.array([[1.0 + i, 1.0] for i in range(8)])
+    goals = np.array([[1.0 + i, 8.0] for i in range(8)])
+    core = NavCore(crowded)
+    core.reset(np.random.default_rng(0), starts=starts, goals=goals)
+    np.testing.assert_array_equal(core.positions, starts)
+    np.testing.assert_array_equal(core.goals, goals)
+
+
+def test_reset_heading_goal_faces_the_given_goals():
+    core = NavCore("circle_crossing")
+    starts = np.array([[2.0 + i, 2.0] for i in range(8)])
+    goals = np.array([[2.0 + i, 8.0] for i in range(8)])
+    core.reset(np.random.default_rng(0), starts=starts, goals=goals)
+    np.testing.assert_allclose(core.headings, np.pi / 2)
+    # only goals given: the starts are their reflections through the circle centre
+    core.reset(np.random.default_rng(0), goals=goals)
+    np.testing.assert_allclose(core.positions, 10.0 - goals)
+    delta = goals - core.positions
+    np.testing.assert_allclose(core.headings, np.arctan2(delta[:, 1], delta[:, 0]))
+    # given headings win over heading = "goal"
+    core.reset(np.random.default_rng(0), starts=starts, goals=goals, headings=np.zeros(8))
+    np.testing.assert_array_equal(core.headings, np.zeros(8))
+
+
+def test_reset_draws_goals_away_from_given_starts():
+    scenario = load_scenario("empty_8")
+    starts = np.array([[1.0 + i, 1.0] for i in range(8)])
+    for seed in range(5):
+        _, _, goals = sample_starts_goals(scenario, np.random.default_rng(seed), starts=starts)
+        gaps = np.linalg.norm(goals - starts, axis=1)
+        assert np.all(gaps >= scenario.sampling.min_start_goal_distance)

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
+from importlib import resources
 
-from cbfqp.cli import METHODS, main
+import pytest
+
+from cbfqp.cli import DEFAULT_SCENARIOS, METHODS, main, parse_seeds
 
 
 def test_evaluate_smoke(tmp_path, capsys):
@@ -48,3 +52,74 @@ def test_bench_quick_last_line_is_json():
     if "error" not in irsim:
         assert irsim["robot_steps_per_s"] > 0
         assert report["ratio_ours_over_irsim"] > 0
+
+
+@pytest.mark.parametrize(
+    ("text", "seeds"),
+    [("20", list(range(20))), ("1", [0]), ("100:120", list(range(100, 120))), ("1,5,9", [1, 5, 9])],
+)
+def test_parse_seeds(text, seeds):
+    assert list(parse_seeds(text)) == seeds
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("0", "count must be >= 1"),
+        ("-3", "-3 is negative"),
+        ("x", "'x' is not an integer; expected a count N"),
+        ("5:5", "range A:B is empty"),
+        ("1:2:3", "expected a count N"),
+        ("1,,2", "'' is not an integer"),
+        ("1,5,1", r"seed\(s\) \[1\] given twice"),
+        ("2.5", "'2.5' is not an integer"),
+    ],
+)
+def test_parse_seeds_rejects(text, match):
+    with pytest.raises(argparse.ArgumentTypeError, match=match):
+        parse_seeds(text)
+
+
+def test_bad_seeds_exit_with_usage(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--seeds", "10:3"])
+    assert exc.value.code == 2
+    assert "argument --seeds: '10:3': the range A:B is empty" in capsys.readouterr().err
+
+
+def test_default_scenarios_include_circle_crossing_8_and_16():
+    from envs.scenario import available_scenarios, load_scenario
+
+    assert {"circle_crossing", "circle_crossing_16"} <= set(DEFAULT_SCENARIOS)
+    assert set(DEFAULT_SCENARIOS) <= set(available_scenarios())
+    sizes = {load_scenario(n).num_robots for n in ("circle_crossing", "circle_crossing_16")}
+    assert sizes == {8, 16}
+
+
+def test_evaluate_scenario_path_and_seed_range(tmp_path, capsys):
+    text = (resources.files("envs") / "scenarios" / "circle_crossing.toml").read_text()
+    text = text.replace("num_robots = 8", "num_robots = 12").replace("60.0", "1.0")
+    path = (tmp_path / "my scenarios" / "circle_12.toml").resolve()
+    path.parent.mkdir()
+    path.write_text(text)
+    out = tmp_path / "res"
+    argv = ["evaluate", "--seeds", "100:102", "--scenarios", str(path), "--methods", "goal"]
+    assert main([*argv, "--no-gif", "--no-progress", "--out", str(out)]) == 0
+    assert "| method | circle_12 succ / coll / time |" in capsys.readouterr().out
+    episodes = out / "goal" / "circle_12" / "episodes"
+    assert sorted(p.name for p in episodes.iterdir()) == ["seed_0100.json", "seed_0101.json"]
+    data = json.loads((out / "results.json").read_text())
+    assert data["seeds"] == [100, 101]
+    assert data["results"][0]["scenario"] == "circle_12"
+    assert data["results"][0]["num_robot_episodes"] == 24
+    assert json.loads((out / "goal" / "circle_12" / "summary.json").read_text())
+
+
+def test_evaluate_refuses_scenarios_with_the_same_stem(tmp_path, capsys):
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "x.toml").write_text("")
+    argv = ["evaluate", "--scenarios", str(tmp_path / "a/x.toml"), str(tmp_path / "b/x.toml")]
+    assert main([*argv, "--out", str(tmp_path / "res")]) == 2
+    assert "would both write to" in capsys.readouterr().err
+    assert not (tmp_path / "res").exists()

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import models.evaluation as evaluation
-from models.evaluation import EvaluationResult, evaluate, format_table
+from cbfqp.filter import STATUSES
+from models.evaluation import EpisodeOutcome, EvaluationResult, evaluate, format_table
 
 # Scripted final infos per seed (4 robots). Steps per episode = seed + 2.
 SCRIPT = {
@@ -44,11 +45,27 @@ SCRIPT = {
 }
 
 
+# Per-step filter info of the fake env: robot 1 is moved by (0.3, 0.4), |change| = 0.5.
+FILTER_INFO = dict(
+    cbf_status=["unchanged", "optimal", "relaxed", "fallback"],
+    cbf_r_c=np.array([0.0, -0.5, -1.0, -2.0]),
+    cbf_nominal_action=np.zeros((4, 2)),
+    cbf_action=np.array([[0.0, 0.0], [0.3, 0.4], [0.0, 0.0], [0.0, 0.0]]),
+)
+
+
 class FakeEnv:
     """Gymnasium-like team env replaying SCRIPT; ``fail_on`` raises (a killed run)."""
 
-    def __init__(self, log: list[int], fail_on: int | None = None, interventions: bool = False):
+    def __init__(
+        self,
+        log: list[int],
+        fail_on: int | None = None,
+        interventions: bool = False,
+        filter_log: bool = False,
+    ):
         self.log, self.fail_on, self.interventions = log, fail_on, interventions
+        self.filter_log = filter_log
         self.unwrapped = self
 
     def reset(self, *, seed: int):
@@ -68,6 +85,8 @@ class FakeEnv:
         info["time_s"] = SCRIPT[self.seed]["time_s"] if last else 0.1 * self.t
         if self.interventions:
             info["cbf_interventions_total"] = np.array([1, 0, 2, 3]) * self.t
+        if self.filter_log:
+            info.update(FILTER_INFO, cbf_slack=np.array([0.0, 0.123456789, 1e-12, self.t]))
         terminated = last and self.seed != 0
         truncated = last and self.seed == 0
         return {"goal": np.zeros((4, 2), np.float32)}, 0.0, terminated, truncated, info
@@ -186,3 +205,96 @@ def test_format_table(fake_make):
 def test_gif_requires_out_dir():
     with pytest.raises(ValueError, match="out_dir"):
         evaluate(ZeroPolicy(), "fake", seeds=[0], record_gif_seed=0, progress=False)
+
+
+def _stored(out, seed):
+    return json.loads((out / "episodes" / f"seed_{seed:04d}.json").read_text())
+
+
+def test_filter_log_stored_with_the_episode(fake_make, tmp_path):
+    _, settings = fake_make
+    settings["filter_log"] = True
+    result = evaluate(ZeroPolicy(), "fake", seeds=[1, 2], out_dir=tmp_path, progress=False)
+    steps = 3 + 4
+    used = FILTER_INFO["cbf_status"]
+    counts = {name: steps * (name in used) for name in STATUSES}
+    assert result.summary()["filter_status_counts"] == counts
+    assert result.episodes[0].status_counts == {name: 3 * (name in used) for name in STATUSES}
+
+    stored = _stored(tmp_path, 2)["episode"]
+    log = stored["steps_log"]
+    assert log["status_names"] == list(STATUSES)
+    assert log["status"] == [[STATUSES.index(name) for name in used]] * 4
+    assert log["slack"][0] == [0.0, 0.1235, 0.0, 1.0]  # 4 significant digits, 1e-12 -> 0
+    assert log["intervention"] == [[0.0, 0.5, 0.0, 0.0]] * 4
+    assert "clearance_m" not in log  # the fake env has no NavCore
+
+    back = EpisodeOutcome.from_dict(stored)
+    assert back.steps_log["status"].tolist() == [FILTER_INFO["cbf_status"]] * 4
+    np.testing.assert_array_equal(
+        back.steps_log["action"], np.stack([FILTER_INFO["cbf_action"]] * 4)
+    )
+    assert back.to_dict() == result.episodes[1].to_dict()
+
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert "steps_log" not in json.dumps(summary)
+    assert summary["summary"]["filter_status_counts"] == counts
+    assert EvaluationResult.from_dict(summary).summary()["filter_status_counts"]["relaxed"] == 7
+
+
+def test_resume_from_episode_files_without_log(fake_make, tmp_path):
+    log, settings = fake_make
+    evaluate(ZeroPolicy(), "fake", seeds=[1], out_dir=tmp_path, progress=False)
+    record = _stored(tmp_path, 1)
+    assert "steps_log" not in record["episode"] and record["episode"]["status_counts"] == {}
+    settings["filter_log"] = True
+    evaluate(ZeroPolicy(), "fake", seeds=[2], out_dir=tmp_path, progress=False)
+    old = _stored(tmp_path, 2)  # made into a file written before logs existed
+    del old["episode"]["steps_log"], old["episode"]["status_counts"]
+    (tmp_path / "episodes" / "seed_0002.json").write_text(json.dumps(old))
+    log.clear()
+    result = evaluate(ZeroPolicy(), "fake", seeds=[1, 2], out_dir=tmp_path, progress=False)
+    assert log == []
+    assert [e.steps_log for e in result.episodes] == [None, None]
+    assert result.summary()["filter_status_counts"] == {}
+    assert result.summary()["success_rate"] == pytest.approx(7 / 8)
+
+
+def test_filter_log_of_a_real_episode(tmp_path):
+    from cbfqp.wrappers import SafetyFilterWrapper
+    from models.baselines import GoToGoalPolicy
+
+    result = evaluate(
+        GoToGoalPolicy(),
+        "empty_8",
+        seeds=[0],
+        env_wrapper=SafetyFilterWrapper,
+        out_dir=tmp_path,
+        progress=False,
+        time_limit_s=2.0,
+    )
+    episode = EpisodeOutcome.from_dict(_stored(tmp_path, 0)["episode"])
+    log, steps = episode.steps_log, episode.steps
+    assert steps == 20 and episode.to_dict() == result.episodes[0].to_dict()
+    assert set(log) == {
+        "status",
+        "slack",
+        "r_c",
+        "nominal",
+        "action",
+        "intervention",
+        "clearance_m",
+    }
+    for key in ("status", "slack", "r_c", "intervention", "clearance_m"):
+        assert log[key].shape == (steps, 8), key
+    assert log["nominal"].shape == log["action"].shape == (steps, 8, 2)
+    assert set(log["status"].ravel()) <= set(STATUSES)
+    change = np.linalg.norm(log["action"] - log["nominal"], axis=-1)
+    np.testing.assert_allclose(log["intervention"], change, rtol=2e-3, atol=2e-3)
+    assert np.all(log["intervention"][log["status"] == "unchanged"] < 1e-6)
+    assert sum(episode.status_counts.values()) == steps * 8
+    # per-step clearances never fall below the episode minimum (which also counts the reset)
+    episode_min = np.array([r.min_clearance_m for r in episode.robots])
+    assert np.all(log["clearance_m"].min(axis=0) >= episode_min - 1e-3)
+    collided = [r.collision for r in episode.robots]
+    assert (log["clearance_m"].min(axis=0) <= 0).tolist() == collided

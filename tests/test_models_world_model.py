@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from cbfqp.barrier import CostmapBarrier
-from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, WorldModel
+from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, WorldModel, floor_cells
 from models.geometry import smooth_barrier_torch
 from models.world_model import (
     CHECKPOINT_FORMAT,
@@ -174,12 +174,17 @@ def test_predict_cells_is_predict_on_considered_cells(
     dense = model.predict(prepared, action)
     cells = model.predict_cells(prepared, action)
     robot, i, j = np.nonzero(dense.considered)
-    np.testing.assert_array_equal(cells.robot, robot)
-    np.testing.assert_array_equal(cells.cell, i * 64 + j)
-    np.testing.assert_allclose(cells.h, dense.h[robot, i, j], atol=1e-12)
-    np.testing.assert_allclose(cells.h_next, dense.h_next[robot, i, j], atol=1e-12)
-    np.testing.assert_allclose(cells.jacobian, dense.jacobian[robot, i, j], atol=1e-12)
-    assert cells.robot.size > 0
+    m = robot.size  # variant b's fast path appends the distance-floor rows (observed cells)
+    floor = floor_cells(costmap, CostmapBarrier(), 0.1)
+    extra = floor.robot.size if variant == "b" and reference != "softmin" else 0
+    assert cells.robot.size == m + extra
+    np.testing.assert_array_equal(cells.robot[:m], robot)
+    np.testing.assert_array_equal(cells.cell[:m], i * 64 + j)
+    np.testing.assert_allclose(cells.h[:m], dense.h[robot, i, j], atol=1e-12)
+    np.testing.assert_allclose(cells.h_next[:m], dense.h_next[robot, i, j], atol=1e-12)
+    np.testing.assert_allclose(cells.jacobian[:m], dense.jacobian[robot, i, j], atol=1e-12)
+    np.testing.assert_array_equal(cells.cell[m:], floor.cell[: cells.robot.size - m])
+    assert m > 0
 
 
 def test_checkpoint_round_trip_and_errors(tmp_path, batch: tuple) -> None:

@@ -10,6 +10,14 @@ disagreement with cvxpy, failures): daqp 27 us / 1.6e-9 / 0, quadprog 62 us / 1.
 piqp 94 us / 4.9e-8 / 0, proxqp 283 us / 3.4e-7 / 0, highs 1110 us / 1.6e-9 / 0,
 clarabel 1388 us / 2.5e-8 / 0, scs 1307 us / 1.0e-6 / 0, osqp 291 us / 9.0e-4 / 113 (found=False).
 Filter chain (``FilterConfig``): daqp, then piqp (a different algorithm family), then clarabel.
+
+The tolerances that decide each backend's accuracy are set explicitly in its module's
+``DEFAULTS`` (quadprog has none), and ``found`` is True only for a status that means a solution
+(daqp: exit flag 1; piqp / clarabel / highs / scs / proxqp / osqp: their "solved" status).
+:data:`PRIMAL_TOL` (1e-6 m, absolute) is the largest primal residual
+``max(G x - h, lb - x, x - ub, 0)`` of an acceptable solution, computed by
+:func:`~cbfqp.solvers.solution.make_solution` from ``x``, never taken from the backend; test it
+with :meth:`Solution.acceptable` (see :mod:`cbfqp.solvers.solution`).
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from cbfqp.exceptions import SolverError, SolverFailedError, SolverNotFoundError
-from cbfqp.solvers.solution import Solution
+from cbfqp.solvers.solution import PRIMAL_TOL, Solution
 
 if TYPE_CHECKING:
     import numpy as np
@@ -28,6 +36,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "EXACT",
+    "PRIMAL_TOL",
     "SOLVERS",
     "Solution",
     "SolverError",

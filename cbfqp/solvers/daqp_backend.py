@@ -2,12 +2,35 @@
 
 The fastest exact backend for the CBF QP. DAQP's own Python API is called directly (not through
 qpsolvers, whose problem wrapping cost ~10 us a solve, as much as the solve itself), with the
-arrays qpsolvers would pass, so the results are the same to the last bit: the 3 bounds as
-DAQP's simple bounds (the first entries of ``bupper`` / ``blower``), then the rows ``G x <= h``
-with lower side ``-1e30``, all of sense 0 (inequality). Duals: ``lam[:3]`` for the box (positive
-where an upper bound is active, the qpsolvers sign), ``lam[3:]`` for the rows (>= 0). Status:
-DAQP's exit flag by name (``found`` iff the flag is positive, as in qpsolvers); iterations from
-DAQP's report. ``settings`` are DAQP's keyword arguments (``primal_tol``, ``iter_limit``, ...).
+arrays qpsolvers would pass: the 3 bounds as DAQP's simple bounds (the first entries of
+``bupper`` / ``blower``), then the rows ``G x <= h`` with lower side ``-1e30``, all of sense 0
+(inequality). Duals: ``lam[:3]`` for the box (positive where an upper bound is active, the
+qpsolvers sign), ``lam[3:]`` for the rows (>= 0). Iterations from DAQP's report. ``settings``
+are DAQP's keyword arguments (``primal_tol``, ``iter_limit``, ...) and override DEFAULTS.
+
+Tolerances (DEFAULTS, every one set explicitly; qpsolvers passes none, so DAQP's defaults
+apply there). DAQP adds a constraint to its working set only when it is violated by more than
+``primal_tol``, so at its default 1e-6 a solution may violate rows by up to 1e-6 m and, where a
+row's ``w`` coefficient is small (~1e-2), be off by ~1e-4 on ``w``: a symmetric wall (mirror rows
+``g_w = +-c``) was reported at ``w = -1.25e-4`` where the exact answer is 0, and on 1,068
+recorded QPs with mirrored rows added it was 1.1e-5 off quadprog (residual 3.9e-7). These rows
+are O(1) m with O(1) coefficients (round-off ~1e-16), so ``primal_tol = 1e-10`` m is far above
+round-off: 6,407 recorded and perturbed QPs (mirrored or near-duplicate rows, trust-region
+bounds) then agree with quadprog to 1.4e-11 with residuals <= 1e-13, no cycling, at most 16
+iterations and the same time (1e-12 gave identical results). ``dual_tol = 1e-12``,
+``zero_tol = 1e-11``, ``pivot_tol = 1e-8``, ``progress_tol = 1e-14`` and ``cycle_tol = 10`` are
+DAQP 0.11's values, pinned; ``iter_limit = 1000`` bounds a failing solve (DAQP: 10000);
+``eps_prox = 0`` disables the proximal outer loop (DAQP's default ``-1e-6`` switches it on for a
+singular ``P``; the CBF QP's ``P`` is positive definite because ``slack_quadratic > 0``, and a
+singular one is reported as ``nonconvex`` instead of being solved approximately).
+
+Exit flags (``EXIT_FLAGS``, DAQP's ``include/constants.h``): ``found`` only for flag 1
+(``optimal``: every KKT condition holds to the tolerances above). Flag 2 (``soft_optimal``)
+means a *soft* constraint is violated; none is declared here, so it would signal a broken
+solve and is refused, as is every other flag, positive or not (some DAQP builds return 4,
+optimal after cycling with a hard constraint still violated by more than ``primal_tol``; the
+negative flags are infeasible, cycling, unbounded, iteration / time limit, non-convex, ...).
+qpsolvers treats every flag > 0 as found. The status word is the flag's name.
 """
 
 from __future__ import annotations
@@ -25,7 +48,16 @@ if TYPE_CHECKING:
     from cbfqp.qp import CBFQP
 
 NAME = "daqp"
-DEFAULTS: dict[str, Any] = {}
+DEFAULTS: dict[str, Any] = {
+    "primal_tol": 1e-10,
+    "dual_tol": 1e-12,
+    "zero_tol": 1e-11,
+    "pivot_tol": 1e-8,
+    "progress_tol": 1e-14,
+    "cycle_tol": 10,
+    "iter_limit": 1000,
+    "eps_prox": 0.0,
+}
 _NO_LOWER = -1e30  # DAQP's "no bound" (what qpsolvers passes for the lower side of G x <= h)
 #: DAQP exit flags (daqp/include/constants.h).
 EXIT_FLAGS = {
@@ -37,7 +69,11 @@ EXIT_FLAGS = {
     -4: "iteration_limit",
     -5: "nonconvex",
     -6: "overdetermined_initial_active_set",
+    -7: "time_limit",
+    -8: "unsupported",
 }
+#: Exit flags whose ``x`` is returned as a solution (module docstring: optimal only).
+ACCEPTED_FLAGS = frozenset({1})
 
 
 def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: Any) -> Solution:
@@ -56,7 +92,7 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
     except Exception as exc:  # any backend error is wrapped, never leaked
         raise SolverFailedError(NAME, f"{type(exc).__name__}: {exc}") from exc
     elapsed = time.perf_counter() - start
-    found = flag > 0
+    found = flag in ACCEPTED_FLAGS
     lam = np.asarray(info["lam"]) if found else None
     return make_solution(
         NAME,

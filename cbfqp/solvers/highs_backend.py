@@ -5,7 +5,10 @@ the action by up to 7e-6 against the reference once ``action_weights = (1, 0.1)`
 ``w`` entry 0.02 (2.7e-7 without it, on the test problems); ``P`` is positive definite anyway
 (``mu > 0``), so no regularisation is needed. ``time_limit = 1 s``: on a few recorded
 re-linearised QPs (trust-region bounds) HiGHS's active-set loop did not return at all; with the
-limit it stops and the filter moves to the next backend of its chain.
+limit it stops and the filter moves to the next backend of its chain. Feasibility tolerances
+``primal_feasibility_tolerance = dual_feasibility_tolerance = 1e-7`` are HiGHS's defaults,
+pinned: on 1,068 recorded QPs with mirrored rows or trust-region bounds added, HiGHS stayed within
+2.6e-8 of quadprog with residuals <= 1.4e-9, while 1e-9 gave 16 instead of 13 failures.
 """
 
 from __future__ import annotations
@@ -22,7 +25,12 @@ if TYPE_CHECKING:
 
 NAME = "highs"
 require(NAME)
-DEFAULTS: dict[str, Any] = {"qp_regularization_value": 0.0, "time_limit": 1.0}
+DEFAULTS: dict[str, Any] = {
+    "qp_regularization_value": 0.0,
+    "time_limit": 1.0,
+    "primal_feasibility_tolerance": 1e-7,
+    "dual_feasibility_tolerance": 1e-7,
+}
 
 
 def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: Any) -> Solution:

@@ -20,6 +20,15 @@ backend's own report, so that they compare across backends:
 * ``objective = 0.5 x^T P x + q^T x``.
 
 A solve that finds no solution gives ``found=False``, ``x=None`` and NaN figures.
+
+Acceptance: ``found`` only says the backend returned a finite ``x`` with a status that means
+a solution. :meth:`Solution.acceptable` also requires ``primal_residual <= PRIMAL_TOL``
+(1e-6, absolute, in the rows' units: metres of barrier for ``G x <= h``, m/s, rad/s and m for
+the bounds). The rows are O(1) m and the exact backends reach residuals ~1e-13 (interior point
+~1e-12, SCS ~1e-9), so 1e-6 m only rejects a solve that really violates a constraint (e.g.
+DAQP at its default ``primal_tol`` 1e-6); it is absolute, not relative to ``1 + |h|``, because
+``h`` is already in metres of the same scale for every row and a relative test would loosen it
+at the slack cap (``eps <= 1e3``).
 """
 
 from __future__ import annotations
@@ -35,7 +44,11 @@ from cbfqp.exceptions import InputError
 if TYPE_CHECKING:
     from cbfqp.qp import CBFQP
 
-__all__ = ["ProblemArrays", "Solution", "make_solution", "problem_arrays"]
+__all__ = ["PRIMAL_TOL", "ProblemArrays", "Solution", "make_solution", "problem_arrays"]
+
+#: Largest primal residual (m for the barrier rows; m/s, rad/s, m for the bounds) of an
+#: acceptable solution (module docstring).
+PRIMAL_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -63,6 +76,10 @@ class Solution:
     def slack(self) -> float:
         """The slack ``eps`` (m), NaN when not found."""
         return float("nan") if self.x is None else float(self.x[2])
+
+    def acceptable(self, tol: float = PRIMAL_TOL) -> bool:
+        """Found, and ``primal_residual <= tol`` (m; see the module docstring)."""
+        return self.found and self.primal_residual <= tol
 
 
 class ProblemArrays(NamedTuple):
