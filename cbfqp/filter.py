@@ -324,6 +324,8 @@ class SafetyFilter:
         )
         self.barrier = CostmapBarrier(self.config)
         self._low, self._high = self.config.bounds.low, self.config.bounds.high
+        #: v of the documented stop action, clip(0, v_min, v_max) (m/s)
+        self._stop_v = min(max(0.0, float(self._low[0])), float(self._high[0]))
         self._weights = np.asarray(self.config.action_weights)
         # optional: analytic_jacobian = True asks for the Jacobian with the first prediction
         self._cheap_jacobian = bool(getattr(self.world_model, "analytic_jacobian", False))
@@ -461,7 +463,7 @@ class SafetyFilter:
 
         # a robot with a non-finite prediction gets the stop action of step 4 (module doc)
         bad = self._nonfinite
-        stop_v = min(max(0.0, float(low[0])), float(high[0]))
+        stop_v = self._stop_v
         safe[bad, 0], safe[bad, 1] = stop_v, nominal[bad, 1]
         # the dense outputs: one prediction at the safe action (reused when nothing changed)
         if dense is None or violated.any() or bad.any():
@@ -546,7 +548,7 @@ class SafetyFilter:
         n = nominal.shape[0]
         rounds = cfg.relinearize_rounds
         (v_lo, w_lo), (v_hi, w_hi) = self._low.tolist(), self._high.tolist()
-        stop_v = min(max(0.0, v_lo), v_hi)
+        stop_v = self._stop_v
         q_all = objective_vector(nominal, cfg)
         a_lin = nominal.copy()
         best = [np.inf] * n  # nonlinear violation (m) of the kept round of each robot
@@ -646,8 +648,8 @@ class SafetyFilter:
         back towards the kept solution by bisection, as far as its violation allows."""
         cfg = self.config
         n = nominal.shape[0]
-        (v_lo, w_lo), (v_hi, w_hi) = self._low.tolist(), self._high.tolist()
-        stop_v = min(max(0.0, v_lo), v_hi)
+        w_lo, w_hi = float(self._low[1]), float(self._high[1])
+        stop_v = self._stop_v
         rows = np.array(unsafe)
         choices = [(safe[k].copy(), best[k]) for k in unsafe]
         for w in (None, min(max(0.0, w_lo), w_hi), w_lo, w_hi):
