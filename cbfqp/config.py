@@ -205,9 +205,11 @@ class FilterConfig:
 
     Crowd safety (our departures from the paper; ``FilterConfig.paper()`` restores it):
 
-    - ``velocity_term``: ``"closing"`` uses ``max(v cos, 0)`` in eq. 6, so a cell behind a
-      moving robot gets no bonus from its speed and braking never lowers any ``h`` under the
-      quasi-static model; ``"signed"`` is eq. 6 as written.
+    - ``velocity_term``: ``"signed"`` is eq. 6 as written (default); ``"closing"`` uses
+      ``max(v cos, 0)``, so a cell behind a moving robot gets no bonus from its speed and
+      braking never lowers any ``h`` under the quasi-static model. With the floor and the stop
+      check both were safe on the circle; signed kept more successes on the tuning seeds
+      (dense_4 75% against 69%, sparse_4 equal), so the paper's term stays.
     - ``unsafe_cells``: ``"no_worse"`` asks a cell with ``h < 0`` only not to get worse
       (``h_next >= h``); ``"paper"`` asks it to grow by ``alpha |h|``, which a robot at rest
       cannot do, so its QP turns infeasible and the relaxed optimum drove on.
@@ -215,14 +217,15 @@ class FilterConfig:
       term), on ``"moving"`` cells (occupied now but not in every earlier frame), ``"all"``
       cells, or ``"off"``; see :func:`cbfqp.world_model.floor_cells` for why two robots that
       both trade distance for braking collide without it.
-    - ``stop_check``: compare a violating solution with the stop actions under the nonlinear
-      condition (:mod:`cbfqp.filter`, step 4).
+    - ``stop_check``: compare a relaxed, violating solution with the stop actions under the
+      nonlinear condition, and turn a stopped robot towards ``w_nom`` (:mod:`cbfqp.filter`,
+      step 4).
 
     Measured on circle_crossing (go-to-goal, quasi-static model, N = 8 and 16, seeds 0..4):
     the paper's formulation, ``no_worse`` alone, ``closing`` alone, both, and both with the
     floor but no stop check collided in 100% of robot-episodes; ``t_h = 0`` with ``no_worse``
     in 0% (0.11 m smallest clearance at N = 16) and ``t_h = 0.1`` in 0% (0.003 m); the defaults
-    in 0% (0.108 m). The figures and the success they cost are in the README ("Crowds").
+    in 0%. The figures and the success they cost are in the README ("Crowds").
 
     Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, the negated initial value of the
     augmented Lagrangian (eq. 9) with multipliers ``alm_lambda0``, penalty ``alm_sigma0`` and the
@@ -250,7 +253,7 @@ class FilterConfig:
     alm_lambda0: float = 1.0
     alm_sigma0: float = 1.0
     alm_gamma: float = 1.0
-    velocity_term: str = "closing"
+    velocity_term: str = "signed"
     unsafe_cells: str = "no_worse"
     distance_floor: str = "moving"
     stop_check: bool = True

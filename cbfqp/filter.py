@@ -32,15 +32,18 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
    place; (0.2, 1.0) and no region at all got robots stuck. Each robot keeps its round of
    lowest nonlinear violation (the earliest on ties), because one round alone can be worse
    than none; a round whose solve fails leaves the kept round as it is.
-4. Stop check (``config.stop_check``, not in the paper): a kept solution that still violates
-   the nonlinear condition (a relaxed QP, or a linearisation that misled it) is compared, under
-   the nonlinear condition, with the stop actions ``(clip(0, v_min, v_max), w)`` for ``w`` in
-   ``{w_nom, 0, w_min, w_max}``; the least worst violation wins (then the lower cost). A winning
-   stop action is moved back towards the QP solution by bisection (6 steps) as far as its
-   violation allows: status ``"stop"`` (no step) or ``"scaled"``. Under the quasi-static model
-   with the default rules stopping violates no row, so the filter never returns an action that
-   violates its own nonlinear conditions there. Measured (go-to-goal, quasi-static model,
-   circle_crossing N = 8 / 16, seeds 0..4): without it every robot collided, with it none did.
+4. Stop check (``config.stop_check``, not in the paper), two line searches under the
+   nonlinear condition. (a) A kept *relaxed* solution that still violates the nonlinear
+   condition is compared with the stop actions ``(clip(0, v_min, v_max), w)`` for ``w`` in
+   ``{w_nom, 0, w_min, w_max}``; the least worst violation wins (then the lower cost). A
+   winning stop action is moved back towards the QP solution by bisection (6 steps) as far as
+   its violation allows: status ``"stop"`` (no step) or ``"scaled"``. (b) A kept action at the
+   stop speed has its ``w`` moved towards ``w_nom`` as far as the violation allows (status
+   ``"scaled"``): linearised at a nominal ``v > 0`` the QP sees turning as moving the
+   obstacles, although turning in place moves nothing for a round robot, and robots sat still
+   (or flipped between turning left and right) in front of an obstacle. Only relaxed solutions
+   enter (a): an optimal one's small linearisation error is left to the re-linearisation rounds
+   (checking those too cost dense_4 success, 62.5% against 68.8% on the tuning seeds).
 5. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
    ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
    keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
@@ -55,8 +58,10 @@ is asked for those directly; any other :class:`~cbfqp.world_model.WorldModel` is
 differentiated by central differences (step 1e-5). A model whose Jacobian costs little next to
 its values (attribute ``analytic_jacobian = True``, both built-in analytic models) gets it with
 the first prediction instead of a second call when a robot needs a QP. The dense
-``[N, H, W]`` outputs come from one ``predict(prepared, safe_action, jacobian=False)`` at the
-end.
+``[N, H, W]`` outputs (``h``, ``h_next``, ``margin``, ``considered``, ``active``, ``duals``) are
+computed when one of them is first read, from one ``predict(prepared, safe_action,
+jacobian=False)`` (a training loop that reads only ``action``, ``status`` and ``r_c`` never
+pays for them).
 
 Sign convention: ``h >= 0`` safe; ``margin = h_next - (1 - alpha) h >= 0`` means the cell's
 condition holds. The result is never NaN and the safe action always lies in the box.
@@ -102,8 +107,11 @@ Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
   the filter drops them from any other model's considered cells. The robot is filtered on its
   other cells as usual; the dense outputs still show these cells, with ``considered`` False.
 * Non-finite predictions (e.g. a corrupted learned model). A NaN or inf in ``h``, ``h_next``
-  or the Jacobian of a considered cell, in any prediction the filter asks for (the dense one
-  at the safe action included), is an error for that robot alone: its cells are dropped from
+  or the Jacobian of a considered cell, in any prediction the filter asks for, is an error for
+  that robot alone. The filter always has a prediction at the safe action it returns: a model
+  without ``predict_cells`` is asked for the dense one there (reused for the outputs), the
+  fast path for its considered cells where no earlier call predicted that action (e.g. the
+  stop action of a fallback). Such a robot's cells are dropped from
   every later step and it gets the stop action of step 4 with status ``"fallback"`` (never
   ``"unchanged"``), ``slack`` 0, no solver, rows, duals or residuals; its ``r_c`` lacks the
   cell terms when the prediction at the nominal action was the non-finite one (they are
@@ -121,9 +129,10 @@ leading ``N`` and lists of length ``N``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
@@ -160,15 +169,61 @@ _FD_STEP = 1e-5  # (m/s, rad/s) central-difference step for models that return n
 _ACTIVE_TOL = 1e-7  # m, a row within this of equality (scaled by 1 + |b|) counts as active
 #: (m/s, rad/s) trust region of re-linearised round 1, doubled each further round (module doc)
 _TRUST_REGION = np.array([0.05, 0.1])
+_W_TOL = 1e-6  # rad/s: a kept w this close to w_nom is not moved towards it
 _LINE_SEARCH_STEPS = 6  # bisection steps from the stop action towards a QP solution (1/64)
 _LAGRANGIAN_CAP = 1e12  # cap of L0 and of each |constraint| in it (augmented_lagrangian0)
+
+
+class _DenseOutputs:
+    """The dense ``[N, H, W]`` fields of one :class:`FilterResult` (``_DENSE_FIELDS``), computed
+    together by ``compute`` on the first read of any of them."""
+
+    __slots__ = ("_compute", "_values")
+
+    def __init__(self, compute: Callable[[], dict[str, np.ndarray]]) -> None:
+        self._compute: Callable[[], dict[str, np.ndarray]] | None = compute
+        self._values: dict[str, np.ndarray] | None = None
+
+    def values(self) -> dict[str, np.ndarray]:
+        if self._values is None:
+            assert self._compute is not None
+            self._values, self._compute = self._compute(), None  # drops the inputs it held
+        return self._values
+
+    def first(self) -> _DenseOutputs:
+        """The same outputs without their leading batch axis (still computed on first read)."""
+        return _DenseOutputs(lambda: {name: value[0] for name, value in self.values().items()})
+
+
+class _Dense:
+    """Descriptor of a dense field of :class:`FilterResult`: it holds an array, or the call's
+    :class:`_DenseOutputs`, replaced by its array on the first read."""
+
+    def __init__(self, name: str) -> None:
+        self._name = name
+
+    def __get__(self, obj: FilterResult | None, owner: type | None = None) -> np.ndarray:
+        if obj is None:  # no class-level value: the dataclass field has no default
+            raise AttributeError(self._name)
+        value = obj.__dict__[self._name]
+        if isinstance(value, _DenseOutputs):
+            value = obj.__dict__[self._name] = value.values()[self._name]
+        return value
+
+    def __set__(self, obj: FilterResult, value: np.ndarray | _DenseOutputs) -> None:
+        obj.__dict__[self._name] = value  # only __init__ sets it (the dataclass is frozen)
+
+
+_DENSE_FIELDS = ("h", "h_next", "margin", "considered", "active", "duals")
 
 
 @dataclass(frozen=True)
 class FilterResult:
     """Output of the filter. Leading axis ``N`` when the input was batched, none otherwise.
 
-    Grids are ``[N, H, W]`` on the current costmap grid, metres unless stated.
+    Grids are ``[N, H, W]`` on the current costmap grid, metres unless stated. They are
+    computed when one of them is first read (module docstring); each may also be given as an
+    array. A result pickles with them computed.
     """
 
     action: np.ndarray  # [N, 2] safe action (v m/s, w rad/s), always inside the box
@@ -200,6 +255,13 @@ class FilterResult:
         if isinstance(self.status, str):
             return self.status != "unchanged"
         return np.array([s != "unchanged" for s in self.status], dtype=bool)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+for _name in _DENSE_FIELDS:  # after the dataclass is built: the fields stay required
+    setattr(FilterResult, _name, _Dense(_name))
 
 
 def _as_numeric(name: str, value: Any) -> np.ndarray:
@@ -341,6 +403,10 @@ class SafetyFilter:
         self._inner_cells = np.flatnonzero(self._inner)
         # per call [N] bool: robots with a non-finite considered-cell prediction (set by _cells)
         self._nonfinite = np.zeros(0, dtype=bool)
+        # per call: the actions the fast path predicted (rows of [N, 2], see _predicted), and
+        # the _arrange of the last cell lists, kept while the model returns the same arrays
+        self._seen: list[list[list[float]]] = []
+        self._layout: tuple[Any, ...] | None = None
 
     def __call__(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
         return self.filter(obs, action)
@@ -361,10 +427,14 @@ class SafetyFilter:
     def _cells(
         self, prepared: Any, action: np.ndarray, jacobian: bool
     ) -> tuple[CellPrediction, BarrierPrediction | None]:
-        """The considered-cell prediction, and the dense one where the model only has that."""
+        """The considered-cell prediction, and the dense one where the model only has that.
+
+        Sorted by robot, without the cells inside the robot's disc and those of robots with a
+        non-finite prediction (this one flags them in ``_nonfinite``)."""
         if self._sparse:
             cells = self.world_model.predict_cells(prepared, action, jacobian=jacobian)
             dense = None
+            self._seen.append(action.tolist())
         else:
             dense = self._predict(prepared, action, jacobian)
             cells = cells_from_dense(dense)
@@ -382,19 +452,49 @@ class SafetyFilter:
                     np.concatenate([cells.h_next, floor.h_next.ravel()[flat]]),
                     jac,
                 )
-        if action.shape[0] > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
-            cells = _take(cells, np.argsort(cells.robot, kind="stable"))
+        layout = self._layout
+        key = (cells.robot, cells.cell, cells.h)
+        if layout is None or any(a is not b for a, b in zip(layout[:3], key, strict=True)):
+            layout = self._layout = self._arrange(cells, action.shape[0])
+        index, robot, cell, h, h_finite = layout[3:]
         # a robot with a non-finite value on a considered cell is flagged for the fallback and
         # loses its cells; cells inside the robot's own disc enter no condition (module doc)
-        finite = np.isfinite(cells.h) & np.isfinite(cells.h_next)
+        total = cells.h_next.sum()
         if cells.jacobian is not None:
-            finite &= np.isfinite(cells.jacobian).all(axis=1)
-        if not finite.all():
-            self._nonfinite[cells.robot[~finite]] = True
+            total += cells.jacobian.sum()
+        if not (h_finite and np.isfinite(total)):  # a NaN or inf somewhere (or the sum overflowed)
+            finite = np.isfinite(cells.h) & np.isfinite(cells.h_next)
+            if cells.jacobian is not None:
+                finite &= np.isfinite(cells.jacobian).all(axis=1)
+            if not finite.all():
+                self._nonfinite[cells.robot[~finite]] = True
+        if self._nonfinite.any():
+            keep = ~self._nonfinite[cells.robot]
+            index = np.flatnonzero(keep) if index is None else index[keep[index]]
+            return _take(cells, index), dense
+        if index is None:
+            return cells, dense
+        jac = None if cells.jacobian is None else cells.jacobian[index]
+        return CellPrediction(robot, cell, h, cells.h_next[index], jac), dense
+
+    def _arrange(self, cells: CellPrediction, n: int) -> tuple[Any, ...]:
+        """``_layout`` of ``cells`` for a batch of ``n``: the positions, in robot order, of the
+        cells outside the robot's disc (None: all, in their order), the robot, cell and ``h`` at
+        those positions and whether every ``h`` is finite."""
+        index = None
+        if n > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
+            index = np.argsort(cells.robot, kind="stable")
         inner = self._inner[cells.cell]
-        if inner.any() or self._nonfinite.any():
-            cells = _take(cells, ~(inner | self._nonfinite[cells.robot]))
-        return cells, dense
+        if inner.any():
+            index = np.flatnonzero(~inner) if index is None else index[~inner[index]]
+        key = (cells.robot, cells.cell, cells.h)
+        picked = key if index is None else tuple(a[index] for a in key)
+        return (*key, index, *picked, bool(np.isfinite(cells.h).all()))
+
+    def _predicted(self, action: np.ndarray) -> np.ndarray:
+        """``[N]`` bool: robots whose row of ``action`` a fast-path prediction of this call had."""
+        rows = action.tolist()
+        return np.array([any(seen[k] == row for seen in self._seen) for k, row in enumerate(rows)])
 
     def _solve(self, problem: CBFQP) -> tuple[Solution | None, float, int]:
         """First solution of the chain; also the summed time and iterations of all attempts."""
@@ -420,14 +520,15 @@ class SafetyFilter:
             return _empty_result(cfg.grid.shape, start)
         low, high = self._low, self._high
         nominal = np.minimum(np.maximum(raw, low), high)
-        projected = np.any(nominal != raw, axis=1)
+        projected = (nominal != raw).any(axis=1)
         # the measured velocity clipped into the box (module doc: never loosens for v0 > v_max)
         velocity = np.minimum(np.maximum(measured, low), high)
-        velocity_clipped = np.any(velocity != measured, axis=1)
+        velocity_clipped = (velocity != measured).any(axis=1)
         hw = costmap.shape[2] * costmap.shape[3]
         last = costmap[:, -1].reshape(n, hw)[:, self._inner_cells]
-        contact = np.any(last > cfg.occupancy_threshold, axis=1)
+        contact = (last > cfg.occupancy_threshold).any(axis=1)
         self._nonfinite = np.zeros(n, dtype=bool)
+        self._seen, self._layout = [], None
 
         prepared = self.world_model.prepare(costmap, velocity, self.barrier)
         self._floor = None
@@ -462,36 +563,36 @@ class SafetyFilter:
             )  # fmt: skip
 
         # a robot with a non-finite prediction gets the stop action of step 4 (module doc)
-        bad = self._nonfinite
+        bad = self._nonfinite  # updated in place by _cells
         stop_v = self._stop_v
-        safe[bad, 0], safe[bad, 1] = stop_v, nominal[bad, 1]
-        # the dense outputs: one prediction at the safe action (reused when nothing changed)
-        if dense is None or violated.any() or bad.any():
-            dense = self.world_model.predict(prepared, safe, jacobian=False)
-        considered = dense.considered & ~self._inner.reshape(dense.considered.shape[1:])
-        h, h_next = dense.h, dense.h_next
-        broken = ~(np.isfinite(h) & np.isfinite(h_next))
-        if broken.any():
-            late = np.any(broken & considered, axis=(1, 2)) & ~bad
-            if late.any():  # non-finite at a safe action no _cells call had predicted
-                bad |= late
-                safe[late, 0], safe[late, 1] = stop_v, nominal[late, 1]
+        if bad.any():
+            safe[bad, 0], safe[bad, 1] = stop_v, nominal[bad, 1]
+        # a prediction at every safe action (module doc, non-finite predictions)
+        known = bad.copy()
+        if self._sparse:
+            dense = None
+            if not (bad | self._predicted(safe)).all():  # e.g. the stop action of a fallback
+                self._cells(prepared, safe, False)
+        else:  # the dense one, reused when nothing changed and for the outputs
+            if dense is None or violated.any() or bad.any():
                 dense = self.world_model.predict(prepared, safe, jacobian=False)
-                considered = dense.considered & ~self._inner.reshape(considered.shape[1:])
-                h, h_next = dense.h, dense.h_next
-            h = np.where(np.isfinite(h), h, cfg.r_max)  # no NaN in the result: r_max (doc)
-            h_next = np.where(np.isfinite(h_next), h_next, cfg.r_max)
+            considered = dense.considered & ~self._inner.reshape(dense.considered.shape[1:])
+            broken = ~(np.isfinite(dense.h) & np.isfinite(dense.h_next))
+            bad |= np.any(broken & considered, axis=(1, 2))
+        late = bad & ~known
+        if late.any():  # non-finite at a safe action no earlier prediction had
+            safe[late, 0], safe[late, 1] = stop_v, nominal[late, 1]
+            dense = None  # the outputs predict again, at the stop action
         for k in np.flatnonzero(bad).tolist():
             status[k], solver_name[k], num_rows[k] = "fallback", "", 0
             slack[k], primal[k], dual[k] = 0.0, 0.0, 0.0
-        duals[bad] = 0.0
-        active[bad] = False
         slack = np.array(slack)
-        margin = h_next - required_next(h, cfg)
         d = (safe - nominal) * self._weights
         objective = (d * d).sum(axis=1) + (cfg.slack_weight + cfg.slack_quadratic * slack) * slack
-        shape = considered.shape
-        result = FilterResult(
+        grids = _DenseOutputs(
+            functools.partial(self._dense_outputs, prepared, safe.copy(), dense, duals, active, bad)
+        )
+        fields = dict(
             action=safe,
             nominal=raw,
             projected=projected,
@@ -499,12 +600,12 @@ class SafetyFilter:
             contact=contact,
             status=status,
             slack=slack,
-            h=h,
-            h_next=h_next,
-            margin=margin,
-            considered=considered,
-            active=active.reshape(shape),
-            duals=duals.reshape(shape),
+            h=grids,
+            h_next=grids,
+            margin=grids,
+            considered=grids,
+            active=grids,
+            duals=grids,
             objective=objective,
             r_c=r_c,
             solver=solver_name,
@@ -515,7 +616,40 @@ class SafetyFilter:
             num_rows=np.array(num_rows, dtype=np.int64),
             filter_time_s=time.perf_counter() - start,
         )
-        return result if batched else _unbatch(result)
+        return FilterResult(**(fields if batched else _unbatch(fields)))
+
+    def _dense_outputs(
+        self,
+        prepared: Any,
+        safe: np.ndarray,
+        dense: BarrierPrediction | None,
+        duals: np.ndarray,
+        active: np.ndarray,
+        bad: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        """The dense fields of a :class:`FilterResult` at the safe actions ``safe [N, 2]``.
+
+        ``dense`` is the model's prediction there when the call has it (else one is made);
+        ``duals`` and ``active [N, H * W]`` are the kept QP's, ``bad [N]`` the robots with a
+        non-finite prediction (no rows). Non-finite ``h`` / ``h_next`` read ``r_max`` (m)."""
+        cfg = self.config
+        if dense is None:
+            dense = self.world_model.predict(prepared, safe, jacobian=False)
+        shape = dense.considered.shape
+        h, h_next = dense.h, dense.h_next
+        if not (np.isfinite(h).all() and np.isfinite(h_next).all()):
+            h = np.where(np.isfinite(h), h, cfg.r_max)  # no NaN in the result: r_max (doc)
+            h_next = np.where(np.isfinite(h_next), h_next, cfg.r_max)
+        duals[bad] = 0.0
+        active[bad] = False
+        return {
+            "h": h,
+            "h_next": h_next,
+            "margin": h_next - required_next(h, cfg),
+            "considered": dense.considered & ~self._inner.reshape(shape[1:]),
+            "active": active.reshape(shape),
+            "duals": duals.reshape(shape),
+        }
 
     def _solve_rounds(
         self,
@@ -621,10 +755,19 @@ class SafetyFilter:
                 worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
                 for k in kept_rows:
                     best[k] = max(-float(worst[k]), 0.0)
-            # where the kept action violates the nonlinear condition, a stop action may not
-            candidates = [k for k in kept_rows if best[k] > cfg.feasibility_tol]
+            # a relaxed QP solution that violates the nonlinear condition vs the stop actions
+            candidates = [
+                k for k in kept_rows if status[k] == "relaxed" and best[k] > cfg.feasibility_tol
+            ]
             if candidates:
                 self._compare_stop(prepared, nominal, candidates, best, safe, status, slack)
+            turning = [
+                k
+                for k in kept_rows
+                if safe[k, 0] <= self._stop_v and abs(safe[k, 1] - nominal[k, 1]) > _W_TOL
+            ]
+            if turning:
+                self._turn_towards_nominal(prepared, nominal, turning, best, safe, status, slack)
         for k, (row_cells, z, tight) in kept_rows.items():
             if z is not None:
                 duals[k, row_cells] = z
@@ -671,28 +814,86 @@ class SafetyFilter:
         moved = [i for i, k in enumerate(unsafe) if not np.array_equal(choices[i][0], safe[k])]
         if not moved:
             return
-        # bisection from the stop action towards the QP solution: the largest step whose
-        # worst violation stays at the stop action's (or feasibility_tol)
+        # from the stop action towards the QP solution: the largest step whose worst violation
+        # stays at the stop action's (or feasibility_tol)
         idx = rows[moved]
         start = np.array([choices[i][0] for i in moved])
         end = safe[idx].copy()
         limit = np.array([max(choices[i][1], cfg.feasibility_tol) for i in moved])
-        lo_t, hi_t = np.zeros(len(moved)), np.ones(len(moved))
-        for _ in range(_LINE_SEARCH_STEPS):
-            mid = 0.5 * (lo_t + hi_t)
-            trial = safe.copy()
-            trial[idx] = start + mid[:, None] * (end - start)
-            cells, _ = self._cells(prepared, trial, False)
-            worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
-            ok = np.maximum(-worst[idx], 0.0) <= limit
-            lo_t = np.where(ok, mid, lo_t)
-            hi_t = np.where(ok, hi_t, mid)
+        lo_t = self._largest_step(prepared, safe, idx, start, end, limit, try_full=False)
         for j, i in enumerate(moved):
             k = unsafe[i]
             safe[k] = start[j] + lo_t[j] * (end[j] - start[j])
             status[k] = "stop" if lo_t[j] == 0.0 else "scaled"
             slack[k] = 0.0
             best[k] = choices[i][1]
+
+    def _turn_towards_nominal(
+        self,
+        prepared: Any,
+        nominal: np.ndarray,
+        robots: list[int],
+        best: list[float],
+        safe: np.ndarray,
+        status: list[str],
+        slack: list[float],
+    ) -> None:
+        """Move the kept ``w`` of stopped ``robots`` towards ``w_nom`` (in place), as
+        far as the nonlinear condition allows: its worst violation may not exceed the kept
+        action's (or ``feasibility_tol``). Every such step lowers the cost, and it repairs the
+        linearisation's blind spot: at the nominal ``v > 0`` turning moves the obstacles, so a
+        QP that brakes to ``v = 0`` still sees turning as unsafe, although turning in place
+        moves nothing for a round robot."""
+        idx = np.array(robots)
+        start, end = safe[idx].copy(), safe[idx].copy()
+        end[:, 1] = nominal[idx, 1]
+        limit = np.maximum(np.array([best[k] for k in robots]), self.config.feasibility_tol)
+        step = self._largest_step(prepared, safe, idx, start, end, limit, try_full=True)
+        for j, k in enumerate(robots):
+            if step[j] > 0.0:
+                safe[k] = start[j] + step[j] * (end[j] - start[j])
+                status[k] = "scaled"
+                slack[k] = 0.0
+
+    def _largest_step(
+        self,
+        prepared: Any,
+        safe: np.ndarray,
+        idx: np.ndarray,
+        start: np.ndarray,
+        end: np.ndarray,
+        limit: np.ndarray,
+        *,
+        try_full: bool,
+    ) -> np.ndarray:
+        """Per robot of ``idx``, the largest ``t`` in ``[0, 1]`` found by bisection
+        (``_LINE_SEARCH_STEPS`` halvings; ``try_full``: ``t = 1`` is tried first) such that
+        the action ``start + t (end - start)`` keeps its worst nonlinear violation (m) within
+        ``limit``; the other robots stay at ``safe``."""
+        cfg = self.config
+        n = safe.shape[0]
+
+        def holds(t: np.ndarray) -> np.ndarray:
+            trial = safe.copy()
+            trial[idx] = start + t[:, None] * (end - start)
+            cells, _ = self._cells(prepared, trial, False)
+            worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
+            return np.maximum(-worst[idx], 0.0) <= limit
+
+        lo_t, hi_t = np.zeros(idx.size), np.ones(idx.size)
+        open_ = np.ones(idx.size, dtype=bool)
+        if try_full:
+            full = holds(hi_t)
+            lo_t[full] = 1.0
+            open_ = ~full
+        for _ in range(_LINE_SEARCH_STEPS):
+            if not open_.any():
+                break
+            mid = np.where(open_, 0.5 * (lo_t + hi_t), lo_t)
+            ok = holds(mid)
+            lo_t = np.where(open_ & ok, mid, lo_t)
+            hi_t = np.where(open_ & ~ok, mid, hi_t)
+        return lo_t
 
 
 def _worst_margin(robot: np.ndarray, margin: np.ndarray, n: int) -> np.ndarray:
@@ -745,12 +946,20 @@ def _empty_result(grid: tuple[int, int], start: float) -> FilterResult:
     )
 
 
-def _unbatch(result: FilterResult) -> FilterResult:
-    fields = {}
-    for f in dataclasses.fields(result):
-        value = getattr(result, f.name)
-        fields[f.name] = value if f.name == "filter_time_s" else value[0]
-    return FilterResult(**fields)
+def _unbatch(fields: dict[str, Any]) -> dict[str, Any]:
+    """The fields of a :class:`FilterResult` for a batch of one without the leading axis (the
+    dense ones still deferred)."""
+    out: dict[str, Any] = {}
+    first: dict[int, _DenseOutputs] = {}  # one per set of deferred dense fields
+    for name, value in fields.items():
+        if isinstance(value, _DenseOutputs):
+            if id(value) not in first:
+                first[id(value)] = value.first()
+            value = first[id(value)]
+        elif name != "filter_time_s":
+            value = value[0]
+        out[name] = value
+    return out
 
 
 _DEFAULT_FILTERS: dict[tuple[FilterConfig, str | None, int], SafetyFilter] = {}

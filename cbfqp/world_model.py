@@ -38,11 +38,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from cbfqp.barrier import CostmapBarrier, required_next
+from cbfqp.config import FilterConfig
 
 _TAYLOR_PHI = 1e-2  # below this |w dt| the arc uses its Taylor series
 _SCALAR_BATCH = 32  # robots; up to this many the arc is computed with math, not numpy
@@ -188,6 +190,45 @@ class QuasiStaticPrepared:
     closing_only: bool = True  # velocity term on the closing part of the bearing only
     floor: FloorCells | None = None  # the distance-floor rows (None: no floor)
 
+    @cached_property
+    def points(self) -> np.ndarray:
+        """``[3, P]`` homogeneous (x, y, 1) of the occupied cells, m (built on first use)."""
+        return np.stack([self.x, self.y, np.ones(self.x.size)])
+
+    @cached_property
+    def rows(self) -> ConditionRows:
+        """The rows :meth:`QuasiStaticModel.predict_cells` evaluates, built on first use: the
+        considered cells, then the distance-floor cells (action-independent, read-only)."""
+        sel = self.selected
+        if sel is None:
+            hw = self.h.shape[1] * self.h.shape[2]
+            sel = np.flatnonzero(self.considered.ravel()[self.robot * hw + self.cell])
+        robot, cell, x, y = self.robot[sel], self.cell[sel], self.x[sel], self.y[sel]
+        h = self.h.reshape(self.n, -1)[robot, cell]
+        weight = None
+        fl = self.floor
+        if fl is not None and fl.robot.size:
+            weight = np.concatenate([np.ones(sel.size), np.zeros(fl.robot.size)])
+            robot, cell = np.concatenate([robot, fl.robot]), np.concatenate([cell, fl.cell])
+            x, y = np.concatenate([x, fl.x]), np.concatenate([y, fl.y])
+            h = np.concatenate([h, fl.h])
+        rows = ConditionRows(robot, cell, np.stack([x, y, np.ones(x.size)]), h, weight)
+        for array in (robot, cell, rows.points, h, weight):
+            if array is not None:
+                array.setflags(write=False)  # shared by every prediction of this batch
+        return rows
+
+
+@dataclass(frozen=True)
+class ConditionRows:
+    """The cells of a :class:`QuasiStaticPrepared` that enter conditions (flat lists, [M])."""
+
+    robot: np.ndarray  # [M] robot index
+    cell: np.ndarray  # [M] flat cell index i * W + j
+    points: np.ndarray  # [3, M] robot-frame (x, y, 1) of the cell centre, m (homogeneous)
+    h: np.ndarray  # [M] current barrier of the row, m
+    weight: np.ndarray | None  # [M] factor of t_h: 1 barrier row, 0 distance floor (None: all 1)
+
 
 @dataclass(frozen=True)
 class FloorCells:
@@ -221,17 +262,36 @@ def floor_cells(costmap: np.ndarray, barrier: CostmapBarrier, dt: float) -> Floo
     if c.distance_floor == "off":
         return None
     n, _, height, width = costmap.shape
-    hw = height * width
-    occupied = costmap[:, -1].reshape(n, hw) > c.occupancy_threshold
-    if c.distance_floor == "moving":
-        occupied &= ~(costmap[:, :-1].reshape(n, -1, hw) > c.occupancy_threshold).all(axis=1)
-    flat = np.flatnonzero(occupied)
-    robot, cell = np.divmod(flat, hw)
+    occupied = costmap[:, -1].reshape(n, height * width) > c.occupancy_threshold
+    robot, cell = np.divmod(np.flatnonzero(occupied), height * width)
     x, y, r, _ = barrier.cell_table[cell].T
     h0 = np.minimum(r - c.r_min, c.r_max)
     violable = r - c.bounds.v_abs_max * dt - c.r_min < required_next(h0, c)
-    keep = np.flatnonzero(violable & (r > c.robot_radius))  # not inside the robot's own disc
-    return FloorCells(robot[keep], cell[keep], x[keep], y[keep], h0[keep])
+    candidate = violable & (r > c.robot_radius)  # not inside the robot's own disc
+    return _floor_rows(costmap, robot, cell, x, y, r, candidate, c)
+
+
+def _floor_rows(
+    costmap: np.ndarray,
+    robot: np.ndarray,
+    cell: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    r: np.ndarray,
+    candidate: np.ndarray,
+    config: FilterConfig,
+) -> FloorCells:
+    """:func:`floor_cells` from the occupied cells of the last frame (flat lists ``[P]`` sorted
+    by robot then cell; ``x``, ``y``, ``r`` their robot-frame centre and range, m) and
+    ``candidate [P]``, the cells whose floor can fail outside the robot's disc; the ``"moving"``
+    test is applied here."""
+    keep = np.flatnonzero(candidate)
+    if config.distance_floor == "moving" and keep.size:  # not occupied in every earlier frame
+        n, frames, height, width = costmap.shape
+        earlier = costmap.reshape(n, frames, height * width)[robot[keep], :-1, cell[keep]]
+        keep = keep[~(earlier > config.occupancy_threshold).all(axis=1)]
+    h0 = np.minimum(r[keep] - config.r_min, config.r_max)
+    return FloorCells(robot[keep], cell[keep], x[keep], y[keep], h0)
 
 
 class QuasiStaticModel:
@@ -253,6 +313,8 @@ class QuasiStaticModel:
         if not dt > 0:
             raise ValueError(f"QuasiStaticModel: dt must be > 0 s, got {dt}")
         self.dt = float(dt)
+        # (barrier, table, floor candidates) of the last barrier seen by prepare (_cell_table)
+        self._tables: tuple[CostmapBarrier, np.ndarray, np.ndarray] | None = None
 
     def prepare(
         self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier
@@ -262,21 +324,48 @@ class QuasiStaticModel:
         n, _, height, width = costmap.shape
         hw = height * width
         flat = np.flatnonzero(costmap[:, -1].reshape(n, hw) > c.occupancy_threshold)
-        robot, cell = np.divmod(flat, hw)
-        x, y, r, cos = barrier.cell_table[cell].T
-        v0 = np.asarray(velocity, dtype=np.float64)[:, 0][robot]
-        h_cells = np.minimum(r - v0 * c.t_h * cos - c.r_min, c.r_max)
+        if n == 1:
+            robot, cell = np.zeros(flat.size, dtype=flat.dtype), flat
+        else:
+            robot, cell = np.divmod(flat, hw)
+        table, floor_candidate = self._cell_table(barrier)
+        x, y, r, factor, lower = np.take(table, cell, axis=1)
+        v0 = np.asarray(velocity, dtype=np.float64)[:, 0]
+        v0 = float(v0[0]) if n == 1 else v0[robot]
+        h_cells = np.minimum(r - v0 * c.t_h * factor - c.r_min, c.r_max)
         h = np.full((n, height, width), c.r_max)
         h.ravel()[flat] = h_cells
-        lower = r - c.bounds.v_abs_max * (self.dt + c.t_h) - c.r_min
-        # a cell inside the robot's own disc cannot be avoided by any action: never considered
-        selected = np.flatnonzero((lower < required_next(h_cells, c)) & (r > c.robot_radius))
+        selected = np.flatnonzero(lower < required_next(h_cells, c))
         considered = np.zeros((n, height, width), dtype=bool)
         considered.ravel()[flat[selected]] = True
+        floor = None
+        if c.distance_floor != "off":
+            floor = _floor_rows(costmap, robot, cell, x, y, r, floor_candidate[cell], c)
         return QuasiStaticPrepared(
             n, robot, cell, x, y, h, considered, c.t_h, c.r_min, c.r_max, selected,
-            barrier.closing_only, floor_cells(costmap, barrier, self.dt),
+            barrier.closing_only, floor,
         )  # fmt: skip
+
+    def _cell_table(self, barrier: CostmapBarrier) -> tuple[np.ndarray, np.ndarray]:
+        """Action- and velocity-independent constants per flat cell, cached per barrier.
+
+        ``[5, H * W]``: x, y, r (m), the velocity factor of eq. 6, and the lower bound
+        ``r - v_abs_max (dt + t_h) - r_min`` of ``f`` over the box (``+inf`` inside the robot's
+        own disc: never considered); ``[H * W]`` bool: the cell gets a distance-floor row when
+        occupied (``r - v_abs_max dt - r_min < required_next(min(r - r_min, r_max))``, outside
+        the disc), before the ``"moving"`` test."""
+        cached = self._tables
+        if cached is not None and cached[0] is barrier:
+            return cached[1], cached[2]
+        c = barrier.config
+        x, y, r, factor = barrier.cell_table.T
+        inside = r <= c.robot_radius
+        lower = np.where(inside, np.inf, r - c.bounds.v_abs_max * (self.dt + c.t_h) - c.r_min)
+        h0 = np.minimum(r - c.r_min, c.r_max)
+        floor = (r - c.bounds.v_abs_max * self.dt - c.r_min < required_next(h0, c)) & ~inside
+        table = np.stack([x, y, r, factor, lower])
+        self._tables = (barrier, table, floor)
+        return table, floor
 
     def predict(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
@@ -298,32 +387,15 @@ class QuasiStaticModel:
     def predict_cells(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
     ) -> CellPrediction:
-        """:meth:`predict` on the considered cells only (no dense arrays: the filter's path)."""
-        sel = prepared.selected
-        if sel is None:
-            hw = prepared.h.shape[1] * prepared.h.shape[2]
-            flat = prepared.robot * hw + prepared.cell
-            sel = np.flatnonzero(prepared.considered.ravel()[flat])
-        robot, cell = prepared.robot[sel], prepared.cell[sel]
+        """:meth:`predict` on the considered cells only (no dense arrays: the filter's path),
+        then the distance-floor rows (:attr:`QuasiStaticPrepared.rows`)."""
+        rows = prepared.rows
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
         f, jac = _points_next(
-            robot, prepared.x[sel], prepared.y[sel], a, self.dt, prepared.t_h, prepared.r_min,
-            jacobian, prepared.closing_only,
+            rows.robot, rows.points, a, self.dt, prepared.t_h, prepared.r_min, jacobian,
+            prepared.closing_only, rows.weight,
         )  # fmt: skip
-        h = prepared.h.reshape(prepared.n, -1)[robot, cell]
-        h_next = np.minimum(f, prepared.r_max)
-        fl = prepared.floor
-        if fl is not None and fl.robot.size:
-            f0, jac0 = _points_next(
-                fl.robot, fl.x, fl.y, a, self.dt, 0.0, prepared.r_min, jacobian
-            )  # fmt: skip
-            robot = np.concatenate([robot, fl.robot])
-            cell = np.concatenate([cell, fl.cell])
-            h = np.concatenate([h, fl.h])
-            h_next = np.concatenate([h_next, np.minimum(f0, prepared.r_max)])
-            if jac is not None:
-                jac = np.concatenate([jac, jac0])
-        return CellPrediction(robot, cell, h, h_next, jac)
+        return CellPrediction(rows.robot, rows.cell, rows.h, np.minimum(f, prepared.r_max), jac)
 
     def barrier_next(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
@@ -331,51 +403,78 @@ class QuasiStaticModel:
         """Uncapped ``f`` [P] on the occupied cells and its Jacobian [P, 2] (or None)."""
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
         return _points_next(
-            prepared.robot, prepared.x, prepared.y, a, self.dt, prepared.t_h, prepared.r_min,
-            jacobian, prepared.closing_only,
+            prepared.robot, prepared.points, a, self.dt, prepared.t_h, prepared.r_min, jacobian,
+            prepared.closing_only,
         )  # fmt: skip
 
 
 def _points_next(
     robot: np.ndarray,
-    x: np.ndarray,
-    y: np.ndarray,
+    points: np.ndarray,
     action: np.ndarray,
     dt: float,
     t_h: float,
     r_min: float,
     jacobian: bool,
     closing_only: bool = True,
+    weight: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Uncapped ``f`` and ``df / d(v, w)`` of obstacle points ``(x, y)`` of robots ``robot``.
+    """Uncapped ``f`` [P] and ``df / d(v, w)`` [P, 2] of obstacle points ``points = (x, y, 1)``
+    ``[3, P]`` (m, robot frame, homogeneous) of robots ``robot`` [P].
 
     ``closing_only``: the velocity term uses ``max(d'_x / |d'|, 0)`` (points behind the robot
-    get no bonus from its speed), else the signed bearing of eq. 6."""
+    get no bonus from its speed), else the signed bearing of eq. 6. ``weight`` [P] multiplies
+    ``t_h`` per point (0: a distance-floor row, eq. 6 without its velocity term).
+
+    With ``u = d' / |d'|``, ``g_v = d d'/dv`` and ``r_w = R(-phi) dp/dw`` (both the same for
+    every point of a robot), ``d d'/dw = dt (d'_y, -d'_x) - r_w`` and ``u . (d'_y, -d'_x) = 0``::
+
+        df/dv = u . g_v - t_h ahead - k (u_y g_vx - u_x g_vy),    k = v t_h' u_y / |d'|
+        df/dw = -u . r_w - k (dt d' . u + u_x r_wy - u_y r_wx)
+
+    where ``ahead`` is ``max(u_x, 0)`` (``u_x`` when signed) and ``t_h'`` is ``t_h`` where the
+    velocity term applies, else 0.
+    """
     if robot.size == 0:
         return np.zeros(0), (np.zeros((0, 2)) if jacobian else None)
-    consts = _robot_constants(action, dt, t_h)
-    if consts.shape[0] == 1:  # one robot: Python floats broadcast, no per-point gather
-        c, s, qx, qy, vth, gxv, gyv, rwx, rwy = consts[0].tolist()
+    one = action.shape[0] == 1
+    if one:  # one robot: Python floats broadcast, no per-point gather
+        v, w = action[0].tolist()
+        c, s, qx, qy, vth, gxv, gyv, rwx, rwy = _constants_scalar(v, w, dt, t_h)
+        # d' = R(-phi) (d - p) = R(-phi) d - (qx, qy), [2, P]
+        d = np.array([[c, s, -qx], [-s, c, -qy]]) @ points
     else:  # [9, P], one contiguous row per constant
+        consts = _robot_constants(action, dt, t_h)
         c, s, qx, qy, vth, gxv, gyv, rwx, rwy = consts.T[:, robot]
-    dx = c * x + s * y - qx  # d' = R(-phi) (d - p)
-    dy = c * y - s * x - qy
-    rho = np.maximum(np.hypot(dx, dy), _RHO_FLOOR)
+        x, y = points[0], points[1]
+        d = np.empty((2, x.size))
+        np.subtract(c * x + s * y, qx, out=d[0])
+        np.subtract(c * y - s * x, qy, out=d[1])
+    dist = np.hypot(d[0], d[1])
+    rho = np.maximum(dist, _RHO_FLOOR)
     inv = 1.0 / rho
-    ux = dx * inv
-    ahead = ux
+    u = d * inv
+    ux, uy = u
+    if weight is not None:
+        vth = vth * weight
     if closing_only:
-        ahead = np.maximum(ux, 0.0)
         vth = vth * (ux > 0.0)  # the velocity term and its derivative vanish behind the robot
     f = rho - vth * ux - r_min
     if not jacobian:
         return f, None
-    uy = dy * inv
-    # d d'/dw = dt (d'_y, -d'_x) - R(-phi) dp/dw
-    gxw = dt * dy - rwx
-    gyw = -dt * dx - rwy
-    # d|d'| = u . g,   d(d'_x / |d'|) = u_y (u_y g_x - u_x g_y) / |d'|
+    k = vth * uy * inv
+    ahead = np.maximum(ux, 0.0) if closing_only else ux
+    t_eff = t_h if weight is None else t_h * weight
+    # u . g_v, u_y g_vx - u_x g_vy, -u . r_w and u_x r_wy - u_y r_wx
+    if one:
+        dot_v, cross_v, dot_w, cross_w = (
+            np.array([[gxv, gyv], [-gyv, gxv], [-rwx, -rwy], [rwy, -rwx]]) @ u
+        )
+    else:
+        dot_v, cross_v = ux * gxv + uy * gyv, uy * gxv - ux * gyv
+        dot_w, cross_w = -(ux * rwx + uy * rwy), ux * rwy - uy * rwx
     jac = np.empty((f.shape[0], 2))
-    jac[:, 0] = ux * gxv + uy * gyv - t_h * ahead - vth * uy * (uy * gxv - ux * gyv) * inv
-    jac[:, 1] = ux * gxw + uy * gyw - vth * uy * (uy * gxw - ux * gyw) * inv
+    np.subtract(dot_v - t_eff * ahead, k * cross_v, out=jac[:, 0])
+    # d' . u = |d'|^2 / rho (not rho: rho is floored)
+    np.subtract(dot_w, k * (dt * (dist * dist * inv) + cross_w), out=jac[:, 1])
     return f, jac

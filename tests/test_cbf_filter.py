@@ -99,7 +99,8 @@ def test_inside_r_min_is_relaxed_and_finite() -> None:
     assert np.all(np.isfinite(result.h_next)) and np.all(np.isfinite(result.action))
     # "do not make it worse" admits stopping, which the filter returns
     result = cbfqp.filter(obs_for(costmap, [0.0, 0.0]), [0.5, 0.0])
-    assert result.status in ("optimal", "stop") and result.action[0] == pytest.approx(0.0)
+    assert result.status in ("optimal", "stop", "scaled")
+    assert result.action[0] == pytest.approx(0.0)
     assert np.all(np.isfinite(result.h_next))
 
 

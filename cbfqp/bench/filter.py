@@ -20,28 +20,51 @@ set: median and p90 of the call time (us) for 1 robot and for a batch of 8, the 
 per robot, the fraction of robots the filter changed, and ``backend_us``, the median summed
 backend time (``FilterResult.solve_time_s``) of a call. Torch threads are fixed
 (``--threads``) although the quasi-static model does not use torch. The machine may be
-shared: compare medians and ratios within one run. Output: a markdown table, then, as the
-LAST line, one JSON object with every figure.
+shared: compare medians and ratios within one run.
+
+Timing anchor: ``shared/bench/proto_filter.py`` next to the repository (``ANCHOR_PATH``), a
+plain numpy quasi-static filter (one robot, no re-linearisation, no dense outputs, no
+validation; :func:`anchor`). Per setting, on the anchor's own maps (its ``random_cases()``:
+200 maps of 50-600 random cells, the velocity and nominal action of each case), every call of
+ours is followed by the anchor on the same map(s) in the same process (``--repeats`` passes,
+``--anchor-cases`` maps, batches of 8 consecutive maps): median us per robot of ours and of the
+anchor, and their ratio. Without the file the output says so and the JSON has
+``"anchor": null``.
+
+Output: markdown tables, then, as the LAST line, one JSON object with every figure.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
 
 from cbfqp.config import FilterConfig
 
-__all__ = ["add_arguments", "random_cases", "recorded_cases", "run", "time_filter"]
+__all__ = [
+    "ANCHOR_PATH",
+    "add_arguments",
+    "anchor",
+    "random_cases",
+    "recorded_cases",
+    "run",
+    "time_against_anchor",
+    "time_filter",
+]
 
 Case = tuple[dict[str, np.ndarray], np.ndarray]
 BATCH = 8
+#: The timing anchor, ``shared/bench`` next to the repository root (module docstring).
+ANCHOR_PATH = Path(__file__).resolve().parents[2].parent / "shared" / "bench" / "proto_filter.py"
 
 
 def random_cases(config: FilterConfig, count: int, batch: int, seed: int) -> list[Case]:
@@ -107,6 +130,61 @@ def time_filter(flt: Any, cases: Sequence[Case], repeats: int) -> dict[str, Any]
     }
 
 
+def anchor(path: Path) -> ModuleType | None:
+    """The anchor module at ``path`` (``anchor_filter``, ``random_cases``), None if no file."""
+    if not path.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location("proto_filter", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def time_against_anchor(
+    flt: Any, proto: ModuleType, count: int, repeats: int
+) -> dict[str, dict[str, float]]:
+    """Our ``flt.filter`` and the anchor's ``anchor_filter`` interleaved on the first ``count``
+    of the anchor's ``random_cases()``: per robot, 1 robot and batches of 8 (module docstring)."""
+    cases = proto.random_cases()[:count]
+    batches = [cases[i : i + BATCH] for i in range(0, len(cases) - BATCH + 1, BATCH)]
+
+    def ours(group: Sequence[Any]) -> float:
+        obs = {"costmap": np.stack([c[0] for c in group]),
+               "velocity": np.stack([c[1] for c in group])}  # fmt: skip
+        action = np.stack([c[2] for c in group])
+        if len(group) == 1:
+            obs, action = _single(obs, action)
+        start = time.perf_counter()
+        flt.filter(obs, action)
+        return time.perf_counter() - start
+
+    def theirs(group: Sequence[Any]) -> list[float]:
+        times = []
+        for case in group:
+            start = time.perf_counter()
+            proto.anchor_filter(*case)
+            times.append(time.perf_counter() - start)
+        return times
+
+    for group in [[c] for c in cases] + batches:  # warm-up
+        ours(group), theirs(group)
+    one, eight, base = [], [], []
+    for _ in range(repeats):
+        for case in cases:
+            one.append(ours([case]))
+            base += theirs([case])
+        for group in batches:
+            eight.append(ours(group) / BATCH)
+            base += theirs(group)
+    anchor_us = float(np.median(base) * 1e6)
+    out = {"anchor_us": anchor_us, "maps": len(cases)}
+    for key, values in (("1", one), (str(BATCH), eight)):
+        median = float(np.median(values) * 1e6) if values else float("nan")
+        out[key] = {"ours_us_per_robot": median, "ratio": median / anchor_us}
+    return out
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="(always) last line is JSON")
     parser.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
@@ -119,6 +197,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=300, help="env steps per rollout")
     parser.add_argument("--cache", type=Path, default=None, help=".npz of the recording")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--anchor-cases", type=int, default=200,
+                        help="anchor maps (of its random_cases) per setting")  # fmt: skip
 
 
 def _report(results: dict[str, Any]) -> str:
@@ -135,6 +215,19 @@ def _report(results: dict[str, Any]) -> str:
                 f"{eight['time_us']['median'] / BATCH:.0f}",
                 f"{one['intervened']:.2f} / {eight['intervened']:.2f}",
             ]) + " |")  # fmt: skip
+    lines += ["", "## Against the timing anchor (same maps, same run; us per robot)", ""]
+    if results["anchor"] is None:
+        lines.append(f"No anchor: {results['meta']['anchor_path']} not found.")
+        return "\n".join(lines)
+    header = ["rounds", "maps", "anchor median", "ours 1 robot median", "ratio",
+              f"ours batch of {BATCH} median / robot", "ratio"]  # fmt: skip
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for key, r in results["anchor"].items():
+        one, eight = r["1"], r[str(BATCH)]
+        lines.append("| " + " | ".join([
+            key, str(r["maps"]), f"{r['anchor_us']:.0f}", f"{one['ours_us_per_robot']:.0f}",
+            f"{one['ratio']:.2f}", f"{eight['ours_us_per_robot']:.0f}", f"{eight['ratio']:.2f}",
+        ]) + " |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -150,6 +243,8 @@ def run(args: argparse.Namespace) -> int:
     if args.quick:
         args.cases, args.repeats = min(args.cases, 8), 1
         args.scenarios, args.seeds, args.steps = args.scenarios[:1], args.seeds[:1], 12
+        args.anchor_cases = min(args.anchor_cases, 2 * BATCH)
+    proto = anchor(ANCHOR_PATH)
     rec = load_or_record(args, config)
     inputs = {
         size: {
@@ -166,8 +261,10 @@ def run(args: argparse.Namespace) -> int:
             "scenarios": sorted(set(rec.scenario)),
             "threads": args.threads,
             "quick": bool(args.quick),
+            "anchor_path": str(ANCHOR_PATH),
         },
         "filter": {},
+        "anchor": None if proto is None else {},
     }
     for rounds in args.rounds:
         flt = SafetyFilter(dataclasses.replace(config, relinearize_rounds=rounds))
@@ -176,6 +273,10 @@ def run(args: argparse.Namespace) -> int:
                    for size in (1, BATCH)}
             for name in ("random", "recorded")
         }  # fmt: skip
+        if proto is not None:
+            results["anchor"][f"relin{rounds}"] = time_against_anchor(
+                flt, proto, args.anchor_cases, args.repeats
+            )
     print(_report(results))
     print(json.dumps(results))
     return 0
