@@ -205,11 +205,11 @@ class FilterConfig:
 
     Crowd safety (our departures from the paper; ``FilterConfig.paper()`` restores it):
 
-    - ``velocity_term``: ``"signed"`` is eq. 6 as written (default); ``"closing"`` uses
-      ``max(v cos, 0)``, so a cell behind a moving robot gets no bonus from its speed and
-      braking never lowers any ``h`` under the quasi-static model. With the floor and the stop
-      check both were safe on the circle; signed kept more successes on the tuning seeds
-      (dense_4 75% against 69%, sparse_4 equal), so the paper's term stays.
+    - ``velocity_term``: ``"closing"`` (default) uses ``max(v cos, 0)`` in eq. 6, so a cell
+      behind a moving robot gets no bonus from its speed and braking never lowers any ``h``
+      under the quasi-static model; ``"signed"`` is eq. 6 as written. With the floor and the
+      stop check, signed was safe at N = 8 and 16 but collided in 31% of robot-episodes at
+      N = 24 (seeds 0..4; closing: 0%, 0.104 m smallest clearance).
     - ``unsafe_cells``: ``"no_worse"`` asks a cell with ``h < 0`` only not to get worse
       (``h_next >= h``); ``"paper"`` asks it to grow by ``alpha |h|``, which a robot at rest
       cannot do, so its QP turns infeasible and the relaxed optimum drove on.
@@ -253,7 +253,7 @@ class FilterConfig:
     alm_lambda0: float = 1.0
     alm_sigma0: float = 1.0
     alm_gamma: float = 1.0
-    velocity_term: str = "signed"
+    velocity_term: str = "closing"
     unsafe_cells: str = "no_worse"
     distance_floor: str = "moving"
     stop_check: bool = True

@@ -70,14 +70,14 @@ def test_moving_towards_lowers_h_and_away_raises_it() -> None:
     assert moving < still
     x = 0.95
     assert still - moving == pytest.approx(1.0 * 0.3 * x / np.hypot(x, 0.05))
-    # default (eq. 6, signed): a cell behind a moving robot gets a bonus; "closing" counts the
-    # velocity term only where the robot closes in
+    # default: the velocity term counts only where the robot closes in; the paper's signed
+    # term gives a cell behind a moving robot a bonus
     assert (
-        bar.values(behind, np.array([1.0, 0.0]))[42, 31] > bar.values(behind, np.zeros(2))[42, 31]
+        bar.values(behind, np.array([1.0, 0.0]))[42, 31] == bar.values(behind, np.zeros(2))[42, 31]
     )
-    closing = CostmapBarrier(FilterConfig(velocity_term="closing"))
-    moving_behind = closing.values(behind, np.array([1.0, 0.0]))[42, 31]
-    assert moving_behind == closing.values(behind, np.zeros(2))[42, 31]
+    signed = CostmapBarrier(FilterConfig(velocity_term="signed"))
+    moving_behind = signed.values(behind, np.array([1.0, 0.0]))[42, 31]
+    assert moving_behind > signed.values(behind, np.zeros(2))[42, 31]
     # w does not enter (unicycle: the velocity vector is (v, 0))
     np.testing.assert_array_equal(
         bar.values(ahead, np.array([1.0, 1.0])), bar.values(ahead, np.array([1.0, -1.0]))
