@@ -14,7 +14,7 @@ Sign convention for the dynamics terms. The paper writes them as ``+lam gamma ||
 ``lam_1`` would *reward* leaving the box. We write each dynamics constraint as the non-positive
 value ``D = -gamma ||C_dyn||`` (zero iff the bound holds), exactly like ``C_ij``; then every term
 is a penalty and every update is the same ``lam <- lam - sigma * constraint``. This is the
-convention of :func:`cbfqp.filter.augmented_lagrangian0` as well.
+convention of :func:`cbfqp.safety_filter.augmented_lagrangian0` as well.
 
 Inner optimiser (the paper leaves it open): ``inner_steps`` projected Gauss-Newton steps on
 ``L`` using the model Jacobian ``J_ij = d h_next_ij / d a``. With the violated cells

@@ -67,7 +67,7 @@ def _deep_filter_wrapper() -> Callable[[Any], Any]:
 
 def _build_method(name: str) -> tuple[Any, Callable[[Any], Any] | None]:
     """(policy, env wrapper or None) of a method name in :data:`METHODS`."""
-    from models.baselines import GoToGoalPolicy, ORCAPolicy
+    from models.policies.baselines import GoToGoalPolicy, ORCAPolicy
 
     if name == "goal":
         return GoToGoalPolicy(), None
@@ -150,7 +150,7 @@ def parse_seeds(text: str) -> range | list[int]:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from models.evaluation import (
+    from models.experiments.evaluation import (
         EvaluationResult,
         evaluate,
         format_table,
@@ -233,7 +233,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from envs.render import plot_core, save_episode
-    from models.evaluation import make_env, run_episode
+    from models.experiments.evaluation import make_env, run_episode
 
     policy, wrapper = _build_method(args.method)
     env = make_env(args.scenario, wrapper)

@@ -147,7 +147,8 @@ class FilterConfig:
     ``t_h`` (s) the look-ahead time of the velocity term (the paper's ``Delta t`` in eq. 6).
     ``robot_radius`` (m): the robot is a disc of this radius; an occupied cell whose centre is
     within it (``r_ij <= robot_radius``) is reported as ``FilterResult.contact`` and left out of
-    the conditions (no action can move the robot away from its own disc; see ``cbfqp.filter``).
+    the conditions (no action can move the robot away from its own disc; see
+    ``cbfqp.safety_filter``).
 
     Condition (paper eq. 8): ``h_next_ij(a) - h_ij >= -alpha * h_ij - eps`` with ``0 < alpha <= 1``
     and the control period ``dt`` (s) used by the world model.
@@ -179,7 +180,7 @@ class FilterConfig:
     ``prune`` drops rows that hold for every action in the box (exact, the solution does not
     change). ``relinearize_rounds`` (0-3) is the most extra rounds of adaptive re-linearisation:
     a robot whose solution still violates the nonlinear condition is re-linearised there and
-    re-solved inside a trust region, keeping its round of lowest violation (``cbfqp.filter``
+    re-solved inside a trust region, keeping its round of lowest violation (``cbfqp.safety_filter``
     module doc). The default 2 removed the obstacle collisions that 0 left on dense_4 (tuning
     seeds 100..119: 95% / 0% against 92.5% / 2.5% success / collisions) for 1.3-2.3x the filter
     time; the paper's formulation has no such rounds. ``feasibility_tol`` (m): a slack above it
@@ -201,7 +202,7 @@ class FilterConfig:
     With equal weights the cheapest repair is braking, so a robot facing an obstacle stops and
     waits for the time limit; a low weight on ``w`` makes turning cheap, so it steers around.
     ``t_h`` 0.1 / 0.5 and ``alpha`` 0.2 / 0.5 were no better at weights (1, 0.1). The figures
-    come from ``models.evaluation.evaluate`` with ``SafetyFilterWrapper``.
+    come from ``models.experiments.evaluation.evaluate`` with ``SafetyFilterWrapper``.
 
     Crowd safety (our departures from the paper; ``FilterConfig.paper()`` restores it):
 
@@ -218,7 +219,7 @@ class FilterConfig:
       cells, or ``"off"``; see :func:`cbfqp.world_model.floor_cells` for why two robots that
       both trade distance for braking collide without it.
     - ``stop_check``: compare a relaxed, violating solution with the stop actions under the
-      nonlinear condition, and turn a stopped robot towards ``w_nom`` (:mod:`cbfqp.filter`,
+      nonlinear condition, and turn a stopped robot towards ``w_nom`` (:mod:`cbfqp.safety_filter`,
       step 4).
 
     Measured on circle_crossing (go-to-goal, quasi-static model, N = 8 and 16, seeds 0..4):

@@ -306,7 +306,7 @@ class QuasiStaticModel:
     arrays (it is still an occupied cell) but enters no condition.
     """
 
-    #: The Jacobian is a few multiplications next to the values (see :mod:`cbfqp.filter`).
+    #: The Jacobian is a few multiplications next to the values (see :mod:`cbfqp.safety_filter`).
     analytic_jacobian = True
 
     def __init__(self, dt: float = 0.1) -> None:

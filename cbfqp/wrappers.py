@@ -27,7 +27,7 @@ import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
 from cbfqp.config import FilterConfig
-from cbfqp.filter import FilterResult, SafetyFilter
+from cbfqp.safety_filter import FilterResult, SafetyFilter
 from cbfqp.world_model import WorldModel
 
 

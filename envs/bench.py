@@ -68,7 +68,7 @@ def bench_ours(scenario: str, seconds: float) -> dict[str, float]:
     import gymnasium
 
     import envs  # noqa: F401  (registers the env id)
-    from models.baselines import GoToGoalPolicy
+    from models.policies.baselines import GoToGoalPolicy
 
     env = gymnasium.make("cbfqp/MultiRobotNav-v0", scenario=scenario, disable_env_checker=True)
     policy = GoToGoalPolicy()

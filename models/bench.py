@@ -27,7 +27,7 @@ CHECKPOINT_A = DEFAULT_CHECKPOINT.with_name("world_model_a.pt")
 def _observations(num_robots: int, count: int, seed: int = 0) -> list[dict[str, np.ndarray]]:
     """``count`` observations of ``num_robots`` robots (robots of empty_8 driven to their goals)."""
     from envs.core import NavCore
-    from models.baselines import GoToGoalPolicy
+    from models.policies.baselines import GoToGoalPolicy
 
     core = NavCore("empty_8")
     core.reset(np.random.default_rng(seed))
@@ -43,8 +43,8 @@ def _observations(num_robots: int, count: int, seed: int = 0) -> list[dict[str, 
 def filter_latency(world_model: Any, num_robots: int, repeats: int = 40) -> dict[str, float]:
     """Median / p90 / min (ms) of ``SafetyFilter.filter`` and of the world model alone (prepare +
     predict with Jacobian) over ``repeats`` observations, nominal action = go-to-goal."""
-    from cbfqp.filter import SafetyFilter
-    from models.baselines import GoToGoalPolicy
+    from cbfqp.safety_filter import SafetyFilter
+    from models.policies.baselines import GoToGoalPolicy
 
     flt = SafetyFilter(world_model=world_model)
     policy = GoToGoalPolicy()

@@ -21,7 +21,7 @@ scenario_names str [S]          scenario names
 
 Behaviours (one per episode, mixed by ``CollectConfig.mix``): ``goal`` (GoToGoalPolicy + noise),
 ``random`` (smoothly varying random commands), ``orca`` (ORCAPolicy), ``filtered`` (GoToGoal
-through ``cbfqp.filter`` with the quasi-static model).  ``python -m models.data --help``.
+through ``cbfqp.safety_filter`` with the quasi-static model).  ``python -m models.data --help``.
 """
 
 from __future__ import annotations
@@ -120,7 +120,7 @@ class _RandomCommands:
 
 
 def _policy(behaviour: str, core: Any, rng: np.random.Generator) -> Any:
-    from models.baselines import GoToGoalPolicy, ORCAPolicy
+    from models.policies.baselines import GoToGoalPolicy, ORCAPolicy
 
     if behaviour == "random":
         return _RandomCommands(core.num_robots, rng)

@@ -338,7 +338,7 @@ class DeepWorldModel:
 
     @property
     def analytic_jacobian(self) -> bool:
-        """Variant b's Jacobian is analytic and cheap (see :mod:`cbfqp.filter`); a's is not."""
+        """Variant b's Jacobian is analytic and cheap (:mod:`cbfqp.safety_filter`); a's is not."""
         return self.variant == "b"
 
     # ----------------------------------------------------------------- protocol

@@ -12,8 +12,8 @@ import cbfqp.solvers as solvers
 from cbfqp.alm import ALMSettings, cbf_reward, nonlinear_violation, solve_alm
 from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
-from cbfqp.filter import augmented_lagrangian0
 from cbfqp.qp import CBFQP
+from cbfqp.safety_filter import augmented_lagrangian0
 from cbfqp.world_model import BarrierPrediction, QuasiStaticModel
 
 CONFIG = FilterConfig()

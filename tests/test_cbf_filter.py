@@ -13,8 +13,8 @@ import cbfqp
 import cbfqp.solvers
 from cbfqp import FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
 from cbfqp.exceptions import InputError, SolverFailedError
-from cbfqp.filter import STATUSES, augmented_lagrangian0
 from cbfqp.qp import build_qp
+from cbfqp.safety_filter import STATUSES, augmented_lagrangian0
 
 CFG = FilterConfig()
 

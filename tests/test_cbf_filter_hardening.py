@@ -11,7 +11,7 @@ import pytest
 
 import cbfqp
 from cbfqp import CostmapBarrier, FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
-from cbfqp.filter import augmented_lagrangian0
+from cbfqp.safety_filter import augmented_lagrangian0
 from cbfqp.world_model import BarrierPrediction
 
 CFG = FilterConfig()

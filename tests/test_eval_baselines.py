@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.baselines import W_MAX, GoToGoalPolicy, ORCAPolicy
-from models.evaluation import make_env, run_episode
+from models.experiments.evaluation import make_env, run_episode
+from models.policies.baselines import W_MAX, GoToGoalPolicy, ORCAPolicy
 
 HEAD_ON = """
 name = "head_on_2"

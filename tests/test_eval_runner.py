@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-import models.evaluation as evaluation
-from cbfqp.filter import STATUSES
-from models.evaluation import EpisodeOutcome, EvaluationResult, evaluate, format_table
+import models.experiments.evaluation as evaluation
+from cbfqp.safety_filter import STATUSES
+from models.experiments.evaluation import EpisodeOutcome, EvaluationResult, evaluate, format_table
 
 # Scripted final infos per seed (4 robots). Steps per episode = seed + 2.
 SCRIPT = {
@@ -262,7 +262,7 @@ def test_resume_from_episode_files_without_log(fake_make, tmp_path):
 
 def test_filter_log_of_a_real_episode(tmp_path):
     from cbfqp.wrappers import SafetyFilterWrapper
-    from models.baselines import GoToGoalPolicy
+    from models.policies.baselines import GoToGoalPolicy
 
     result = evaluate(
         GoToGoalPolicy(),

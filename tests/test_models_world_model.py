@@ -243,7 +243,7 @@ def test_shipped_checkpoint_loads_and_filters() -> None:
 def test_filter_fast_path_equals_the_dense_path() -> None:
     """The filter through ``predict_cells`` (+ analytic_jacobian) and through the plain
     protocol (``predict`` only) returns the same actions with the shipped model."""
-    from cbfqp.filter import SafetyFilter
+    from cbfqp.safety_filter import SafetyFilter
     from envs.core import NavCore
 
     class DenseOnly:  # the WorldModel protocol and nothing else

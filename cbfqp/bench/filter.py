@@ -2,7 +2,7 @@
 
 ``python -m cbfqp.bench filter [--json] [--quick] [--cache rec.npz] [--rounds 0 1 ...]``
 
-What is timed: one call of :meth:`cbfqp.filter.SafetyFilter.filter` (what ``cbfqp.filter(obs,
+What is timed: one call of :meth:`cbfqp.safety_filter.SafetyFilter.filter` (what ``cbfqp.filter(obs,
 action)`` runs, validation and the dense outputs included) with the quasi-static model and the
 default :class:`~cbfqp.config.FilterConfig` (``relinearize_rounds`` from ``--rounds``), wall
 clock by ``time.perf_counter`` around the call, on two sets of inputs:
@@ -235,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from cbfqp.bench.solvers import load_or_record
-    from cbfqp.filter import SafetyFilter
+    from cbfqp.safety_filter import SafetyFilter
 
     torch.set_num_threads(args.threads)
 

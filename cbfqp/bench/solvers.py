@@ -16,10 +16,11 @@
    action disagreement against the reference (cvxpy formulation, Clarabel at 1e-10), max
    constraint violation ``max(G x - h, lb - x, x - ub, 0)`` and failures (found=False or raised).
    ``osqp-fresh`` is OSQP with its workspace cache cleared before every solve (setup each time).
-3. Whole filter. :class:`~cbfqp.filter.SafetyFilter` with one backend and no fallback on every
-   recorded batch: median / p90 of the wall time per batch (all robots of a step).
+3. Whole filter. :class:`~cbfqp.safety_filter.SafetyFilter` with one backend and no fallback on
+   every recorded batch: median / p90 of the wall time per batch (all robots of a step).
 4. QP path against ALM path, on the batches where some nominal action is unsafe: the whole
-   filter call (:meth:`~cbfqp.filter.SafetyFilter.filter`, daqp, ``FilterResult.filter_time_s``:
+   filter call (:meth:`~cbfqp.safety_filter.SafetyFilter.filter`, daqp,
+   ``FilterResult.filter_time_s``:
    validation, ``prepare``, the QPs and the dense outputs) with ``relinearize_rounds`` 0 to 3
    (adaptive: at most that many rounds, see :class:`~cbfqp.config.FilterConfig`) against
    :func:`cbfqp.alm.solve_alm` (from ``prepare`` to the result, default
@@ -110,7 +111,7 @@ def record(
     from tqdm import tqdm
 
     import envs  # the benchmark composes the simulator; cbfqp itself never imports it
-    from cbfqp.filter import SafetyFilter
+    from cbfqp.safety_filter import SafetyFilter
 
     flt = SafetyFilter(config)
     rec = Recording()
@@ -195,7 +196,7 @@ def bench_filter(
     """Whole-filter wall time per recorded batch (us) with each backend alone."""
     from tqdm import tqdm
 
-    from cbfqp.filter import SafetyFilter
+    from cbfqp.safety_filter import SafetyFilter
 
     out: dict[str, dict[str, Any]] = {}
     for name in tqdm(names, desc="whole filter", file=sys.stderr):
@@ -215,7 +216,7 @@ def bench_qp_vs_alm(
     """QP path (filter, daqp, re-linearisation rounds) against the ALM path on unsafe batches."""
     from tqdm import tqdm
 
-    from cbfqp.filter import SafetyFilter
+    from cbfqp.safety_filter import SafetyFilter
 
     model, barrier = QuasiStaticModel(config.dt), CostmapBarrier(config)
     filters = {

@@ -25,7 +25,7 @@ rerun. Entry ``t`` of every array is env step ``t`` (0-based: the step from obse
 (the filter still runs for it; the env ignores its action). Keys, each present when every
 step's info offers it (the ``cbf_*`` ones come from :mod:`cbfqp.wrappers`):
 
-* ``status`` [T, N] str: the filter status (one of ``cbfqp.filter.STATUSES``, e.g.
+* ``status`` [T, N] str: the filter status (one of ``cbfqp.safety_filter.STATUSES``, e.g.
   ``"unchanged"``, ``"optimal"``, ``"relaxed"``, ``"fallback"``);
 * ``slack`` [T, N]: the QP slack eps (m); ``r_c`` [T, N]: the CBF reward (<= 0);
 * ``nominal``, ``action`` [T, N, 2]: the policy's nominal and the filtered action
@@ -39,7 +39,7 @@ step's info offers it (the ``cbf_*`` ones come from :mod:`cbfqp.wrappers`):
 
 Floats are rounded to :data:`LOG_DIGITS` significant digits (magnitudes below :data:`LOG_ZERO`
 to 0). In the episode file the statuses are codes: ``status`` [T][N] int indexes
-``status_names`` (``cbfqp.filter.STATUSES`` first, in their order); NaN is ``null``.
+``status_names`` (``cbfqp.safety_filter.STATUSES`` first, in their order); NaN is ``null``.
 ``summary.json`` does not hold the logs (only the per-episode ``status_counts``); read them
 with ``EpisodeOutcome.from_dict(json.load(f)["episode"])``.
 """
@@ -212,7 +212,7 @@ def _log_from_json(data: Mapping[str, Any]) -> dict[str, np.ndarray]:
 
 def _status_names(statuses: np.ndarray) -> list[str]:
     """The filter's statuses in their order, then any other name seen, in order of appearance."""
-    from cbfqp.filter import STATUSES
+    from cbfqp.safety_filter import STATUSES
 
     names = list(STATUSES)
     for value in np.asarray(statuses).ravel().tolist():

@@ -1,0 +1,1 @@
+"""Experiments: the evaluation runner that rolls policies (and safety layers) out on scenarios."""

@@ -1,0 +1,1 @@
+"""Navigation policies: the classical baselines (go-to-goal, ORCA) and, later, learned ones."""
