@@ -8,6 +8,11 @@ everywhere::
     a = low + (u + 1) / 2 * (high - low)        (u = -1 -> low, u = +1 -> high)
 
 and :meth:`ActionBounds.to_normalized` is its inverse.
+
+The defaults of :class:`ActionBounds` (``v`` in [0, 1] m/s, ``w`` in [-1.5, 1.5] rad/s) and
+:data:`DT` (an action is held for 0.1 s) are the project's conventions (``docs/conventions.md``),
+the one place in :mod:`cbfqp` they are written; the simulator (``envs.core``) has its own copy,
+which the tests check against these.
 """
 
 from __future__ import annotations
@@ -15,6 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+#: Control period (s): how long one action is applied, the step of the world models.
+DT = 0.1
 
 
 @dataclass(frozen=True)

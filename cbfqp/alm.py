@@ -3,18 +3,23 @@ r"""The paper's augmented-Lagrangian solver (eqs. 9-11) on the NONLINEAR CBF con
 Per robot, with the world model's prediction ``h_next(a)`` (on the current grid) and the current
 barrier ``h`` (metres), over the considered cells ``ij``::
 
-    C_ij(a)  = min(h_next_ij(a) - h_ij + alpha h_ij, 0)          (<= 0, 0 iff the cell is safe)
+    C_ij(a)  = min(h_next_ij(a) - required_ij, 0)                 (<= 0, 0 iff the cell is safe)
     D_up(a)  = -gamma ||min(a_max - a, 0)||,   D_low(a) = -gamma ||min(a - a_min, 0)||
     L(a) = ||W (a - a_nom)||^2 - (sum_ij lam_ij C_ij + lam_1 D_up + lam_2 D_low)
            + sigma / 2 (sum_ij C_ij^2 + D_up^2 + D_low^2)
     outer update:  lam <- lam - sigma C  (each multiplier with its constraint),  sigma <- rho sigma
+
+where ``required_ij`` is :func:`cbfqp.barrier.required_next` of the filter's config:
+``(1 - alpha) h_ij`` (paper eq. 8, ``C_ij = min(dh_ij + alpha h_ij, 0)``) for ``h_ij >= 0``, and
+for a cell already inside the safe distance what ``config.unsafe_cells`` asks (``h_ij`` itself
+by default, the paper's ``(1 - alpha) h_ij`` with ``"paper"``): the filter's own condition.
 
 Sign convention for the dynamics terms. The paper writes them as ``+lam gamma ||C_dyn||`` inside
 ``-( ... )`` and updates ``lam_1 <- lam_1 - sigma gamma ||C_up||``; read literally, a positive
 ``lam_1`` would *reward* leaving the box. We write each dynamics constraint as the non-positive
 value ``D = -gamma ||C_dyn||`` (zero iff the bound holds), exactly like ``C_ij``; then every term
 is a penalty and every update is the same ``lam <- lam - sigma * constraint``. This is the
-convention of :func:`cbfqp.safety_filter.augmented_lagrangian0` as well.
+convention of the filter's ``r_c`` as well (it is :func:`cbf_reward_cells`).
 
 Inner optimiser (the paper leaves it open): ``inner_steps`` projected Gauss-Newton steps on
 ``L`` using the model Jacobian ``J_ij = d h_next_ij / d a``. With the violated cells
@@ -38,9 +43,12 @@ until the true ``L`` decreases; a robot whose step does not decrease ``L`` withi
 outside the box is penalised). The start point is the nominal action; with ``outer_steps = 0``
 the nominal is returned unchanged (the paper's "fixed steps of refinement" with zero steps).
 
-Defaults (:class:`ALMSettings`): ``lam_0 = 1`` for every multiplier and ``sigma_0 = 1``
-(FilterConfig.alm_lambda0 / alm_sigma0, the values that define ``r_c``), ``rho = 4``,
-``sigma_max = 1e8``, ``gamma = 1`` (actions are O(1) in SI units), ``inner_steps = 3``.
+The problem is the filter's: :class:`ALMSettings` holds a :class:`~cbfqp.config.FilterConfig`
+(default ``FilterConfig()``, as the filter's) and takes from it ``alpha``, the condition on unsafe
+cells, the action box, the action weights ``W`` and the initial multipliers ``lam_0 =
+alm_lambda0`` (every multiplier), penalty ``sigma_0 = alm_sigma0`` and ``gamma = alm_gamma``
+(the values that define ``r_c``); its own fields are the solver's: ``rho``, ``sigma_max``, the
+step counts and the tolerances. ``solve_alm(..., settings=None)`` uses ``ALMSettings()``.
 Stopping: the paper's fixed number of outer refinement steps (``tol=None``), or a convergence
 tolerance: a robot is frozen (up to ``outer_steps``) once its worst violation
 ``max_ij max(0, -(h_next_ij - (1 - alpha) h_ij))`` is ``<= tol`` (m) AND its last outer iteration
@@ -50,20 +58,29 @@ mistaken for the optimum). At a nominal action that is already safe the solver s
 
 Reward feedback (paper IV-B): :func:`cbf_reward` returns ``r_c = -L(a_nom)`` with the initial
 multipliers and penalty. ``L(a_nom) >= 0`` with equality iff every considered cell is safe and
-the nominal is in the box, so ``r_c <= 0``: more violation means a lower reward.
+the nominal is in the box, so ``r_c <= 0``: more violation means a lower reward. The cell terms
+use the prediction at the box-projected nominal action, the dynamics terms the raw one.
+:func:`cbf_reward_cells` is the one implementation (the filter's ``FilterResult.r_c`` calls it
+on its considered cells); it is finite for every finite input: each constraint value is bounded
+below by ``-1e12`` before it is squared, the box norms are taken with ``hypot`` (no squared
+overflow) and ``L(a_nom)`` is capped at ``1e12``, so ``r_c >= -1e12``. Realistic inputs are far
+below the caps (``|C_ij| <= r_max + r_min + v_max t_h`` plus model error, box excess O(1)).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from cbfqp.actions import ActionBounds
+from cbfqp.barrier import required_next
 from cbfqp.config import FilterConfig
 from cbfqp.world_model import BarrierPrediction, WorldModel
 
+_LAGRANGIAN_CAP = 1e12  # cap of L(a_nom) in r_c and of each |constraint| in it (module doc)
 _KINK_TOL = 1e-7  # m: a cell this close to C_ij = 0 is "at its kink" (see _slide_along_kinks)
 _FAR = 1e30  # m: margin of padding slots (finite, so that 0 * margin stays 0)
 
@@ -71,6 +88,7 @@ __all__ = [
     "ALMResult",
     "ALMSettings",
     "cbf_reward",
+    "cbf_reward_cells",
     "condition_margin",
     "nonlinear_violation",
     "solve_alm",
@@ -79,42 +97,57 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ALMSettings:
-    """Parameters of :func:`solve_alm` (module docstring); SI units, margins in metres."""
+    """Parameters of :func:`solve_alm` (module docstring); SI units, margins in metres.
 
-    alpha: float = 0.3
-    bounds: ActionBounds = field(default_factory=ActionBounds)
-    action_weights: tuple[float, float] = (1.0, 1.0)
-    lambda0: float = 1.0
-    sigma0: float = 1.0
-    rho: float = 4.0
-    sigma_max: float = 1e8
-    gamma: float = 1.0
-    outer_steps: int = 20
-    inner_steps: int = 3
-    max_backtracks: int = 4
-    tol: float | None = 1e-4
-    step_tol: float = 1e-6
+    ``config`` is the filter's configuration, the source of the problem (``alpha``, condition,
+    box, weights, initial multipliers and penalty); the other fields tune the solver.
+    """
+
+    config: FilterConfig = field(default_factory=FilterConfig)
+    rho: float = 4.0  # penalty growth per outer step (> 1)
+    sigma_max: float = 1e8  # cap of the penalty
+    outer_steps: int = 20  # most multiplier updates
+    inner_steps: int = 3  # Gauss-Newton steps per outer step
+    max_backtracks: int = 4  # halvings of a step that does not decrease L
+    tol: float | None = 1e-4  # m, worst violation to stop at (None: always outer_steps)
+    step_tol: float = 1e-6  # largest action change of the last outer step to stop at
 
     def __post_init__(self) -> None:
+        if not isinstance(self.config, FilterConfig):
+            raise ValueError(f"ALMSettings: config must be a FilterConfig, got {self.config!r}")
         if not self.rho > 1.0:
             raise ValueError(f"ALMSettings: rho must be > 1, got {self.rho}")
         if self.outer_steps < 0 or self.inner_steps < 1 or self.max_backtracks < 0:
             raise ValueError("ALMSettings: need outer_steps >= 0, inner_steps >= 1")
-        if self.lambda0 < 0 or self.sigma0 <= 0 or self.gamma <= 0:
-            raise ValueError("ALMSettings: need lambda0 >= 0, sigma0 > 0, gamma > 0")
 
     @classmethod
-    def from_config(cls, config: FilterConfig, **overrides: object) -> ALMSettings:
-        """Settings sharing alpha, bounds, weights, lambda0, sigma0 and gamma with ``config``."""
-        base = {
-            "alpha": config.alpha,
-            "bounds": config.bounds,
-            "action_weights": config.action_weights,
-            "lambda0": config.alm_lambda0,
-            "sigma0": config.alm_sigma0,
-            "gamma": config.alm_gamma,
-        }
-        return cls(**(base | overrides))  # type: ignore[arg-type]
+    def from_config(cls, config: FilterConfig, **overrides: Any) -> ALMSettings:
+        """Settings for the problem of ``config``; ``overrides`` set the solver's fields."""
+        return cls(config=config, **overrides)
+
+    @property
+    def alpha(self) -> float:
+        return self.config.alpha
+
+    @property
+    def bounds(self) -> ActionBounds:
+        return self.config.bounds
+
+    @property
+    def action_weights(self) -> tuple[float, float]:
+        return self.config.action_weights
+
+    @property
+    def lambda0(self) -> float:
+        return self.config.alm_lambda0
+
+    @property
+    def sigma0(self) -> float:
+        return self.config.alm_sigma0
+
+    @property
+    def gamma(self) -> float:
+        return self.config.alm_gamma
 
 
 @dataclass(frozen=True)
@@ -130,22 +163,29 @@ class ALMResult:
     model_calls: int  # number of world_model.predict calls
 
 
-def condition_margin(prediction: BarrierPrediction, alpha: float) -> np.ndarray:
-    """``h_next - (1 - alpha) h`` [N, H, W] (m): >= 0 where the cell's condition holds."""
-    return prediction.h_next - (1.0 - alpha) * prediction.h
+def condition_margin(prediction: BarrierPrediction, config: FilterConfig) -> np.ndarray:
+    """``h_next - required_next(h, config)`` [N, H, W] (m): >= 0 where the cell's condition
+    holds (:func:`cbfqp.barrier.required_next`, the condition the filter and :func:`solve_alm`
+    use; ``FilterConfig.paper()`` gives the paper's ``(1 - alpha) h`` on every cell)."""
+    return prediction.h_next - required_next(prediction.h, config)
 
 
-def nonlinear_violation(prediction: BarrierPrediction, alpha: float) -> np.ndarray:
-    """Worst violation per robot ``[N]`` (m): ``max(0, max over considered of -margin)``."""
-    margin = np.where(prediction.considered, condition_margin(prediction, alpha), np.inf)
+def nonlinear_violation(prediction: BarrierPrediction, config: FilterConfig) -> np.ndarray:
+    """Worst violation per robot ``[N]`` (m): ``max(0, max over considered of -margin)``
+    (the margin of :func:`condition_margin`)."""
+    margin = np.where(prediction.considered, condition_margin(prediction, config), np.inf)
     worst = margin.reshape(margin.shape[0], -1).min(axis=1, initial=np.inf)
     return np.maximum(-worst, 0.0)
 
 
-def _dynamics(action: np.ndarray, bounds: ActionBounds, gamma: float) -> tuple[np.ndarray, ...]:
-    """``D_up, D_low`` [N] (<= 0): ``-gamma ||min(a_max - a, 0)||`` and the lower analogue."""
-    up = -gamma * np.linalg.norm(np.minimum(bounds.high - action, 0.0), axis=1)
-    low = -gamma * np.linalg.norm(np.minimum(action - bounds.low, 0.0), axis=1)
+def _box_excess(
+    action: np.ndarray, bounds: ActionBounds, gamma: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``gamma ||min(a_max - a, 0)||`` and ``gamma ||min(a - a_min, 0)||`` [N] (>= 0) of actions
+    ``[N, 2]``, each capped at ``_LAGRANGIAN_CAP``: ``-D_up`` and ``-D_low``."""
+    out = np.minimum(np.concatenate([bounds.high - action, action - bounds.low], axis=1), 0.0)
+    up = np.minimum(gamma * np.hypot(out[:, 0], out[:, 1]), _LAGRANGIAN_CAP)
+    low = np.minimum(gamma * np.hypot(out[:, 2], out[:, 3]), _LAGRANGIAN_CAP)
     return up, low
 
 
@@ -160,16 +200,10 @@ def _lagrangian(
 ) -> np.ndarray:
     """``L`` [N] for cell constraints ``c`` [N, P] (<= 0) at ``action`` [N, 2]."""
     w2 = np.square(np.asarray(settings.action_weights))
-    up, low = _dynamics(action, settings.bounds, settings.gamma)
-    linear = (lam * c).sum(axis=1) + lam_dyn[:, 0] * up + lam_dyn[:, 1] * low
+    up, low = _box_excess(action, settings.bounds, settings.gamma)  # -D_up, -D_low
+    linear = (lam * c).sum(axis=1) - lam_dyn[:, 0] * up - lam_dyn[:, 1] * low
     quadratic = (c * c).sum(axis=1) + up**2 + low**2
     return ((action - nominal) ** 2 * w2).sum(axis=1) - linear + 0.5 * sigma * quadratic
-
-
-def _cell_constraints(prediction: BarrierPrediction, alpha: float) -> np.ndarray:
-    """``C_ij`` [N, H*W]: ``min(margin, 0)`` on considered cells, 0 elsewhere."""
-    c = np.where(prediction.considered, np.minimum(condition_margin(prediction, alpha), 0.0), 0.0)
-    return c.reshape(c.shape[0], -1)
 
 
 def _slide_along_kinks(
@@ -245,16 +279,33 @@ def cbf_reward(
 
     ``prediction`` is the world model's prediction at the (box-projected) nominal action;
     ``nominal`` [N, 2] is the raw nominal action, whose box violation enters the dynamics terms.
-    Multipliers ``config.alm_lambda0``, penalty ``config.alm_sigma0``, ``gamma = config.alm_gamma``.
+    :func:`cbf_reward_cells` on the considered cells of ``prediction``.
     """
-    settings = ALMSettings.from_config(config)
+    flat = np.flatnonzero(prediction.considered)
+    robot = flat // (prediction.h.shape[1] * prediction.h.shape[2])
+    margin = condition_margin(prediction, config).ravel()[flat]
     nominal = np.asarray(nominal, dtype=np.float64).reshape(-1, 2)
+    return cbf_reward_cells(margin, robot, nominal, config)
+
+
+def cbf_reward_cells(
+    margin: np.ndarray, robot: np.ndarray, nominal: np.ndarray, config: FilterConfig
+) -> np.ndarray:
+    """CBF reward ``r_c = -L(a_nom)`` [N] from the condition margins ``h_next - required_next(h)``
+    ``[C]`` (m) of the considered cells of robots ``robot [C]`` (at the projected nominal
+    action) and the raw nominal actions ``[N, 2]`` (module docstring: multipliers
+    ``config.alm_lambda0``, penalty ``config.alm_sigma0``, ``gamma = config.alm_gamma``, caps)::
+
+        L(a_nom) = -lam (sum C_ij + D_up + D_low) + sigma / 2 (sum C_ij^2 + D_up^2 + D_low^2)
+    """
+    lam, sigma = config.alm_lambda0, config.alm_sigma0
     n = nominal.shape[0]
-    c = _cell_constraints(prediction, settings.alpha)
-    lam = np.full(c.shape, settings.lambda0)
-    lam_dyn = np.full((n, 2), settings.lambda0)
-    sigma = np.full(n, settings.sigma0)
-    return -_lagrangian(c, nominal, nominal, lam, lam_dyn, sigma, settings)
+    c = np.clip(margin, -_LAGRANGIAN_CAP, 0.0)
+    sum_c = np.bincount(robot, weights=c, minlength=n)
+    sum_c2 = np.bincount(robot, weights=c * c, minlength=n)
+    up, low = _box_excess(nominal, config.bounds, config.alm_gamma)  # -D_up, -D_low
+    value = -lam * (sum_c - up - low) + 0.5 * sigma * (sum_c2 + up**2 + low**2)
+    return 0.0 - np.minimum(value, _LAGRANGIAN_CAP)
 
 
 class _Cells:
@@ -273,8 +324,8 @@ class _Cells:
         self.index = order
         self.valid = np.arange(width)[None, :] < counts[:, None]
 
-    def margin(self, prediction: BarrierPrediction, alpha: float) -> np.ndarray:
-        m = condition_margin(prediction, alpha).reshape(self.rows.shape[0], -1)
+    def margin(self, prediction: BarrierPrediction, config: FilterConfig) -> np.ndarray:
+        m = condition_margin(prediction, config).reshape(self.rows.shape[0], -1)
         return np.where(self.valid, m[self.rows, self.index], _FAR)
 
     def jacobian(self, prediction: BarrierPrediction) -> np.ndarray:
@@ -293,7 +344,8 @@ def solve_alm(
     """Refine the nominal actions ``[N, 2]`` by the augmented Lagrangian (module docstring).
 
     ``prepared`` is ``world_model.prepare(costmap, velocity, barrier)`` for the same batch; the
-    model must return the Jacobian when asked (``predict(..., jacobian=True)``).
+    model must return the Jacobian when asked (``predict(..., jacobian=True)``). ``settings``
+    None is ``ALMSettings()``: the problem of the default ``FilterConfig()``, as the filter's.
     """
     start = time.perf_counter()
     s = settings if settings is not None else ALMSettings()
@@ -317,7 +369,7 @@ def solve_alm(
     action = nominal.copy() if s.outer_steps == 0 else np.clip(nominal, low, high)
     pred = predict(action, s.outer_steps > 0)
     cells = _Cells(pred.considered)
-    margin = cells.margin(pred, s.alpha)
+    margin = cells.margin(pred, s.config)
     lam = np.where(cells.valid, s.lambda0, 0.0)
     active_robots = np.ones(n, dtype=bool)
     moved = np.zeros(n)  # a safe start (the projected nominal) is optimal: stop at once
@@ -355,7 +407,7 @@ def solve_alm(
                     break
                 trial = np.where(todo[:, None], np.clip(action + t[:, None] * step, low, high),
                                  trial_action)  # fmt: skip
-                better = lagrangian(cells.margin(predict(trial, False), s.alpha), trial) < value
+                better = lagrangian(cells.margin(predict(trial, False), s.config), trial) < value
                 newly = todo & better
                 accepted |= newly
                 trial_action = np.where(accepted[:, None], trial, trial_action)
@@ -364,14 +416,14 @@ def solve_alm(
                 break
             action = np.where(accepted[:, None], trial_action, action)
             pred = predict(action, True)
-            margin = cells.margin(pred, s.alpha)
+            margin = cells.margin(pred, s.config)
         moved = np.abs(action - previous).max(axis=1)
         # multiplier and penalty updates (eq. 11), only for robots still iterating
         c = np.minimum(margin, 0.0)
-        up, down = _dynamics(action, s.bounds, s.gamma)
+        up, down = _box_excess(action, s.bounds, s.gamma)  # -D_up, -D_low
         mask = active_robots[:, None]
         lam = np.where(mask, lam - sigma[:, None] * c, lam)
-        lam_dyn = np.where(mask, lam_dyn - sigma[:, None] * np.stack([up, down], axis=1), lam_dyn)
+        lam_dyn = np.where(mask, lam_dyn + sigma[:, None] * np.stack([up, down], axis=1), lam_dyn)
         sigma = np.where(active_robots, np.minimum(s.rho * sigma, s.sigma_max), sigma)
     violation = _violation(margin)
     converged = np.zeros(n, bool) if s.tol is None else violation <= s.tol

@@ -1,7 +1,8 @@
 """The ``cbfqp`` command line: ``cbfqp evaluate`` (Table I) and ``cbfqp demo`` (one GIF).
 
-``cbfqp evaluate`` with no arguments runs the SPEC protocol (20 rounds, seeds 0..19) for the
-go-to-goal baseline, ORCA and go-to-goal + CBF safety filter (with the quasi-static and with the
+``cbfqp evaluate`` with no arguments runs the evaluation protocol of ``docs/conventions.md``
+(20 rounds, seeds 0..19) for every method of :data:`models.experiments.methods.METHODS` (today
+go-to-goal, ORCA and go-to-goal through the CBF safety filter with the quasi-static and with the
 shipped deep world model) on ``sparse_4``, ``dense_4``, ``empty_8`` and circle crossing with 8
 and 16 robots (``circle_crossing``, ``circle_crossing_16``), prints a Table I-style markdown
 table and writes under ``results/``:
@@ -17,7 +18,8 @@ table and writes under ``results/``:
 or a comma list ``1,5,9``.
 
 This module imports only the standard library at import time: ``envs`` and ``models`` (which
-need the simulator) are imported inside the commands, so ``cbfqp`` itself stays simulator-free.
+need the simulator) are imported inside the commands and the parser (the method registry,
+itself standard-library only), so ``cbfqp`` itself stays simulator-free.
 """
 
 from __future__ import annotations
@@ -28,56 +30,17 @@ import io
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["DEFAULT_SCENARIOS", "METHODS", "main", "parse_seeds"]
+__all__ = ["DEFAULT_SCENARIOS", "main", "parse_seeds"]
 
 DEFAULT_SCENARIOS = ("sparse_4", "dense_4", "empty_8", "circle_crossing", "circle_crossing_16")
 """The paper's three evaluation scenarios and circle crossing with N = 8 and N = 16 robots."""
 
-METHODS = ("goal", "orca", "goal+cbf", "goal+cbf-deep")
-"""Method names: go-to-goal, ORCA (privileged), go-to-goal through the CBF safety filter with
-the quasi-static world model (the default) and with the shipped deep world model."""
-
 _GIF_SETUP = ("goal+cbf", "dense_4", 0)
 """(method, scenario, seed) of the episode recorded as a GIF and a trajectory plot."""
-
-
-def _safety_filter_wrapper() -> Callable[[Any], Any]:
-    """``env -> SafetyFilterWrapper(env)`` with the default filter configuration."""
-    from cbfqp.wrappers import SafetyFilterWrapper
-
-    return SafetyFilterWrapper
-
-
-def _deep_filter_wrapper() -> Callable[[Any], Any]:
-    """``env -> SafetyFilterWrapper(env, world_model=<shipped deep model>)``, one model shared."""
-    from cbfqp.wrappers import SafetyFilterWrapper
-    from models.world_model import DeepWorldModel
-
-    model = DeepWorldModel.load()
-
-    def with_deep_filter(env: Any) -> Any:
-        return SafetyFilterWrapper(env, world_model=model)
-
-    return with_deep_filter
-
-
-def _build_method(name: str) -> tuple[Any, Callable[[Any], Any] | None]:
-    """(policy, env wrapper or None) of a method name in :data:`METHODS`."""
-    from models.policies.baselines import GoToGoalPolicy, ORCAPolicy
-
-    if name == "goal":
-        return GoToGoalPolicy(), None
-    if name == "orca":
-        return ORCAPolicy(), None
-    if name == "goal+cbf":
-        return GoToGoalPolicy(), _safety_filter_wrapper()
-    if name == "goal+cbf-deep":
-        return GoToGoalPolicy(), _deep_filter_wrapper()
-    raise ValueError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")
 
 
 def _results_csv(summaries: Sequence[dict[str, Any]]) -> str:
@@ -150,13 +113,14 @@ def parse_seeds(text: str) -> range | list[int]:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from envs.files import write_text_atomic
     from models.experiments.evaluation import (
         EvaluationResult,
         evaluate,
         format_table,
         scenario_label,
-        write_text_atomic,
     )
+    from models.experiments.methods import build_method
 
     out = Path(args.out)
     seeds = args.seeds
@@ -175,7 +139,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     for name in args.methods:
         try:
-            policy, wrapper = _build_method(name)
+            built = build_method(name)
         except ImportError as exc:
             print(f"cbfqp evaluate: skipping {name}: {exc}", file=sys.stderr)
             skipped.append(name)
@@ -185,10 +149,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             if not args.no_gif and (name, label) == _GIF_SETUP[:2] and _GIF_SETUP[2] in seeds:
                 gif_seed = _GIF_SETUP[2]
             result = evaluate(
-                policy,
+                built.policy,
                 scenario,
                 seeds,
-                env_wrapper=wrapper,
+                env_wrapper=built.env_wrapper,
                 out_dir=out / name / label,
                 record_gif_seed=gif_seed,
                 progress=not args.no_progress,
@@ -234,12 +198,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from envs.render import plot_core, save_episode
     from models.experiments.evaluation import make_env, run_episode
+    from models.experiments.methods import build_method
 
-    policy, wrapper = _build_method(args.method)
-    env = make_env(args.scenario, wrapper)
+    built = build_method(args.method)
+    env = make_env(args.scenario, built.env_wrapper)
     frames: list[Any] = []
     try:
-        episode = run_episode(env, policy, args.seed, frames=frames)
+        episode = run_episode(env, built.policy, args.seed, frames=frames)
         out = Path(args.out)
         save_episode(frames, out, fps=args.fps)
         plot_core(
@@ -260,6 +225,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from models.experiments.methods import METHODS
+
     parser = argparse.ArgumentParser(
         prog="cbfqp", description="CBF-QP safety filter for multi-robot navigation"
     )
@@ -267,7 +234,7 @@ def _parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser(
         "evaluate",
-        help="run the SPEC evaluation protocol and print a Table I-style table",
+        help="run the evaluation protocol (docs/conventions.md) and print a Table I-style table",
         description="Evaluate methods on scenarios (one round per seed, every robot an episode).",
     )
     ev.add_argument(
@@ -282,10 +249,9 @@ def _parser() -> argparse.ArgumentParser:
         "--methods",
         nargs="+",
         default=list(METHODS),
-        choices=METHODS,
-        help="goal: go-to-goal; orca: ORCA (privileged state); goal+cbf: go-to-goal through "
-        "the safety filter (quasi-static world model); goal+cbf-deep: the same with the shipped "
-        "deep world model (default: all)",
+        choices=list(METHODS),
+        help="; ".join(f"{name}: {spec.description}" for name, spec in METHODS.items())
+        + " (default: all, in this order)",
     )
     ev.add_argument(
         "--seeds",
@@ -305,7 +271,7 @@ def _parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="record one episode as a GIF (or .mp4) and a plot")
     demo.add_argument("--scenario", default="dense_4")
-    demo.add_argument("--method", default="goal+cbf", choices=METHODS)
+    demo.add_argument("--method", default="goal+cbf", choices=list(METHODS))
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="results/demo.gif", help=".gif or .mp4 path")
     demo.add_argument("--fps", type=float, default=10.0, help="frames per second")

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, NoReturn
 
-from cbfqp.actions import ActionBounds
+from cbfqp.actions import DT, ActionBounds
 from cbfqp.grid import GridSpec
 
 
@@ -158,59 +158,40 @@ class FilterConfig:
     exact penalty: the slack is zero whenever the linearised conditions are feasible and every
     multiplier is below ``rho``) and
     ``mu = slack_quadratic`` (small, keeps ``P`` positive definite and well conditioned; a stiff
-    quadratic slack weight makes OSQP miss the exact solution). Measured on 263 random filter QPs
-    (40 seeds x 8 robots, quasi-static model, against daqp at ``rho = 1e7``): the penalty was
-    inexact (a positive slack although ``eps = 0`` was feasible) in 18 / 11 / 0 / 0 problems at
-    ``rho = 10 / 100 / 1e3 / 1e4``, while OSQP (polished) found 263 / 263 / 240 / 227; ``1e3``
-    is the smallest exact weight. ``mu = 1`` gives ``P = 2 diag(w_v^2, w_w^2, 1)``;
-    ``mu = 0.1`` changed nothing but OSQP's hit rate (237 / 263 at ``rho = 1e3``). ``eps`` is
-    bounded by
-    ``[0, slack_max]`` (a finite cap keeps every backend's bound handling simple; any needed
-    slack is below ``r_max + r_min + v_max * t_h`` plus linearisation error, far below the cap).
+    quadratic slack weight makes OSQP miss the exact solution). ``rho = 1e3`` is the smallest
+    weight that was exact on the measured QPs (docs/design.md). ``mu = 1`` gives
+    ``P = 2 diag(w_v^2, w_w^2, 1)``. ``eps`` is bounded by ``[0, slack_max]`` (a finite cap
+    keeps every backend's bound handling simple; any needed slack is below
+    ``r_max + r_min + v_max * t_h`` plus linearisation error, far below the cap).
 
     Solvers: ``solver`` is tried first, then each name in ``fallback_solvers``; when every one
     fails the filter returns the documented stop action ``(clip(0, v_min, v_max), clip(w_nom))``
     with status ``"fallback"``: under the quasi-static model ``v = 0`` keeps every obstacle at its
     current distance (turning in place moves nothing for a round robot), see ``SafetyFilter``.
-    daqp first because it is exact (dual active set) and fastest on these tiny QPs; then PIQP
-    (proximal interior point, another algorithm family, 0 failures on 1,500 recorded QPs) and
-    Clarabel (interior point, agrees to ~1e-7). OSQP is not in the chain: on the same QPs it was
-    slower than both and found no solution on 1.2% of them (``python -m cbfqp.bench solvers``).
+    daqp first because it is exact (dual active set) and the fastest on these tiny QPs; then
+    PIQP (proximal interior point, another algorithm family) and Clarabel (interior point).
+    OSQP (first order) is not in the chain; the figures are in docs/design.md.
 
     ``prune`` drops rows that hold for every action in the box (exact, the solution does not
     change). ``relinearize_rounds`` (0-3) is the most extra rounds of adaptive re-linearisation:
     a robot whose solution still violates the nonlinear condition is re-linearised there and
     re-solved inside a trust region, keeping its round of lowest violation (``cbfqp.safety_filter``
-    module doc). The default 2 removed the obstacle collisions that 0 left on dense_4 (tuning
-    seeds 100..119: 95% / 0% against 92.5% / 2.5% success / collisions) for 1.3-2.3x the filter
-    time; the paper's formulation has no such rounds. ``feasibility_tol`` (m): a slack above it
+    module doc); each round costs model predictions and solves (docs/design.md for the default
+    2); the paper's formulation has no such rounds. ``feasibility_tol`` (m): a slack above it
     gives status ``"relaxed"``; a nominal action is kept unchanged only if every nonlinear
     condition holds with margin ``>= 0``.
 
-    Tuned defaults (go-to-goal + filter, tuning seeds 100..119, never the evaluation seeds 0..19;
-    success / collision rate per scenario sparse_4, dense_4, empty_8):
-
-    ===============================================  ===========  ===========  ===========
-    setting                                          sparse_4     dense_4      empty_8
-    ===============================================  ===========  ===========  ===========
-    SPEC start: r_min 0.3, weights (1, 1)            39% / 0%     13% / 1.3%   96% / 0%
-    r_min 0.3, weights (1, 0.1)                      96% / 0%     83% / 0%     99% / 1.3%
-    r_min 0.35, weights (1, 0.1) (default)           95% / 0%     85% / 0%     100% / 0%
-    r_min 0.4, weights (1, 0.1)                      91% / 0%     68% / 0%     100% / 0%
-    ===============================================  ===========  ===========  ===========
-
-    With equal weights the cheapest repair is braking, so a robot facing an obstacle stops and
-    waits for the time limit; a low weight on ``w`` makes turning cheap, so it steers around.
-    ``t_h`` 0.1 / 0.5 and ``alpha`` 0.2 / 0.5 were no better at weights (1, 0.1). The figures
-    come from ``models.experiments.evaluation.evaluate`` with ``SafetyFilterWrapper``.
+    Tuned defaults: ``r_min = 0.35`` and ``action_weights = (1, 0.1)`` depart from the starting
+    values ``r_min = 0.3`` and equal weights (``docs/conventions.md``). With equal weights the
+    cheapest repair is braking, so a robot facing an obstacle stops and waits; a low weight on
+    ``w`` makes turning cheap, so it steers around. They were tuned on seeds that the evaluation
+    never uses; the figures are in docs/design.md.
 
     Crowd safety (our departures from the paper; ``FilterConfig.paper()`` restores it):
 
     - ``velocity_term``: ``"closing"`` (default) uses ``max(v cos, 0)`` in eq. 6, so a cell
       behind a moving robot gets no bonus from its speed and braking never lowers any ``h``
-      under the quasi-static model; ``"signed"`` is eq. 6 as written. With the floor and the
-      stop check, signed was safe at N = 8 and 16 but collided in 31% of robot-episodes at
-      N = 24 (seeds 0..4; closing: 0%, 0.104 m smallest clearance).
+      under the quasi-static model; ``"signed"`` is eq. 6 as written.
     - ``unsafe_cells``: ``"no_worse"`` asks a cell with ``h < 0`` only not to get worse
       (``h_next >= h``); ``"paper"`` asks it to grow by ``alpha |h|``, which a robot at rest
       cannot do, so its QP turns infeasible and the relaxed optimum drove on.
@@ -222,11 +203,8 @@ class FilterConfig:
       nonlinear condition, and turn a stopped robot towards ``w_nom`` (:mod:`cbfqp.safety_filter`,
       step 4).
 
-    Measured on circle_crossing (go-to-goal, quasi-static model, N = 8 and 16, seeds 0..4):
-    the paper's formulation, ``no_worse`` alone, ``closing`` alone, both, and both with the
-    floor but no stop check collided in 100% of robot-episodes; ``t_h = 0`` with ``no_worse``
-    in 0% (0.11 m smallest clearance at N = 16) and ``t_h = 0.1`` in 0% (0.003 m); the defaults
-    in 0%. The figures and the success they cost are in the README ("Crowds").
+    Each departure was added because the paper's formulation let robots of a crowd
+    (``circle_crossing``) collide; docs/design.md has the figures.
 
     Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, the negated initial value of the
     augmented Lagrangian (eq. 9) with multipliers ``alm_lambda0``, penalty ``alm_sigma0`` and the
@@ -238,7 +216,7 @@ class FilterConfig:
     robot_radius: float = 0.2
     t_h: float = 0.3
     alpha: float = 0.3
-    dt: float = 0.1
+    dt: float = DT
     bounds: ActionBounds = field(default_factory=ActionBounds)
     grid: GridSpec = field(default_factory=GridSpec)
     occupancy_threshold: float = 0.5

@@ -1,4 +1,4 @@
-"""Geometry of the robot-centric costmap grid (SPEC / contract, exact).
+"""Geometry of the robot-centric costmap grid (``docs/conventions.md``, exact).
 
 Robot frame: x forward, y left, metres. The robot sits at the grid centre (the corner shared
 by four cells). Row 0 is the front-most row, column 0 the left-most (+y) column. Cell ``(i, j)``

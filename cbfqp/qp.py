@@ -19,13 +19,17 @@ Matrices: ``P`` and ``G`` of a :class:`CBFQP` may be given as scipy sparse matri
 arrays. Reading ``problem.P`` / ``problem.G`` always gives CSC (built on first read and
 cached; ``G`` keeps all 3 entries of every row, explicit zeros included, so its pattern is
 fixed by ``M``), ``problem.P_dense`` / ``problem.G_dense`` always a dense float64 array (also
-cached). :func:`assemble_qp` builds them dense, so a dense backend (daqp) never pays for
-scipy.sparse and a sparse one converts once.
+cached). The filter (and :func:`assemble_qp`, the same path for one robot) builds them dense,
+so a dense backend (daqp) never pays for scipy.sparse and a sparse one converts once.
+
+One assembly path: :func:`linearise` builds and prunes the rows of a whole batch,
+:func:`objective_vector` gives ``q``, :func:`make_qp` one robot's :class:`CBFQP`; the filter
+calls these, and :func:`assemble_qp` / :func:`build_qp` compose them for one robot.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
 
@@ -204,6 +208,43 @@ def make_qp(
     return CBFQP(P=P, q=q, G=G, h=b, lb=lb, ub=ub, cells=cells, a_lin=a_lin)
 
 
+@dataclass(frozen=True)
+class LinearisedRows:
+    """The rows ``G x <= b`` of a batch of robots, sorted by robot, after exact pruning."""
+
+    robot: np.ndarray  # [M] robot index of each row
+    cell: np.ndarray  # [M] flat cell index (i * W + j) of each row
+    G: np.ndarray  # [M, 3] dense, C-contiguous: (g_v, g_w, -1) per row
+    b: np.ndarray  # [M] right-hand side (m)
+
+    def robot_starts(self, n: int) -> list[int]:
+        """``[n + 1]`` offsets: the rows of robot ``k`` are ``starts[k]:starts[k + 1]``."""
+        return np.searchsorted(self.robot, np.arange(n + 1)).tolist()
+
+
+def linearise(
+    robot: np.ndarray,
+    cell: np.ndarray,
+    h: np.ndarray,
+    h_next: np.ndarray,
+    jacobian: np.ndarray,
+    a_lin: np.ndarray,
+    config: FilterConfig,
+) -> LinearisedRows:
+    """The QP rows of the cells ``[M]`` (sorted by ``robot``) of a batch, linearised at ``a_lin``.
+
+    ``h`` is the current barrier of each cell, ``h_next`` and ``jacobian [M, 2]`` the prediction
+    at ``a_lin``: one action ``[2]`` or one per row ``[M, 2]``. The bound on ``h_next`` is
+    :func:`cbfqp.barrier.required_next`; with ``config.prune`` the rows that hold for every
+    action in the box (:func:`prunable`) are dropped. The filter builds every round's rows of
+    all its robots with this call; :func:`assemble_qp` is the same for one robot."""
+    g, b = condition_rows(h_next, jacobian, required_next(h, config), a_lin)
+    if config.prune:
+        keep = ~prunable(g, b, config.bounds.low, config.bounds.high)
+        robot, cell, g, b = robot[keep], cell[keep], g[keep], b[keep]
+    return LinearisedRows(robot, cell, constraint_matrix(g), b)
+
+
 def build_qp(
     prediction: BarrierPrediction,
     robot: int,
@@ -245,12 +286,14 @@ def assemble_qp(
     prune: bool = True,
 ) -> CBFQP:
     """The QP from one robot's considered cells ``[M]``: ``h_next [M]`` and ``jacobian [M, 2]``
-    at ``a_lin`` (default ``nominal``) and the current ``h [M]`` (what :func:`build_qp` gathers)."""
+    at ``a_lin`` (default ``nominal``) and the current ``h [M]`` (what :func:`build_qp` gathers).
+
+    The filter's own path for one robot: :func:`linearise`, :func:`objective_vector`,
+    :func:`make_qp`; ``prune`` overrides ``config.prune``."""
     nominal = np.asarray(nominal, dtype=np.float64).reshape(2)
     a_lin = nominal if a_lin is None else np.asarray(a_lin, dtype=np.float64).reshape(2)
-    g, b = condition_rows(h_next, jacobian, required_next(h, config), a_lin)
-    if prune and cells.size:
-        _, lb, ub = _constant_parts(config)
-        keep = ~prunable(g, b, lb[:2], ub[:2])
-        cells, g, b = cells[keep], g[keep], b[keep]
-    return make_qp(config, objective_vector(nominal, config), constraint_matrix(g), b, cells, a_lin)
+    if prune != config.prune:
+        config = replace(config, prune=prune)
+    robot = np.zeros(cells.size, dtype=np.intp)
+    rows = linearise(robot, cells, h, h_next, jacobian, a_lin, config)
+    return make_qp(config, objective_vector(nominal, config), rows.G, rows.b, rows.cell, a_lin)

@@ -1,6 +1,7 @@
 r"""The safety filter: ``cbfqp.filter(obs, action)`` and the reusable :class:`SafetyFilter`.
 
-Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)`` (m/s, rad/s):
+Per robot, given its observation (the dict of ``docs/conventions.md``) and nominal action
+``a_nom = (v, w)`` (m/s, rad/s):
 
 1. ``a_nom`` is projected onto the action box (``projected`` flags it).
 2. The world model predicts ``h_next(a_nom)`` on the current grid; the nonlinear condition
@@ -10,26 +11,22 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
    the distance floor (``config.distance_floor``, :func:`cbfqp.world_model.floor_cells`). If
    it holds everywhere the action is returned unchanged (status ``"unchanged"``, no QP:
    minimal intervention).
-3. Otherwise the condition is linearised at ``a_nom`` (the rows of
-   :func:`cbfqp.qp.assemble_qp`, built and pruned for all robots at once; only the solves loop
-   over robots), rows that hold over the whole box are pruned exactly, and the QP is solved by
-   ``config.solver``, then each of ``config.fallback_solvers`` in turn if one raises or finds
-   nothing. Status ``"optimal"`` (slack ``<= feasibility_tol``) or ``"relaxed"``.
-   Adaptive re-linearisation, with ``config.relinearize_rounds = R > 0``: after each round the
-   nonlinear condition is evaluated at every new solution (one model prediction for the batch,
-   which also gives the next linearisation); a robot whose worst violation
-   ``max(0, -(h_next - (1 - alpha) h))`` still exceeds ``feasibility_tol`` is re-linearised at
+3. Otherwise the condition is linearised at ``a_nom`` (:func:`cbfqp.qp.linearise`: the rows
+   of all robots built and pruned at once; only the solves loop over robots), rows that hold
+   over the whole box are pruned exactly, and the QP is solved by ``config.solver``, then each of
+   ``config.fallback_solvers`` in turn if one raises or finds nothing. Status ``"optimal"`` (slack
+   ``<= feasibility_tol``) or ``"relaxed"``. Adaptive re-linearisation, with
+   ``config.relinearize_rounds = R > 0``: after each round the nonlinear condition is
+   evaluated at every new solution (one model prediction for the batch, which also gives the
+   next linearisation); a robot whose worst violation ``max(0, -(h_next - (1 - alpha) h))``
+   still exceeds ``feasibility_tol`` is re-linearised at
    its solution and re-solved, up to R extra rounds; the others stop, and so does a robot whose
    round did not lower its violation (e.g. a relaxed QP: no action satisfies every cell).
    Re-linearised round ``r >= 1`` also bounds the action to the trust region
    ``|a - a_lin| <= 2^(r-1) (0.05 m/s, 0.1 rad/s)`` around its linearisation point: the
    condition set is not convex (obstacles on both sides) and without it a round could jump to
-   another branch (on random maps 1 robot in 25 changed ``w`` by more than 1 rad/s in one
-   round). Go-to-goal rollouts, tuning seeds 100..119, success / collisions at R = 0, R = 2
-   without a trust region, R = 2 with this one: dense_4 92.5% / 2.5%, 63.8% / 0%, 95% / 0%;
-   sparse_4 97.5% / 0%, 90% / 0%, 98.8% / 0%; empty_8 98.8% / 0%, 92.5% / 0%, 100% / 0%. A
-   fixed (0.05, 0.1) region navigated as well but left more of the nonlinear violation in
-   place; (0.2, 1.0) and no region at all got robots stuck. Each robot keeps its round of
+   another branch (by a large turn in one round). The doubling region is the one that
+   navigated best among those tried (docs/design.md). Each robot keeps its round of
    lowest nonlinear violation (the earliest on ties), because one round alone can be worse
    than none; a round whose solve fails leaves the kept round as it is.
 4. Stop check (``config.stop_check``, not in the paper), two line searches under the
@@ -43,7 +40,7 @@ Per robot, given its observation (SPEC dict) and nominal action ``a_nom = (v, w)
    obstacles, although turning in place moves nothing for a round robot, and robots sat still
    (or flipped between turning left and right) in front of an obstacle. Only relaxed solutions
    enter (a): an optimal one's small linearisation error is left to the re-linearisation rounds
-   (checking those too cost dense_4 success, 62.5% against 68.8% on the tuning seeds).
+   (checking those too cost success, docs/design.md).
 5. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
    ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
    keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
@@ -63,23 +60,17 @@ computed when one of them is first read, from one ``predict(prepared, safe_actio
 jacobian=False)`` (a training loop that reads only ``action``, ``status`` and ``r_c`` never
 pays for them).
 
-Sign convention: ``h >= 0`` safe; ``margin = h_next - (1 - alpha) h >= 0`` means the cell's
-condition holds. The result is never NaN and the safe action always lies in the box.
+Sign convention: ``h >= 0`` safe; ``margin = h_next - required_next(h) >= 0`` (``(1 - alpha) h``
+for ``h >= 0``) means the cell's condition holds. The result is never NaN and the safe action
+always lies in the box.
 
 Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, minus the initial value of the
-augmented Lagrangian (eq. 9) at the nominal action, with ``C_ij = min(dh_ij + alpha h_ij, 0)``
-over considered cells (at the box-projected nominal action), the dynamics terms
-``D_up = -gamma ||min(a_max - a_nom, 0)||``, ``D_low = -gamma ||min(a_nom - a_min, 0)||`` (<= 0,
-on the raw nominal action; the sign convention of :mod:`cbfqp.alm`),
-``lambda = config.alm_lambda0`` for every multiplier, ``sigma = config.alm_sigma0`` and
-``gamma = config.alm_gamma``::
-
-    L0 = ||a_nom - a_nom||^2 - lambda (sum C_ij + D_up + D_low)
-         + sigma / 2 (sum C_ij^2 + D_up^2 + D_low^2)
-
-``L0 >= 0`` and is 0 iff the nominal action is safe and in the box; the reward is its negative
-so that ``r = r_g + r_c`` penalises unsafe nominal actions. ``r_c`` is finite for every finite
-input: ``L0`` is capped at ``1e12`` (see :func:`augmented_lagrangian0`).
+augmented Lagrangian (eq. 9) at the nominal action, with ``C_ij = min(margin_ij, 0)`` over
+considered cells at the box-projected nominal action and the dynamics terms on the raw one:
+:func:`cbfqp.alm.cbf_reward_cells`, the one implementation (its docstring and :mod:`cbfqp.alm`
+give the formula, the sign convention and the caps that keep it finite). ``L0 >= 0`` and is 0
+iff the nominal action is safe and in the box; the reward is its negative so that ``r = r_g +
+r_c`` penalises unsafe nominal actions.
 
 Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
 
@@ -139,10 +130,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cbfqp.alm import cbf_reward_cells
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError, SolverError, SolverNotFoundError
-from cbfqp.qp import CBFQP, condition_rows, constraint_matrix, make_qp, objective_vector, prunable
+from cbfqp.qp import CBFQP, LinearisedRows, linearise, make_qp, objective_vector
 from cbfqp.world_model import (
     BarrierPrediction,
     CellPrediction,
@@ -171,7 +163,6 @@ _ACTIVE_TOL = 1e-7  # m, a row within this of equality (scaled by 1 + |b|) count
 _TRUST_REGION = np.array([0.05, 0.1])
 _W_TOL = 1e-6  # rad/s: a kept w this close to w_nom is not moved towards it
 _LINE_SEARCH_STEPS = 6  # bisection steps from the stop action towards a QP solution (1/64)
-_LAGRANGIAN_CAP = 1e12  # cap of L0 and of each |constraint| in it (augmented_lagrangian0)
 
 
 class _DenseOutputs:
@@ -317,42 +308,82 @@ def _validate(
     return costmap, velocity, act.astype(np.float64).reshape(n, 2), batched
 
 
-def augmented_lagrangian0(
-    margin: np.ndarray, considered: np.ndarray, nominal: np.ndarray, config: FilterConfig
-) -> np.ndarray:
-    """``L_sigma`` of paper eq. 9 at the nominal action, per robot ``[N]`` (module docstring).
+@dataclass(slots=True)
+class _RobotOutputs:
+    """Per-robot outputs of one filter call, ``N`` robots; the solve steps write them in place.
 
-    ``margin [N, H, W]`` is ``dh + alpha h`` at the projected nominal action and ``nominal
-    [N, 2]`` the raw nominal action.
-
-    Finite for every finite input: each constraint value (``C_ij``, ``D_up``, ``D_low``, in m
-    and m/s-or-rad/s) is bounded below by ``-1e12`` before it is squared, the box norms are
-    computed with ``hypot`` (no squared overflow), and ``L0`` itself is capped at ``1e12``, so
-    ``r_c >= -1e12`` (a nominal action ``(1e200, -1e200)`` gives ``-1e12``, not ``-inf``).
-    Realistic inputs are far below the caps (``|C_ij| <= r_max + r_min + v_max t_h`` plus
-    model error, box excess O(1)) and get the exact value.
+    Scalars are Python lists (a numpy scalar write costs more than the arithmetic around it).
     """
-    flat = np.flatnonzero(considered)
-    robot = flat // (margin.shape[1] * margin.shape[2])
-    return _lagrangian0_cells(margin.ravel()[flat], robot, np.asarray(nominal), config)
+
+    action: np.ndarray  # [N, 2] safe action so far (m/s, rad/s), starts at the projected nominal
+    status: list[str]  # one of STATUSES
+    solver: list[str]  # backend of the kept QP ("" when none)
+    slack: list[float]  # eps of the kept QP solution (m)
+    solve_time: list[float]  # s, backend wall time summed over rounds and attempts
+    primal: list[float]  # primal residual of the kept QP (m)
+    dual: list[float]  # dual residual of the kept QP
+    iterations: list[int]  # backend iterations summed over rounds and attempts
+    num_rows: list[int]  # QP rows after pruning, of the kept round
+    duals: np.ndarray  # [N, H * W] QP multipliers of the kept round's rows (0 elsewhere)
+    active: np.ndarray  # [N, H * W] bool: rows of the kept round tight at the solution
+
+    @classmethod
+    def unchanged(cls, nominal: np.ndarray, cells: int) -> _RobotOutputs:
+        """Every robot keeps its projected nominal action ``[N, 2]``; ``cells = H * W``."""
+        n = nominal.shape[0]
+        return cls(
+            action=nominal.copy(),
+            status=["unchanged"] * n,
+            solver=[""] * n,
+            slack=[0.0] * n,
+            solve_time=[0.0] * n,
+            primal=[0.0] * n,
+            dual=[0.0] * n,
+            iterations=[0] * n,
+            num_rows=[0] * n,
+            duals=np.zeros((n, cells)),
+            active=np.zeros((n, cells), dtype=bool),
+        )
+
+    def keep(self, k: int, solution: _RoundSolution, feasibility_tol: float) -> None:
+        """Robot ``k`` takes ``solution`` (its rows' duals and activity are written by
+        :meth:`write_rows`, once the round to keep is final)."""
+        self.action[k] = (solution.v, solution.w)
+        self.slack[k] = solution.eps
+        self.status[k] = "relaxed" if solution.eps > feasibility_tol else "optimal"
+        self.solver[k] = solution.solver
+        self.primal[k] = solution.primal
+        self.dual[k] = solution.dual
+        self.num_rows[k] = solution.num_rows
+
+    def write_rows(self, k: int, solution: _RoundSolution) -> None:
+        """The duals and activity of the rows of robot ``k``'s kept ``solution``."""
+        if solution.duals is not None:
+            self.duals[k, solution.cells] = solution.duals
+        self.active[k, solution.cells] = solution.tight
+
+    def stop(self, k: int, action: np.ndarray, status: str) -> None:
+        """Robot ``k`` takes an ``action`` of the stop check (status ``"stop"`` or
+        ``"scaled"``; no slack)."""
+        self.action[k] = action
+        self.status[k] = status
+        self.slack[k] = 0.0
 
 
-def _lagrangian0_cells(
-    margin: np.ndarray, robot: np.ndarray, nominal: np.ndarray, config: FilterConfig
-) -> np.ndarray:
-    """:func:`augmented_lagrangian0` from the margins ``[C]`` of considered cells of ``robot``."""
-    lam, sigma, gamma = config.alm_lambda0, config.alm_sigma0, config.alm_gamma
-    n = nominal.shape[0]
-    c = np.clip(margin, -_LAGRANGIAN_CAP, 0.0)
-    sum_c = np.bincount(robot, weights=c, minlength=n)
-    sum_c2 = np.bincount(robot, weights=c * c, minlength=n)
-    b = config.bounds
-    out = np.minimum(np.concatenate([b.high - nominal, nominal - b.low], axis=1), 0.0)
-    # gamma ||min(a_max - a, 0)|| and gamma ||min(a - a_min, 0)||, capped (docstring above)
-    up = np.minimum(gamma * np.hypot(out[:, 0], out[:, 1]), _LAGRANGIAN_CAP)
-    low = np.minimum(gamma * np.hypot(out[:, 2], out[:, 3]), _LAGRANGIAN_CAP)
-    value = -lam * (sum_c - up - low) + 0.5 * sigma * (sum_c2 + up**2 + low**2)
-    return np.minimum(value, _LAGRANGIAN_CAP)
+@dataclass(slots=True)
+class _RoundSolution:
+    """One robot's QP solution of one round, as the filter reports it if it keeps that round."""
+
+    v: float  # m/s, clipped into the box
+    w: float  # rad/s, clipped into the box
+    eps: float  # m, slack (>= 0)
+    solver: str  # backend ("" when no row could bind and the nominal action was taken)
+    primal: float  # primal residual (m)
+    dual: float  # dual residual
+    num_rows: int  # rows of the QP after pruning
+    cells: np.ndarray  # [M] flat cell index of each row
+    duals: np.ndarray | None  # [M] multipliers of the rows (>= 0), None when unknown
+    tight: np.ndarray  # [M] bool: rows within _ACTIVE_TOL of equality at the solution
 
 
 class SafetyFilter:
@@ -386,6 +417,7 @@ class SafetyFilter:
         )
         self.barrier = CostmapBarrier(self.config)
         self._low, self._high = self.config.bounds.low, self.config.bounds.high
+        self._box = (self._low.tolist(), self._high.tolist())  # as floats, for per-robot clips
         #: v of the documented stop action, clip(0, v_min, v_max) (m/s)
         self._stop_v = min(max(0.0, float(self._low[0])), float(self._high[0]))
         self._weights = np.asarray(self.config.action_weights)
@@ -511,7 +543,7 @@ class SafetyFilter:
         return None, spent, iterations
 
     def filter(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
-        """Filter nominal action(s) ``[2]`` or ``[N, 2]`` given SPEC observation(s)."""
+        """Filter nominal action(s) ``[2]`` or ``[N, 2]`` given observation(s) (module doc)."""
         start = time.perf_counter()
         cfg = self.config
         costmap, measured, raw, batched = _validate(obs, action, cfg)
@@ -542,25 +574,15 @@ class SafetyFilter:
         cells, dense = self._cells(prepared, nominal, self._cheap_jacobian)
         margin_cells = cells.h_next - required_next(cells.h, cfg)
         violated = np.bincount(cells.robot, weights=margin_cells < 0.0, minlength=n) > 0
-        r_c = 0.0 - _lagrangian0_cells(margin_cells, cells.robot, raw, cfg)
+        r_c = cbf_reward_cells(margin_cells, cells.robot, raw, cfg)
 
-        safe = nominal.copy()
-        status = ["unchanged"] * n
-        solver_name = [""] * n
-        # per-robot scalars as Python lists (numpy scalar writes cost more than the arithmetic)
-        slack, solve_time, primal, dual = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
-        iterations, num_rows = [0] * n, [0] * n
-        duals = np.zeros((n, hw))
-        active = np.zeros((n, hw), dtype=bool)
-
+        out = _RobotOutputs.unchanged(nominal, hw)
+        safe = out.action
         todo = np.flatnonzero(violated).tolist()
         if todo:
             if cells.jacobian is None:
                 cells, dense = self._cells(prepared, nominal, True)
-            self._solve_rounds(
-                prepared, cells, nominal, todo, safe, status, solver_name, slack, solve_time,
-                primal, dual, iterations, num_rows, duals, active,
-            )  # fmt: skip
+            self._solve_rounds(prepared, cells, nominal, todo, out)
 
         # a robot with a non-finite prediction gets the stop action of step 4 (module doc)
         bad = self._nonfinite  # updated in place by _cells
@@ -584,13 +606,15 @@ class SafetyFilter:
             safe[late, 0], safe[late, 1] = stop_v, nominal[late, 1]
             dense = None  # the outputs predict again, at the stop action
         for k in np.flatnonzero(bad).tolist():
-            status[k], solver_name[k], num_rows[k] = "fallback", "", 0
-            slack[k], primal[k], dual[k] = 0.0, 0.0, 0.0
-        slack = np.array(slack)
+            out.status[k], out.solver[k], out.num_rows[k] = "fallback", "", 0
+            out.slack[k], out.primal[k], out.dual[k] = 0.0, 0.0, 0.0
+        slack = np.array(out.slack)
         d = (safe - nominal) * self._weights
         objective = (d * d).sum(axis=1) + (cfg.slack_weight + cfg.slack_quadratic * slack) * slack
         grids = _DenseOutputs(
-            functools.partial(self._dense_outputs, prepared, safe.copy(), dense, duals, active, bad)
+            functools.partial(
+                self._dense_outputs, prepared, safe.copy(), dense, out.duals, out.active, bad
+            )
         )
         fields = dict(
             action=safe,
@@ -598,7 +622,7 @@ class SafetyFilter:
             projected=projected,
             velocity_clipped=velocity_clipped,
             contact=contact,
-            status=status,
+            status=out.status,
             slack=slack,
             h=grids,
             h_next=grids,
@@ -608,12 +632,12 @@ class SafetyFilter:
             duals=grids,
             objective=objective,
             r_c=r_c,
-            solver=solver_name,
-            solve_time_s=np.array(solve_time),
-            iterations=np.array(iterations, dtype=np.int64),
-            primal_residual=np.array(primal),
-            dual_residual=np.array(dual),
-            num_rows=np.array(num_rows, dtype=np.int64),
+            solver=out.solver,
+            solve_time_s=np.array(out.solve_time),
+            iterations=np.array(out.iterations, dtype=np.int64),
+            primal_residual=np.array(out.primal),
+            dual_residual=np.array(out.dual),
+            num_rows=np.array(out.num_rows, dtype=np.int64),
             filter_time_s=time.perf_counter() - start,
         )
         return FilterResult(**(fields if batched else _unbatch(fields)))
@@ -657,19 +681,9 @@ class SafetyFilter:
         cells: CellPrediction,
         nominal: np.ndarray,
         todo: list[int],
-        safe: np.ndarray,
-        status: list[str],
-        solver_name: list[str],
-        slack: list[float],
-        solve_time: list[float],
-        primal: list[float],
-        dual: list[float],
-        iterations: list[int],
-        num_rows: list[int],
-        duals: np.ndarray,
-        active: np.ndarray,
+        out: _RobotOutputs,
     ) -> None:
-        """Steps 3-4 of the module docstring for the robots ``todo`` (in place on the outputs).
+        """Steps 3-4 of the module docstring for the robots ``todo`` (in place on ``out``).
 
         ``cells`` is the prediction at ``nominal`` with its Jacobian. Round 0 linearises at the
         nominal action; each further round (up to ``config.relinearize_rounds``) re-linearises,
@@ -681,54 +695,29 @@ class SafetyFilter:
         cfg = self.config
         n = nominal.shape[0]
         rounds = cfg.relinearize_rounds
-        (v_lo, w_lo), (v_hi, w_hi) = self._low.tolist(), self._high.tolist()
-        stop_v = self._stop_v
+        safe = out.action
         q_all = objective_vector(nominal, cfg)
         a_lin = nominal.copy()
         best = [np.inf] * n  # nonlinear violation (m) of the kept round of each robot
-        kept_rows: dict[int, tuple[np.ndarray, np.ndarray | None, np.ndarray]] = {}
+        kept: dict[int, _RoundSolution] = {}
         for round_ in range(rounds + 1):
-            g, b = condition_rows(cells.h_next, cells.jacobian, required_next(cells.h, cfg),
-                                  a_lin[cells.robot])  # fmt: skip
-            robot, cell = cells.robot, cells.cell
-            if cfg.prune:
-                rows = ~prunable(g, b, self._low, self._high)
-                robot, cell, g, b = robot[rows], cell[rows], g[rows], b[rows]
-            G = constraint_matrix(g)
-            starts = np.searchsorted(robot, np.arange(n + 1)).tolist()
+            rows = linearise(cells.robot, cells.cell, cells.h, cells.h_next, cells.jacobian,
+                             a_lin[cells.robot], cfg)  # fmt: skip
+            starts = rows.robot_starts(n)
             trust = _TRUST_REGION * 2.0 ** (round_ - 1) if round_ else None
             trial = safe.copy()
-            found: dict[int, tuple[Any, ...]] = {}
+            found: dict[int, _RoundSolution] = {}
             for k in todo:
-                lo, hi = starts[k], starts[k + 1]
-                m = hi - lo
-                sol = None
-                if m:
-                    problem = make_qp(cfg, q_all[k], G[lo:hi], b[lo:hi], cell[lo:hi], a_lin[k],
-                                      trust=trust)  # fmt: skip
-                    sol, spent, its = self._solve(problem)
-                    solve_time[k] += spent
-                    iterations[k] += its
-                    if sol is None:
-                        if round_ == 0:  # every backend failed: the documented stop action
-                            safe[k] = (stop_v, nominal[k, 1])
-                            status[k] = "fallback"
-                            num_rows[k] = m
-                        continue  # a later round keeps the earlier rounds' solution
-                if sol is None:  # no row can bind: the projected nominal action is optimal
-                    v, w, eps = float(nominal[k, 0]), float(nominal[k, 1]), 0.0
-                    record = ("", 0.0, 0.0, m, cell[lo:hi], None, np.zeros(0, dtype=bool))
-                else:
-                    v, w, eps = sol.x.tolist()
-                    v, w, eps = min(max(v, v_lo), v_hi), min(max(w, w_lo), w_hi), max(eps, 0.0)
-                    bk = b[lo:hi]
-                    resid = bk - G[lo:hi] @ np.array([v, w, eps])
-                    tight = resid <= _ACTIVE_TOL * (1.0 + np.abs(bk))
-                    z = None if sol.duals_G is None else np.maximum(sol.duals_G, 0.0)
-                    record = (sol.solver, sol.primal_residual, sol.dual_residual, m, cell[lo:hi],
-                              z, tight)  # fmt: skip
-                trial[k] = (v, w)
-                found[k] = (v, w, eps, record)
+                solution = self._solve_robot(rows, starts[k], starts[k + 1], q_all[k], a_lin[k],
+                                             nominal[k], trust, out, k)  # fmt: skip
+                if solution is None:
+                    if round_ == 0:  # every backend failed: the documented stop action
+                        safe[k] = (self._stop_v, nominal[k, 1])
+                        out.status[k] = "fallback"
+                        out.num_rows[k] = starts[k + 1] - starts[k]
+                    continue  # a later round keeps the earlier rounds' solution
+                trial[k] = (solution.v, solution.w)
+                found[k] = solution
             if rounds:  # the nonlinear condition at this round's solutions
                 cells, _ = self._cells(prepared, trial, round_ < rounds)
                 worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
@@ -736,42 +725,73 @@ class SafetyFilter:
             else:
                 violation = [0.0] * n
             todo = []
-            for k, (v, w, eps, record) in found.items():
+            for k, solution in found.items():
                 if violation[k] < best[k]:
                     best[k] = violation[k]
-                    safe[k] = (v, w)
-                    slack[k] = eps
-                    status[k] = "relaxed" if eps > cfg.feasibility_tol else "optimal"
-                    solver_name[k], primal[k], dual[k], num_rows[k] = record[:4]
-                    kept_rows[k] = record[4:]
+                    out.keep(k, solution, cfg.feasibility_tol)
+                    kept[k] = solution
                     if violation[k] > cfg.feasibility_tol:  # improved, not there yet: go on
                         todo.append(k)
             if not todo:
                 break
             a_lin[todo] = trial[todo]
-        if cfg.stop_check and kept_rows:
+        if cfg.stop_check and kept:
             if rounds == 0:  # the nonlinear condition at the solutions
                 cells, _ = self._cells(prepared, safe, False)
                 worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
-                for k in kept_rows:
+                for k in kept:
                     best[k] = max(-float(worst[k]), 0.0)
             # a relaxed QP solution that violates the nonlinear condition vs the stop actions
             candidates = [
-                k for k in kept_rows if status[k] == "relaxed" and best[k] > cfg.feasibility_tol
+                k for k in kept if out.status[k] == "relaxed" and best[k] > cfg.feasibility_tol
             ]
             if candidates:
-                self._compare_stop(prepared, nominal, candidates, best, safe, status, slack)
+                self._compare_stop(prepared, nominal, candidates, best, out)
             turning = [
                 k
-                for k in kept_rows
+                for k in kept
                 if safe[k, 0] <= self._stop_v and abs(safe[k, 1] - nominal[k, 1]) > _W_TOL
             ]
             if turning:
-                self._turn_towards_nominal(prepared, nominal, turning, best, safe, status, slack)
-        for k, (row_cells, z, tight) in kept_rows.items():
-            if z is not None:
-                duals[k, row_cells] = z
-            active[k, row_cells] = tight
+                self._turn_towards_nominal(prepared, nominal, turning, best, out)
+        for k, solution in kept.items():
+            out.write_rows(k, solution)
+
+    def _solve_robot(
+        self,
+        rows: LinearisedRows,
+        lo: int,
+        hi: int,
+        q: np.ndarray,
+        a_lin: np.ndarray,
+        nominal: np.ndarray,
+        trust: np.ndarray | None,
+        out: _RobotOutputs,
+        k: int,
+    ) -> _RoundSolution | None:
+        """Robot ``k``'s QP of one round from its rows ``rows[lo:hi]`` (``q [3]``, linearised
+        at ``a_lin [2]``, within ``trust`` of it when given). Adds the solve time and iterations
+        to ``out``; None when every backend failed. With no row left after pruning no row can
+        bind and the projected ``nominal [2]`` is the solution, without a solve."""
+        m = hi - lo
+        if not m:
+            v, w = nominal.tolist()
+            return _RoundSolution(v, w, 0.0, "", 0.0, 0.0, 0, rows.cell[lo:hi], None,
+                                  np.zeros(0, dtype=bool))  # fmt: skip
+        G, b, cell = rows.G[lo:hi], rows.b[lo:hi], rows.cell[lo:hi]
+        sol, spent, its = self._solve(make_qp(self.config, q, G, b, cell, a_lin, trust=trust))
+        out.solve_time[k] += spent
+        out.iterations[k] += its
+        if sol is None:
+            return None
+        (v_lo, w_lo), (v_hi, w_hi) = self._box
+        v, w, eps = sol.x.tolist()
+        v, w, eps = min(max(v, v_lo), v_hi), min(max(w, w_lo), w_hi), max(eps, 0.0)
+        resid = b - G @ np.array([v, w, eps])
+        tight = resid <= _ACTIVE_TOL * (1.0 + np.abs(b))
+        duals = None if sol.duals_G is None else np.maximum(sol.duals_G, 0.0)
+        return _RoundSolution(v, w, eps, sol.solver, sol.primal_residual, sol.dual_residual, m,
+                              cell, duals, tight)  # fmt: skip
 
     def _compare_stop(
         self,
@@ -779,11 +799,10 @@ class SafetyFilter:
         nominal: np.ndarray,
         unsafe: list[int],
         best: list[float],
-        safe: np.ndarray,
-        status: list[str],
-        slack: list[float],
+        out: _RobotOutputs,
     ) -> None:
-        """Step 4 of the module docstring for the robots ``unsafe`` (in place on the outputs).
+        """Step 4 of the module docstring for the robots ``unsafe`` (in place on ``out``;
+        ``best`` is each robot's nonlinear violation of its kept action, m, updated too).
 
         Stop candidates ``v = clip(0, v_min, v_max)`` with ``w`` in ``{w_nom, 0, w_min, w_max}``
         are compared with the kept solution under the nonlinear condition: the least worst
@@ -791,6 +810,7 @@ class SafetyFilter:
         back towards the kept solution by bisection, as far as its violation allows."""
         cfg = self.config
         n = nominal.shape[0]
+        safe = out.action
         w_lo, w_hi = float(self._low[1]), float(self._high[1])
         stop_v = self._stop_v
         rows = np.array(unsafe)
@@ -823,9 +843,9 @@ class SafetyFilter:
         lo_t = self._largest_step(prepared, safe, idx, start, end, limit, try_full=False)
         for j, i in enumerate(moved):
             k = unsafe[i]
-            safe[k] = start[j] + lo_t[j] * (end[j] - start[j])
-            status[k] = "stop" if lo_t[j] == 0.0 else "scaled"
-            slack[k] = 0.0
+            out.stop(
+                k, start[j] + lo_t[j] * (end[j] - start[j]), "stop" if lo_t[j] == 0.0 else "scaled"
+            )
             best[k] = choices[i][1]
 
     def _turn_towards_nominal(
@@ -834,9 +854,7 @@ class SafetyFilter:
         nominal: np.ndarray,
         robots: list[int],
         best: list[float],
-        safe: np.ndarray,
-        status: list[str],
-        slack: list[float],
+        out: _RobotOutputs,
     ) -> None:
         """Move the kept ``w`` of stopped ``robots`` towards ``w_nom`` (in place), as
         far as the nonlinear condition allows: its worst violation may not exceed the kept
@@ -844,6 +862,7 @@ class SafetyFilter:
         linearisation's blind spot: at the nominal ``v > 0`` turning moves the obstacles, so a
         QP that brakes to ``v = 0`` still sees turning as unsafe, although turning in place
         moves nothing for a round robot."""
+        safe = out.action
         idx = np.array(robots)
         start, end = safe[idx].copy(), safe[idx].copy()
         end[:, 1] = nominal[idx, 1]
@@ -851,9 +870,7 @@ class SafetyFilter:
         step = self._largest_step(prepared, safe, idx, start, end, limit, try_full=True)
         for j, k in enumerate(robots):
             if step[j] > 0.0:
-                safe[k] = start[j] + step[j] * (end[j] - start[j])
-                status[k] = "scaled"
-                slack[k] = 0.0
+                out.stop(k, start[j] + step[j] * (end[j] - start[j]), "scaled")
 
     def _largest_step(
         self,
@@ -975,10 +992,10 @@ def filter(
 ) -> FilterResult:
     """Filter one robot's (``costmap [K,H,W]``) or a batch's (``[N,K,H,W]``) nominal action.
 
-    ``obs`` is the SPEC observation dict (``costmap``, ``velocity``; ``goal`` and ``scan`` are
-    optional and not used). A :class:`SafetyFilter` is cached per (config, solver, world model).
-    See :class:`SafetyFilter` and the module docstring for the algorithm and :class:`FilterResult`
-    for the output.
+    ``obs`` is the observation dict of ``docs/conventions.md`` (``costmap``, ``velocity``;
+    ``goal`` and ``scan`` are optional and not used). A :class:`SafetyFilter` is cached per (config,
+    solver, world model). See :class:`SafetyFilter` and the module docstring for the algorithm and
+    :class:`FilterResult` for the output.
     """
     cfg = config if config is not None else FilterConfig()
     key = (cfg, solver, id(world_model))

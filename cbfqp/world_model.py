@@ -39,10 +39,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from types import ModuleType
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from cbfqp.actions import DT
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 
@@ -101,7 +103,8 @@ class WorldModel(Protocol):
 
 
 def _arc_scalar(v: float, w: float, dt: float) -> tuple[float, ...]:
-    """:func:`unicycle_arc` for one robot with ``math`` (no numpy call overhead)."""
+    """:func:`unicycle_arc` for one robot with ``math`` (no numpy call overhead): the same
+    formula and the same small-angle switch, tested to agree to round-off."""
     phi = w * dt
     q = phi * phi
     if abs(phi) < _TAYLOR_PHI:
@@ -119,25 +122,32 @@ def _arc_scalar(v: float, w: float, dt: float) -> tuple[float, ...]:
     return vdt * a, vdt * b, phi, dt * a, dt * b, vdt * dt * da, vdt * dt * db
 
 
-def unicycle_arc(v: np.ndarray, w: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
+def unicycle_arc(v: Any, w: Any, dt: float, xp: ModuleType = np) -> tuple[Any, ...]:
     """Exact unicycle displacement over ``dt`` and its derivatives, stable at ``w -> 0``.
 
     Returns ``(px, py, phi, dpx_dv, dpy_dv, dpx_dw, dpy_dw)`` (metres, radians; derivatives in
-    m per (m/s) and m per (rad/s)) for arrays ``v`` (m/s) and ``w`` (rad/s) of one shape. With
-    ``A = sin(phi) / phi`` and ``B = (1 - cos(phi)) / phi``: ``p = v dt (A, B)``,
-    ``A' = (cos(phi) - A) / phi``, ``B' = A - B / phi``; for ``|phi| < 1e-2`` their Taylor
-    series are used (truncation error below 3e-16).
+    m per (m/s) and m per (rad/s)) for arrays ``v`` (m/s) and ``w`` (rad/s) of one shape: the
+    robot starts at the origin heading along +x (its own frame), drives at ``v`` and turns at
+    ``w`` (counter-clockwise positive) for ``dt`` seconds, ending at ``(px, py)`` with heading
+    ``phi = w dt``. With ``A = sin(phi) / phi`` and ``B = (1 - cos(phi)) / phi``: ``p = v dt
+    (A, B)``, ``A' = (cos(phi) - A) / phi``, ``B' = A - B / phi``; for ``|phi| < 1e-2`` their
+    Taylor series are used (truncation error below 3e-16).
+
+    ``xp`` is the array module: numpy (float64) or torch (tensors in their dtype, differentiable
+    in both autograd modes; ``models.geometry`` uses it for the deep model). The one formula of
+    the arc in the project; :func:`_arc_scalar` is its float twin for small batches.
     """
-    v = np.asarray(v, dtype=np.float64)
-    phi = np.asarray(w, dtype=np.float64) * dt
-    s, c = np.sin(phi), np.cos(phi)
-    small = np.abs(phi) < _TAYLOR_PHI
-    p = np.where(small, 1.0, phi)
+    if xp is np:
+        v, w = np.asarray(v, dtype=np.float64), np.asarray(w, dtype=np.float64)
+    phi = w * dt
+    s, c = xp.sin(phi), xp.cos(phi)
+    small = xp.abs(phi) < _TAYLOR_PHI
+    p = xp.where(small, xp.ones_like(phi), phi)
     q = phi * phi
-    a = np.where(small, 1.0 - q / 6.0 * (1.0 - q / 20.0), s / p)
-    b = np.where(small, 0.5 * phi * (1.0 - q / 12.0 * (1.0 - q / 30.0)), (1.0 - c) / p)
-    da = np.where(small, -phi / 3.0 * (1.0 - q / 10.0 * (1.0 - q / 28.0)), (c - a) / p)
-    db = np.where(small, 0.5 * (1.0 - q / 4.0 * (1.0 - q / 18.0)), a - b / p)
+    a = xp.where(small, 1.0 - q / 6.0 * (1.0 - q / 20.0), s / p)
+    b = xp.where(small, 0.5 * phi * (1.0 - q / 12.0 * (1.0 - q / 30.0)), (1.0 - c) / p)
+    da = xp.where(small, -phi / 3.0 * (1.0 - q / 10.0 * (1.0 - q / 28.0)), (c - a) / p)
+    db = xp.where(small, 0.5 * (1.0 - q / 4.0 * (1.0 - q / 18.0)), a - b / p)
     vdt = v * dt
     return vdt * a, vdt * b, phi, dt * a, dt * b, vdt * dt * da, vdt * dt * db
 
@@ -248,15 +258,15 @@ def floor_cells(costmap: np.ndarray, barrier: CostmapBarrier, dt: float) -> Floo
     with the same condition (:func:`cbfqp.barrier.required_next`) as an extra row per cell.
     Eq. 6 trades distance for speed: inside ``r_min + v t_h`` a robot may keep closing in as
     long as it brakes, which is sound for a static obstacle but not when the obstacle is
-    another robot doing the same (both close in; measured: every robot of circle_crossing
-    collided). ``h0`` cannot be traded, and its condition bounds each robot's own approach to
-    ``alpha h0`` per step, so two robots that both hold it close in by at most ``2 alpha h0``
-    (``alpha <= 0.5`` keeps ``h0 >= 0``). ``config.distance_floor``: ``"all"`` occupied
-    cells of the last frame, ``"moving"`` only those not occupied in every earlier frame of the
-    stack (static obstacles keep their cells in the ego-motion-compensated stack, so they are
-    left to eq. 6 alone), ``"off"``. Cells whose floor holds for every action in the box
-    (``r - v_max dt - r_min >= required``) are left out, and so are cells inside the robot's
-    own disc (``r <= config.robot_radius``, see :class:`QuasiStaticModel`).
+    another robot doing the same (both close in; docs/design.md, crowd safety). ``h0`` cannot
+    be traded, and its condition bounds each robot's own approach to ``alpha h0`` per step, so two
+    robots that both hold it close in by at most ``2 alpha h0`` (``alpha <= 0.5`` keeps ``h0 >=
+    0``). ``config.distance_floor``: ``"all"`` occupied cells of the last frame, ``"moving"`` only
+    those not occupied in every earlier frame of the stack (static obstacles keep their cells in the
+    ego-motion-compensated stack, so they are left to eq. 6 alone), ``"off"``. Cells whose floor
+    holds for every action in the box (``r - v_max dt - r_min >= required``) are left out, and so
+    are cells inside the robot's own disc (``r <= config.robot_radius``, see
+    :class:`QuasiStaticModel`).
     """
     c = barrier.config
     if c.distance_floor == "off":
@@ -309,7 +319,7 @@ class QuasiStaticModel:
     #: The Jacobian is a few multiplications next to the values (see :mod:`cbfqp.safety_filter`).
     analytic_jacobian = True
 
-    def __init__(self, dt: float = 0.1) -> None:
+    def __init__(self, dt: float = DT) -> None:
         if not dt > 0:
             raise ValueError(f"QuasiStaticModel: dt must be > 0 s, got {dt}")
         self.dt = float(dt)

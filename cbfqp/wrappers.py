@@ -1,12 +1,14 @@
-"""Environment wrappers that pass every robot's action through the safety filter.
+"""Environment wrappers that pass every robot's action through a safety layer.
 
-Both wrappers keep the last observation, filter the policy's nominal actions with it before the
-wrapped env steps, and report in ``info``:
+The layer is any :class:`cbfqp.safety_layer.SafetyLayer` (keyword ``layer``); by default the
+costmap CBF filter ``SafetyFilter(config, world_model, solver)``. Both wrappers keep the last
+observation, filter the policy's nominal actions with it before the wrapped env steps (the env
+receives exactly ``info["cbf_action"]``), and report in ``info``:
 
-* ``cbf_interventions``: whether the filter changed the robot's action this step
+* ``cbf_interventions``: whether the layer changed the robot's action this step
   (status != ``"unchanged"``; a mere box projection is not counted),
 * ``cbf_interventions_total``: the running count since the last reset,
-* ``cbf_status``: the filter status, ``cbf_r_c``: the CBF reward ``r_c`` (<= 0),
+* ``cbf_status``: the layer's status, ``cbf_r_c``: the safety reward ``r_c`` (<= 0),
 * ``cbf_slack`` (m), ``cbf_nominal_action`` and ``cbf_action`` (v m/s, w rad/s).
 
 :class:`SafetyFilterWrapper` (Gymnasium) gives arrays with a leading robot axis ``N`` (and
@@ -14,8 +16,10 @@ wrapped env steps, and report in ``info``:
 as per-agent scalars. ``cbf_reward_weight`` (default 0) adds ``weight * r_c`` to the reward,
 the paper's reward feedback ``r = r_g + r_c`` (IV-B) with weight 1.
 
-Nothing here imports the simulator: any env whose observations follow the SPEC works
-(Gymnasium: dict ``costmap [N, K, H, W]``, ``velocity [N, 2]``, ...; action ``[N, 2]``).
+Nothing here imports the simulator: any env whose observations follow ``docs/conventions.md``
+works (Gymnasium: dict ``costmap [N, K, H, W]``, ``velocity [N, 2]``, ...; action ``[N, 2]``).
+This is the one module of ``cbfqp`` that imports gymnasium and pettingzoo (the ``sim``
+dependencies); ``import cbfqp`` does not load it.
 """
 
 from __future__ import annotations
@@ -27,11 +31,27 @@ import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
 from cbfqp.config import FilterConfig
-from cbfqp.safety_filter import FilterResult, SafetyFilter
+from cbfqp.safety_filter import SafetyFilter
+from cbfqp.safety_layer import SafetyLayer, SafetyLayerResult
 from cbfqp.world_model import WorldModel
 
 
-def _info(result: FilterResult, totals: np.ndarray) -> dict[str, Any]:
+def _make_layer(
+    layer: SafetyLayer | None,
+    config: FilterConfig | None,
+    world_model: WorldModel | None,
+    solver: str | None,
+) -> SafetyLayer:
+    """``layer``, or the CBF filter built from the other keywords (not both)."""
+    if layer is None:
+        return SafetyFilter(config, world_model, solver)
+    if config is not None or world_model is not None or solver is not None:
+        raise ValueError("give either layer or config / world_model / solver, not both")
+    return layer
+
+
+def _info(result: SafetyLayerResult, totals: np.ndarray, sent: np.ndarray) -> dict[str, Any]:
+    """The ``cbf_*`` info keys (module docstring); ``sent`` is what the env receives."""
     return {
         "cbf_interventions": np.asarray(result.intervened, dtype=bool),
         "cbf_interventions_total": totals.copy(),
@@ -39,7 +59,7 @@ def _info(result: FilterResult, totals: np.ndarray) -> dict[str, Any]:
         "cbf_r_c": result.r_c.copy(),
         "cbf_slack": result.slack.copy(),
         "cbf_nominal_action": result.nominal.copy(),
-        "cbf_action": result.action.copy(),
+        "cbf_action": sent.copy(),
     }
 
 
@@ -49,19 +69,20 @@ def _item(value: Any) -> Any:
 
 
 class SafetyFilterWrapper(gymnasium.Wrapper):
-    """Gymnasium wrapper for a team env (action ``[N, 2]``, SPEC observations with leading N).
+    """Gymnasium wrapper for a team env (action ``[N, 2]``, observations with leading N).
 
     Args:
         env: the team env (e.g. ``envs.MultiRobotNavGymEnv``).
-        safety_filter: a ready filter; else one is built from ``config``, ``world_model``,
-            ``solver`` (see :class:`cbfqp.SafetyFilter`).
+        layer: the safety layer; by default ``SafetyFilter(config, world_model, solver)``
+            (see :class:`cbfqp.SafetyFilter`). Giving both ``layer`` and one of the three
+            raises ``ValueError``.
         cbf_reward_weight: the reward gets ``cbf_reward_weight * sum(r_c)`` added.
     """
 
     def __init__(
         self,
         env: gymnasium.Env,
-        safety_filter: SafetyFilter | None = None,
+        layer: SafetyLayer | None = None,
         *,
         config: FilterConfig | None = None,
         world_model: WorldModel | None = None,
@@ -69,9 +90,9 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
         cbf_reward_weight: float = 0.0,
     ) -> None:
         super().__init__(env)
-        self.safety_filter = safety_filter or SafetyFilter(config, world_model, solver)
+        self.layer = _make_layer(layer, config, world_model, solver)
         self.cbf_reward_weight = float(cbf_reward_weight)
-        self.last_result: FilterResult | None = None
+        self.last_result: SafetyLayerResult | None = None
         self._obs: dict[str, np.ndarray] | None = None
         self._totals = np.zeros(0, dtype=np.int64)
 
@@ -88,22 +109,24 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self._obs is None:
             raise RuntimeError("SafetyFilterWrapper.step called before reset")
-        result = self.safety_filter(self._obs, action)
+        result = self.layer.filter(self._obs, action)
         self._totals += np.asarray(result.intervened, dtype=np.int64)
         safe = result.action
         if isinstance(self.action_space, gymnasium.spaces.Box):
             safe = safe.astype(self.action_space.dtype)
+        extra = _info(result, self._totals, safe)  # before the env can touch ``safe``
         obs, reward, terminated, truncated, info = self.env.step(safe)
         self._obs = obs
         self.last_result = result
-        info.update(_info(result, self._totals))
+        info.update(extra)
         if self.cbf_reward_weight:
             reward = float(reward) + self.cbf_reward_weight * float(result.r_c.sum())
         return obs, reward, terminated, truncated, info
 
 
 class SafetyFilterParallelWrapper(BaseParallelWrapper):
-    """PettingZoo ``ParallelEnv`` wrapper: filters every acting agent's action in one batch.
+    """PettingZoo ``ParallelEnv`` wrapper: filters every acting agent's action in one batch
+    (the agents' ``costmap`` and ``velocity`` stacked in the order of the actions dict).
 
     Args as :class:`SafetyFilterWrapper`; ``cbf_reward_weight * r_c`` is added per agent.
     """
@@ -111,7 +134,7 @@ class SafetyFilterParallelWrapper(BaseParallelWrapper):
     def __init__(
         self,
         env: Any,
-        safety_filter: SafetyFilter | None = None,
+        layer: SafetyLayer | None = None,
         *,
         config: FilterConfig | None = None,
         world_model: WorldModel | None = None,
@@ -119,9 +142,9 @@ class SafetyFilterParallelWrapper(BaseParallelWrapper):
         cbf_reward_weight: float = 0.0,
     ) -> None:
         super().__init__(env)
-        self.safety_filter = safety_filter or SafetyFilter(config, world_model, solver)
+        self.layer = _make_layer(layer, config, world_model, solver)
         self.cbf_reward_weight = float(cbf_reward_weight)
-        self.last_result: FilterResult | None = None
+        self.last_result: SafetyLayerResult | None = None
         self._obs: dict[Any, dict[str, np.ndarray]] = {}
         self._totals: dict[Any, int] = {}
 
@@ -147,12 +170,13 @@ class SafetyFilterParallelWrapper(BaseParallelWrapper):
             keys = ("costmap", "velocity")
             batch = {k: np.stack([np.asarray(self._obs[a][k]) for a in agents]) for k in keys}
             nominal = np.stack([np.asarray(actions[a], dtype=np.float64) for a in agents])
-            result = self.safety_filter(batch, nominal)
+            result = self.layer.filter(batch, nominal)
             self.last_result = result
+            sent = np.asarray(result.action, dtype=np.float32)
             for k, agent in enumerate(agents):
                 self._totals[agent] = self._totals.get(agent, 0) + int(result.intervened[k])
-                safe_actions[agent] = result.action[k].astype(np.float32)
-            batch_info = _info(result, np.array([self._totals[a] for a in agents]))
+                safe_actions[agent] = sent[k]
+            batch_info = _info(result, np.array([self._totals[a] for a in agents]), sent)
             for k, agent in enumerate(agents):
                 per_agent[agent] = {key: _item(values[k]) for key, values in batch_info.items()}
         obs, rewards, terminations, truncations, infos = self.env.step(safe_actions)

@@ -13,9 +13,10 @@ anything between two steps, so the end-of-step check cannot miss a contact. A ro
 arrived or collided stops (velocity 0) and stays in the world: others see it with the lidar and
 can hit it.
 
-A pymunk ``Space`` (static segment walls, static circle / polygon obstacles, one kinematic body
-with a circle shape per robot, robot ``i`` in shape-filter group ``i + 1``) mirrors the world for
-shape queries; :attr:`NavCore.space` syncs the robot bodies before returning it.
+Collisions, clearances and the lidar are exact closed-form geometry in numpy
+(:mod:`envs.geometry`, :mod:`envs.lidar`); no physics engine steps the world. pymunk is the
+independent test oracle only: :func:`envs.oracle.pymunk_space` builds the same world as a pymunk
+``Space``, and the tests check the ray casts and distances against its shape queries.
 """
 
 from __future__ import annotations
@@ -26,19 +27,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pymunk
 
 from envs.costmap import CostmapStack, world_to_robot
-from envs.geometry import wall_distance, wall_segments
+from envs.geometry import wall_distance
 from envs.lidar import add_noise, beam_angles, beam_directions, cast_rays
 from envs.reward import RewardConfig, compute_rewards
-from envs.scenario import (
-    CircleObstacle,
-    PolygonObstacle,
-    Scenario,
-    load_scenario,
-    sample_starts_goals,
-)
+from envs.scenario import Scenario, load_scenario, sample_starts_goals
 
 DT = 0.1
 V_MIN, V_MAX = 0.0, 1.0
@@ -134,39 +128,9 @@ class NavCore:
             width=self.grid_size,
             resolution=self.resolution,
         )
-        self._space, self._bodies = self._build_space()
         self._ready = False
 
     # ------------------------------------------------------------------ setup
-    def _build_space(self) -> tuple[pymunk.Space, list[pymunk.Body]]:
-        space = pymunk.Space()
-        static = space.static_body
-        wa, wb = wall_segments(self._arena)
-        for a, b in zip(wa, wb, strict=True):
-            space.add(pymunk.Segment(static, tuple(a), tuple(b), 0.0))
-        for obstacle in self.scenario.obstacles:
-            if isinstance(obstacle, CircleObstacle):
-                space.add(pymunk.Circle(static, obstacle.radius, obstacle.center))
-            elif isinstance(obstacle, PolygonObstacle):
-                space.add(pymunk.Poly(static, list(obstacle.vertices)))
-        bodies = []
-        for i in range(self.num_robots):
-            body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
-            shape = pymunk.Circle(body, self.radius)
-            shape.filter = pymunk.ShapeFilter(group=i + 1)
-            space.add(body, shape)
-            bodies.append(body)
-        return space, bodies
-
-    @property
-    def space(self) -> pymunk.Space:
-        """The pymunk space with every robot body moved to its current pose."""
-        for body, p, th in zip(self._bodies, self.positions, self.headings, strict=True):
-            body.position = (float(p[0]), float(p[1]))
-            body.angle = float(th)
-            self._space.reindex_shapes_for_body(body)
-        return self._space
-
     def _reset_state(self, starts: np.ndarray, headings: np.ndarray, goals: np.ndarray) -> None:
         n = self.num_robots
         self.positions = np.array(starts, dtype=float).reshape(n, 2)
@@ -312,13 +276,14 @@ class NavCore:
         prev_dist = self.goal_distances()
 
         th0 = self.headings
-        th1 = th0 + w * self.dt
-        straight = np.abs(w) < 1e-9
-        safe_w = np.where(straight, 1.0, w)
-        dx = np.where(straight, v * self.dt * np.cos(th0), v / safe_w * (np.sin(th1) - np.sin(th0)))
-        dy = np.where(
-            straight, v * self.dt * np.sin(th0), -v / safe_w * (np.cos(th1) - np.cos(th0))
-        )
+        phi = w * self.dt
+        th1 = th0 + phi
+        # Exact arc in the robot's frame, cancellation-free at any w: forward v dt sin(phi) / phi,
+        # left v dt (1 - cos(phi)) / phi = v dt sin(phi / 2) sinc(phi / 2); then into the world.
+        forward = v * self.dt * np.sinc(phi / np.pi)
+        left = v * self.dt * np.sin(phi / 2.0) * np.sinc(phi / (2.0 * np.pi))
+        dx = np.cos(th0) * forward - np.sin(th0) * left
+        dy = np.sin(th0) * forward + np.cos(th0) * left
         self.positions = self.positions + np.stack([dx, dy], axis=-1)
         self.headings = _wrap(th1)
         self.path_length_m = self.path_length_m + v * self.dt

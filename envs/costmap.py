@@ -1,10 +1,11 @@
 """Robot-centric occupancy costmaps from lidar returns, stacked over the last K scans.
 
-Grid (SPEC): ``H x W`` cells of ``resolution`` m, the robot at the centre (the corner shared by
-4 cells), row 0 front-most (+x), column 0 left-most (+y). A robot-frame point ``(x, y)`` (m) falls
-in cell ``i = floor(H/2 - x/res)``, ``j = floor(W/2 - y/res)`` when ``0 <= i < H`` and
-``0 <= j < W``; cell ``(i, j)`` has its centre at ``x = (H/2 - i - 0.5) res``,
-``y = (W/2 - j - 0.5) res``. A cell is 1 where a return falls in it, else 0.
+Grid (docs/conventions.md): ``H x W`` cells of ``resolution`` m, the robot at the centre (the
+corner shared by 4 cells), row 0 front-most (+x), column 0 left-most (+y). A robot-frame point
+``(x, y)`` (m) falls in cell ``i = floor(H/2 - x/res)``, ``j = floor(W/2 - y/res)`` when
+``0 <= i < H`` and ``0 <= j < W``; cell ``(i, j)`` has its centre at
+``x = (H/2 - i - 0.5) res``, ``y = (W/2 - j - 0.5) res``. A cell is 1 where a return falls in
+it, else 0.
 
 Stacking: every scan's returns are kept in the *world* frame and, at observation time, all K
 scans are re-projected into the robot's *current* frame (ego-motion compensation with the

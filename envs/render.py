@@ -12,13 +12,14 @@ of :data:`MARGIN_M` metres.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from PIL import Image, ImageDraw
+
+from envs.files import atomic_path
 
 __all__ = ["plot_core", "plot_trajectories", "render_frame", "robot_colour", "save_episode"]
 
@@ -91,7 +92,8 @@ def render_frame(
     Draws the arena and its walls, the obstacles (circles and polygons), each robot as a
     coloured disc of the robot radius with a black heading line, its goal as a circle outline of
     the same colour, optionally the lidar rays of the current scan (from
-    ``core.last_scan_points``; beams with a return end in a red dot) and the trajectories so far
+    ``core.last_scan_points``; beams with a return, range below the sensor's ``core.max_range``,
+    end in a red dot) and the trajectories so far
     (``core.position_history``). Collided robots get a black cross; arrived robots are drawn
     lighter.
 
@@ -99,7 +101,8 @@ def render_frame(
         core: the simulator core (``envs.core.NavCore`` or any object with the same state
             attributes: ``scenario.arena_size``, ``scenario.obstacles``, ``positions``,
             ``headings``, ``goals``, ``radius``, ``arrived``, ``collided`` and, as used,
-            ``last_scan_points``, ``last_scan_ranges``, ``position_history``).
+            ``last_scan_points``, ``last_scan_ranges``, ``max_range`` (m),
+            ``position_history``).
         show_lidar: draw the lidar rays of the current scan.
         show_trajectories: draw each robot's path so far.
         pixels_per_metre: image scale, pixels per metre.
@@ -137,7 +140,7 @@ def render_frame(
     if show_lidar:
         points = np.asarray(core.last_scan_points, dtype=float)
         ranges = np.asarray(core.last_scan_ranges, dtype=float)
-        max_range = float(np.max(ranges)) if ranges.size else 0.0
+        max_range = float(core.max_range)  # a miss reads exactly this (envs.lidar)
         origins = canvas.px(positions)
         ends = canvas.px(points)
         dot = max(1.0, ppm / 30)
@@ -172,27 +175,11 @@ def render_frame(
     return np.asarray(image, dtype=np.uint8)
 
 
-def _atomic_target(path: Path) -> str:
-    """A temporary file next to ``path`` with the same suffix (so writers pick the format)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    return tmp
-
-
-def _move_into_place(tmp: str, path: Path) -> None:
-    """``os.replace`` with the permissions a plain ``open`` would give (mkstemp makes 0600)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)
-
-
 def save_episode(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float = 10.0) -> Path:
     """Write frames as an animated GIF (``.gif``) or an H.264 MP4 (``.mp4``), atomically.
 
-    The file is written to a temporary name in the target directory and moved into place with
-    ``os.replace``, so an interrupted call never leaves a truncated video behind. Frames are
+    The file is written through :func:`envs.files.atomic_path`, so an interrupted call never
+    leaves a truncated video behind. Frames are
     encoded one by one (no stacked copy of the episode in memory). GIF frames are reduced to a
     palette of at most 256 colours (exact for :func:`render_frame` output without lidar rays);
     MP4 uses imageio-ffmpeg's bundled ffmpeg, H.264 in yuv420p, odd sizes padded with white.
@@ -211,8 +198,7 @@ def save_episode(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: flo
         raise ValueError(f"unsupported video suffix {path.suffix!r}: use .gif or .mp4")
     if len(frames) == 0:
         raise ValueError("no frames to save")
-    tmp = _atomic_target(path)
-    try:
+    with atomic_path(path) as tmp:
         if suffix == ".gif":
             images = [
                 Image.fromarray(np.asarray(f, dtype=np.uint8)).quantize(
@@ -240,10 +226,6 @@ def save_episode(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: flo
                     if pad_h or pad_w:
                         frame = np.pad(frame, ((0, pad_h), (0, pad_w), (0, 0)), constant_values=255)
                     writer.append_data(frame)
-        _move_into_place(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 
@@ -314,13 +296,8 @@ def plot_trajectories(
     fig.tight_layout()
 
     path = Path(path)
-    tmp = _atomic_target(path)
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
-        _move_into_place(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

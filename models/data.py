@@ -1,7 +1,7 @@
 """Transitions for the world model, collected from the simulator (``envs.core.NavCore``).
 
-Shard format (``np.savez_compressed``, written to ``<name>.npz.tmp`` then renamed, so a killed run
-never leaves a half shard).  One row per active robot and step, T rows:
+Shard format (``np.savez_compressed``, written through :func:`envs.files.atomic_path`, so a killed
+run never leaves a half shard under a shard's name).  One row per active robot and step, T rows:
 
 ============== ================ ==================================================================
 key            dtype, shape     meaning
@@ -27,7 +27,6 @@ through ``cbfqp.safety_filter`` with the quasi-static model).  ``python -m model
 from __future__ import annotations
 
 import argparse
-import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,9 @@ from typing import Any
 
 import numpy as np
 from tqdm import tqdm
+
+from envs.core import V_MAX, V_MIN, W_MAX, W_MIN
+from envs.files import atomic_path
 
 BEHAVIOURS = ("goal", "random", "orca", "filtered")
 KEYS = (
@@ -70,21 +72,18 @@ class CollectConfig:
 
 
 def save_shard(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
-    """Write one shard atomically (tmp file + rename); returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
+    """Write one shard atomically (:func:`envs.files.atomic_path`); returns the path."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez_compressed(fh, **arrays)
-    os.replace(tmp, path)
-    return path
+    return Path(path)
 
 
 def load_shards(paths: Iterable[str | Path] | str | Path) -> dict[str, np.ndarray]:
     """Concatenate shards (a directory of ``*.npz`` or a list of files); scenario ids re-mapped
-    onto the union of ``scenario_names``."""
+    onto the union of ``scenario_names``. In a directory, hidden files (the temporary files of
+    a killed writer, ``.<name>.*.npz``) are skipped."""
     if isinstance(paths, str | Path) and Path(paths).is_dir():
-        paths = sorted(Path(paths).glob("*.npz"))
+        paths = sorted(p for p in Path(paths).glob("*.npz") if not p.name.startswith("."))
     elif isinstance(paths, str | Path):
         paths = [paths]
     names: list[str] = []
@@ -105,35 +104,42 @@ def load_shards(paths: Iterable[str | Path] | str | Path) -> dict[str, np.ndarra
     return out
 
 
+_ACTION_LOW = np.array([V_MIN, W_MIN])
+_ACTION_HIGH = np.array([V_MAX, W_MAX])
+
+
 class _RandomCommands:
-    """Smoothly varying random commands: an Ornstein-Uhlenbeck walk inside the action box."""
+    """Smoothly varying random commands: an Ornstein-Uhlenbeck walk inside the action box,
+    mean-reverting to (0.5 m/s, 0 rad/s) with step std (0.15 m/s, 0.4 rad/s)."""
 
     def __init__(self, n: int, rng: np.random.Generator) -> None:
         self.rng = rng
-        self.a = np.stack([rng.uniform(0, 1, n), rng.uniform(-1.5, 1.5, n)], axis=1)
+        self.a = np.stack([rng.uniform(V_MIN, V_MAX, n), rng.uniform(W_MIN, W_MAX, n)], axis=1)
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         drift = 0.2 * (np.array([0.5, 0.0]) - self.a)
         self.a += drift + self.rng.normal(0, [0.15, 0.4], self.a.shape)
-        self.a = np.clip(self.a, [0.0, -1.5], [1.0, 1.5])
+        self.a = np.clip(self.a, _ACTION_LOW, _ACTION_HIGH)
         return self.a.copy()
 
 
 def _policy(behaviour: str, core: Any, rng: np.random.Generator) -> Any:
-    from models.policies.baselines import GoToGoalPolicy, ORCAPolicy
+    """``obs -> actions [N, 2]`` (m/s, rad/s) of a behaviour in :data:`BEHAVIOURS`."""
+    from models.policies.go_to_goal import GoToGoalPolicy
+    from models.policies.orca import ORCAPolicy
 
     if behaviour == "random":
         return _RandomCommands(core.num_robots, rng)
     if behaviour == "orca":
-        policy = ORCAPolicy()
-        policy.reset(SimpleNamespace(unwrapped=SimpleNamespace(core=core)))
-        return policy
+        orca = ORCAPolicy()
+        orca.reset(SimpleNamespace(unwrapped=SimpleNamespace(core=core)))
+        return orca.act
     goal = GoToGoalPolicy()
     if behaviour == "goal":
-        return goal
+        return goal.act
     import cbfqp
 
-    return lambda obs: cbfqp.filter(obs, goal(obs)).action
+    return lambda obs: cbfqp.filter(obs, goal.act(obs)).action
 
 
 def collect_episode(
@@ -159,7 +165,7 @@ def collect_episode(
         action = np.asarray(policy(obs), dtype=np.float64).reshape(-1, 2)
         if behaviour != "random":
             action = action + rng.normal(0, noise, action.shape)
-        action = np.clip(action, [0.0, -1.5], [1.0, 1.5])
+        action = np.clip(action, _ACTION_LOW, _ACTION_HIGH)
         result = core.step(action)
         nxt = core.observe()
         pts = world_to_robot(core.last_scan_points, pos, head)
@@ -208,6 +214,7 @@ def collect(config: CollectConfig, out_dir: str | Path, *, progress: bool = True
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m models.data``: collect shards into ``--out``; returns the exit status."""
     parser = argparse.ArgumentParser(description="Collect world-model transitions (npz shards).")
     parser.add_argument("--out", default="data/world_model", help="output directory")
     parser.add_argument("--scenarios", nargs="+", default=list(CollectConfig.scenarios))

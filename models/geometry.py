@@ -1,9 +1,11 @@
 """Torch geometry for the deep world model: ego-motion, bilinear sampling, smooth barrier.
 
-The numpy twins live in :mod:`cbfqp` (``cbfqp.world_model.unicycle_arc``, ``cbfqp.barrier``).
+The ego-motion is :func:`cbfqp.world_model.unicycle_arc` itself (written for numpy and torch);
+the barrier's numpy twin is :mod:`cbfqp.barrier`.
 
-Conventions (SPEC / contract): robot frame x forward, y left; 64 x 64 grid, 0.1 m cells, robot at
-the centre; cell (i, j) has centre ``x = (H/2 - i - 0.5) * res``, ``y = (W/2 - j - 0.5) * res``.
+Conventions (``docs/conventions.md``): robot frame x forward, y left; 64 x 64 grid, 0.1 m cells,
+robot at the centre; cell (i, j) has centre ``x = (H/2 - i - 0.5) * res``,
+``y = (W/2 - j - 0.5) * res``.
 
 Ego-motion over one control period ``dt`` under the action ``a = (v, w)`` (exact unicycle arc):
 ``tx = v sin(w dt) / w``, ``ty = v (1 - cos(w dt)) / w``, ``theta = w dt`` (current frame).  A point
@@ -25,26 +27,23 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from cbfqp.actions import DT
+from cbfqp.grid import GridSpec
+from cbfqp.world_model import unicycle_arc
+
 if TYPE_CHECKING:
     from cbfqp.config import FilterConfig
 
-#: Cell size of the SPEC grid (m).
-RESOLUTION = 0.1
-#: Control period (s).
-DT = 0.1
-#: Below this |w| (rad/s) the arc formulas use their Taylor series.
-_SMALL_W = 1e-4
+#: Cell size of the default grid (m).
+RESOLUTION = GridSpec().resolution
 
 
 # --------------------------------------------------------------------------- torch (differentiable)
 def ego_motion_torch(action: torch.Tensor, dt: float = DT) -> torch.Tensor:
-    """Differentiable exact unicycle displacement [N, 3] = (tx, ty, theta) (m, m, rad)."""
-    v, w = action[:, 0], action[:, 1]
-    small = w.abs() < _SMALL_W
-    ws = torch.where(small, torch.ones_like(w), w)
-    s = torch.where(small, dt * (1 - (w * dt) ** 2 / 6), torch.sin(ws * dt) / ws)
-    c = torch.where(small, w * dt**2 / 2, (1 - torch.cos(ws * dt)) / ws)
-    return torch.stack([v * s, v * c, w * dt], dim=1)
+    """Differentiable exact unicycle displacement [N, 3] = (tx, ty, theta) (m, m, rad) under
+    actions ``[N, 2]`` (m/s, rad/s): :func:`cbfqp.world_model.unicycle_arc` on tensors."""
+    tx, ty, theta, *_ = unicycle_arc(action[:, 0], action[:, 1], dt, xp=torch)
+    return torch.stack([tx, ty, theta], dim=1)
 
 
 def bilinear_sample(

@@ -6,7 +6,7 @@ directory holds ``config.json``, ``log.jsonl`` (one JSON line per evaluation), `
 Batches are drawn with ``np.random.default_rng([seed, step])``, so a resumed run sees the same
 batches as an uninterrupted one.
 
-Ship the default checkpoint (collect, then train; a few minutes on 2 cores)::
+Ship the default checkpoint (collect, then train)::
 
     python -m models.data --out data/world_model/train --seed 0
     python -m models.data --out data/world_model/val --episodes 3 --seed 50000
@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from envs.files import write_text_atomic
 from models.data import load_shards
 from models.world_model import NetConfig, WorldNet, load_checkpoint, save_checkpoint
 
@@ -52,10 +53,11 @@ class TrainConfig:
     velocity_weight: float = _doc("weight of the next-velocity MSE (variant a), per (m/s)^2", 1.0)
     eval_every: int = _doc("steps between validation + checkpoint", 500)
     seed: int = _doc("seed of init and batch sampling", 0)
-    threads: int = _doc("torch CPU threads (1 is fastest on a shared 2-core box)", 1)
+    threads: int = _doc("torch CPU threads", 1)
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
+    """The run settings from the command line (one flag per :class:`TrainConfig` field)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     for f in dataclasses.fields(TrainConfig):
         parser.add_argument(
@@ -116,11 +118,12 @@ def evaluate(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m models.train_world_model`` (module docstring); returns the exit status."""
     cfg = parse_args(argv)
     torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
+    write_text_atomic(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
 
     # data
     train = load_shards(cfg.data)

@@ -35,6 +35,7 @@ import numpy as np
 from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
 from cbfqp.world_model import QuasiStaticModel, QuasiStaticPrepared, WorldModel
+from envs.files import atomic_path
 from models.data import load_shards
 
 
@@ -187,8 +188,8 @@ def plot(results: dict[str, Any], path: str | Path) -> None:
         ax.set_title(key + (" (m)" if key != "iou" else ""))
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
 
 
 def plot_example(model: Any, data: str | Path, path: str | Path, scenario: str = "empty_8") -> None:
@@ -216,10 +217,12 @@ def plot_example(model: Any, data: str | Path, path: str | Path, scenario: str =
         ax.imshow(img, cmap="gray_r", extent=(3.2, -3.2, -3.2, 3.2))
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m models.validate`` (module docstring); returns the exit status."""
     parser = argparse.ArgumentParser(description="Deep vs quasi-static world model, per scenario.")
     parser.add_argument("--data", default="data/world_model/val", help="validation shards")
     parser.add_argument("--checkpoint", default=None, help="variant-b checkpoint (default shipped)")

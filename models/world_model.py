@@ -7,38 +7,40 @@ own stride-2 conv encoder (64 -> 32), the two are fused with the current velocit
 variant ``"a"``, the action) by a dilated conv at 32 x 32, and a head reads out 4 logits per
 2 x 2 block of cells, rearranged (depth-to-space) into occupancy logits of the next scan **in the
 current frame** (obstacle motion only; a residual on the last frame is the prior "nothing
-moves").  Variant ``"a"`` also predicts the next velocity.  No layer runs at 64 x 64: against the
-first design (a transposed-conv decoder and a full-resolution head) this halves the CPU time of
-a pass at a slightly lower validation loss (measured; README).
+moves").  Variant ``"a"`` also predicts the next velocity.  No layer runs at 64 x 64 (cheaper
+on a CPU than a full-resolution decoder; docs/design.md).
 
-Two ways for the action to enter (both built and measured; see the README and the bench):
+Two ways for the action to enter, each its own class (both built and compared; see the README,
+the bench and docs/design.md):
 
-- ``"a"`` (the paper's way): the action is a network input; the predicted map is moved into the
-  next robot frame by the exact ego-motion affine transform ``T``, the smooth barrier is taken
-  there with the predicted next velocity, and ``T^-1`` brings it back onto the current grid.
+- ``"a"`` (the paper's way, :class:`ActionInputWorldModel`): the action is a network input; the
+  predicted map is moved into the next robot frame by the exact ego-motion affine transform ``T``,
+  the smooth barrier is taken there with the predicted next velocity, and ``T^-1`` brings it back
+  onto the current grid.
   ``T^-1 o T`` is composed exactly: the next-frame map sampled at the image ``d' = R(-theta)(d -
   t)`` of current cell ``d`` is that cell's own predicted occupancy, so ``h_next(d) = barrier of
   p(d) at d'``.  ``resample=True`` instead resamples twice with a bilinear warp (the literal
   reading; torch's ``grid_sample`` has no forward-mode derivative, so gathers are used): it
   blends obstacle cells with free ones and biases the robot-level minimum of ``h_next`` upwards
-  by ~0.2 m even with a perfect map (measured), so it is off by default.  ``d h_next / d a`` by
+  even with a perfect map (docs/design.md), so it is off by default.  ``d h_next / d a`` by
   forward-mode autograd (one dual pass over the batch stacked twice, tangents e_v and e_w).
-- ``"b"`` (default): the network never sees the action and runs once per step in ``prepare``.
-  Its predicted occupancy ``p`` (current frame) is a set of obstacle points that move rigidly with
-  the ego-motion, so ``h_next`` and its Jacobian are the quasi-static model's exact analytic
-  formulas weighted by ``p`` (smooth barrier below); the next velocity is the action.
+- ``"b"`` (default, :class:`ActionFreeWorldModel`): the network never sees the action and runs
+  once per step in ``prepare``. Its predicted occupancy ``p`` (current frame) is a set of obstacle
+  points that move rigidly with the ego-motion, so ``h_next`` and its Jacobian are the quasi-static
+  model's exact analytic formulas weighted by ``p`` (smooth barrier below); the next velocity is the
+  action.
 
 Smooth barrier over probabilities: ``h = q * min(f, r_max) + (1 - q) * r_max`` with
 ``f = r - v t_h x / r - r_min`` (eq. 6) and the saturated occupancy ``q = min(1, p / p_sat)``.
 With ``p_sat = 1`` it is ``cbfqp.barrier.CostmapBarrier.values(..., soft=True)``, the expected
 barrier of a cell occupied with probability ``p``; it is linear in ``q``, hence exactly eq. 6 on
 binary maps for any ``p_sat``.  The default ``p_sat = 0.5`` counts a cell predicted more likely
-occupied than not as fully occupied: the plain expectation is optimistic (a cell at p = 0.9 reads
-0.15 m safer than it is at f = 0.5 m); see the validation numbers in the README.
+occupied than not as fully occupied: the plain expectation is optimistic (a cell likely occupied
+reads safer than it is; docs/design.md).
 As in the quasi-static model, ``jacobian`` is that of the uncapped ``g = q f + (1 - q) r_max``
 (``min(g, r_max) >= (1 - alpha) h`` iff ``g >= (1 - alpha) h``).
 
-Cells free now but predicted occupied (the SPEC subtlety), option ``reference``:
+Cells free now but predicted occupied (``docs/conventions.md``), option ``reference``:
 
 - ``"nearest"`` (default): the condition of such a cell compares against ``h`` of the nearest
   cell occupied now within ``match_radius`` (0.3 m: an obstacle moves <= 0.1 m a step), i.e. the
@@ -55,9 +57,9 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -76,6 +78,7 @@ from cbfqp.world_model import (
     cells_from_dense,
     floor_cells,
 )
+from envs.files import atomic_path, write_text_atomic
 from models.geometry import bilinear_sample, ego_motion_torch, smooth_barrier_torch
 
 #: Checkpoint header written by :func:`save_checkpoint` and checked by :func:`load_checkpoint`.
@@ -152,7 +155,7 @@ class WorldNet(nn.Module):
         cond_in = velocity if action is None else torch.cat([velocity, action], dim=1)
         feats = torch.cat([self.motion(diffs), self.content(last)], dim=1)
         fused = self.fuse(feats + self.cond(cond_in)[:, :, None, None])
-        # NCHW before depth-to-space: pixel_shuffle is ~8x slower on channels-last (measured)
+        # NCHW before depth-to-space: pixel_shuffle is slow on channels-last (docs/design.md)
         logits = F.pixel_shuffle(self.head(fused).contiguous(), 2)[:, 0]
         logits = logits + self.prior * (2.0 * last[:, 0] - 1.0)
         if self.velocity_head is None:
@@ -183,12 +186,11 @@ def save_checkpoint(
     """Write ``{format, version, config, state_dict, checksum, meta, extra}`` atomically.
 
     ``checksum`` is the SHA-256 of the weights (:func:`_weights_checksum`), checked by
-    :func:`load_checkpoint`. The file is written to ``<path>.tmp`` and renamed. ``meta``
+    :func:`load_checkpoint`. Both files go through :func:`envs.files.atomic_path`. ``meta``
     (JSON-able: training config, metrics) is also written next to it as ``<path>.json`` when
     ``extra`` is None (``extra`` holds optimiser state etc. for resuming).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     state_dict = net.state_dict()
     blob = {
         "format": CHECKPOINT_FORMAT,
@@ -199,14 +201,11 @@ def save_checkpoint(
         "meta": meta or {},
         "extra": extra or {},
     }
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(blob, tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        torch.save(blob, tmp)
     if extra is None:
-        side = path.with_suffix(".json")
-        tmp_json = side.with_suffix(".json.tmp")
-        tmp_json.write_text(json.dumps({"config": asdict(net.config), **(meta or {})}, indent=2))
-        tmp_json.replace(side)
+        side = json.dumps({"config": asdict(net.config), **(meta or {})}, indent=2)
+        write_text_atomic(path.with_suffix(".json"), side)
 
 
 def _is(value: object, kind: type, expected: object) -> bool:
@@ -282,26 +281,51 @@ def _disc_offsets(radius: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 @dataclass
-class DeepPrepared:
-    """Action-independent state of one batch (see :meth:`DeepWorldModel.prepare`)."""
+class ActionFreePrepared:
+    """Action-independent state of one batch for :class:`ActionFreeWorldModel` (variant b)."""
 
     config: FilterConfig
     h: np.ndarray  # [N, H, W] reference barrier of every cell (m), see `reference`
-    p: np.ndarray  # [N, H, W] predicted next occupancy in the current frame (variant b)
-    cells: QuasiStaticPrepared | None  # cells with p > p_min as obstacle points (variant b)
-    p_cells: np.ndarray | None  # [P] their saturated occupancy q = min(1, p / p_sat)
-    tensors: dict[str, torch.Tensor] = field(default_factory=dict)  # variant a inputs
+    p: np.ndarray  # [N, H, W] predicted next occupancy in the current frame
+    cells: QuasiStaticPrepared  # cells with p > p_min as obstacle points
+    p_cells: np.ndarray  # [P] their saturated occupancy q = min(1, p / p_sat)
+
+
+@dataclass
+class ActionInputPrepared:
+    """Action-independent state of one batch for :class:`ActionInputWorldModel` (variant a):
+    the network inputs, run again for every action."""
+
+    config: FilterConfig
+    h: np.ndarray  # [N, H, W] reference barrier of every cell (m), see `reference`
+    maps: torch.Tensor  # [N, K, H, W] the costmap stack
+    velocity: torch.Tensor  # [N, 2] measured velocity (m/s, rad/s)
 
 
 class DeepWorldModel:
     """:class:`cbfqp.world_model.WorldModel` backed by a :class:`WorldNet` (module docstring).
 
+    The common part of the two variants; ``DeepWorldModel(net, ...)`` and
+    ``DeepWorldModel.load(path, ...)`` build the class of the network's variant,
+    :class:`ActionFreeWorldModel` (``"b"``) or :class:`ActionInputWorldModel` (``"a"``).
+
     net: trained network.  reference: ``"nearest"`` / ``"raw"`` / ``"softmin"`` (module docstring).
     match_radius: m, radius of the nearest-occupied-cell match.  p_min: cells with a predicted
     occupancy below this are treated as free.  p_sat: occupancy counted as certain (module
-    docstring).  tau: m, temperature of ``"softmin"``.  resample: variant a only, resample
-    the map twice with bilinear warps instead of composing ``T^-1 o T`` exactly.
+    docstring).  tau: m, temperature of ``"softmin"``.
     """
+
+    #: ``NetConfig.variant`` of the networks this class runs.
+    variant: ClassVar[str]
+    #: Whether the Jacobian is analytic and cheap (:mod:`cbfqp.safety_filter`).
+    analytic_jacobian: ClassVar[bool]
+
+    def __new__(cls, net: WorldNet | None = None, **kwargs: Any) -> DeepWorldModel:
+        if cls is DeepWorldModel:
+            if net is None:
+                raise TypeError("DeepWorldModel needs the network (net)")
+            cls = _VARIANT_CLASSES[net.config.variant]
+        return super().__new__(cls)
 
     def __init__(
         self,
@@ -312,8 +336,12 @@ class DeepWorldModel:
         p_min: float = 0.05,
         p_sat: float = 0.5,
         tau: float = 0.02,
-        resample: bool = False,
     ) -> None:
+        if net.config.variant != self.variant:
+            raise ValueError(
+                f"{type(self).__name__} runs variant {self.variant!r} networks, got a network "
+                f"of variant {net.config.variant!r} (DeepWorldModel(net) picks the class)"
+            )
         if reference not in REFERENCES:
             raise ValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
         self.net = net.eval()
@@ -321,124 +349,65 @@ class DeepWorldModel:
         self.match_radius = float(match_radius)
         self.p_min = float(p_min)
         self.p_sat = float(p_sat)
-        self.resample = bool(resample)
         self.tau = float(tau)
-        self._qs = QuasiStaticModel()
-        self._grid_cache: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
 
     @classmethod
     def load(cls, path: str | Path | None = None, **kwargs: Any) -> DeepWorldModel:
-        """Model from a checkpoint (default: the shipped ``models/checkpoints/world_model.pt``)."""
+        """Model from a checkpoint (default: the shipped ``models/checkpoints/world_model.pt``),
+        of the class of its variant; ``kwargs`` go to that class."""
         net, _ = load_checkpoint(DEFAULT_CHECKPOINT if path is None else path)
         return cls(net, **kwargs)
-
-    @property
-    def variant(self) -> str:
-        return self.net.config.variant
-
-    @property
-    def analytic_jacobian(self) -> bool:
-        """Variant b's Jacobian is analytic and cheap (:mod:`cbfqp.safety_filter`); a's is not."""
-        return self.variant == "b"
 
     # ----------------------------------------------------------------- protocol
     def prepare(
         self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier | None = None
-    ) -> DeepPrepared:
-        """One network pass (variant b) and the reference barrier for costmap [N, K, H, W]."""
+    ) -> ActionFreePrepared | ActionInputPrepared:
+        """Network inputs or pass and the reference barrier for costmap [N, K, H, W]."""
         barrier = barrier if barrier is not None else CostmapBarrier()
-        cfg = barrier.config
         costmap = np.asarray(costmap, dtype=np.float32)
         velocity = np.asarray(velocity, dtype=np.float32).reshape(-1, 2)
         if costmap.ndim != 4 or costmap.shape[1] != self.net.config.frames:
             raise ValueError(
                 f"costmap must be [N, {self.net.config.frames}, H, W], got {costmap.shape}"
             )
-        occupied = costmap[:, -1] > cfg.occupancy_threshold
+        occupied = costmap[:, -1] > barrier.config.occupancy_threshold
         h_now = barrier.values(costmap[:, -1], velocity)
-        maps = torch.from_numpy(costmap)
-        vel = torch.from_numpy(velocity)
-        if self.variant == "a":
-            # any free cell may fill; only those in the square around an occupied cell can match
-            box = 2 * int(self._match_radius_cells(cfg)) + 1
-            near = ndimage.maximum_filter(occupied, size=(1, box, box))
-            h_ref = self._reference(h_now, occupied, near & ~occupied, cfg)
-            return DeepPrepared(
-                cfg, h_ref, np.zeros_like(h_now), None, None, {"maps": maps, "velocity": vel}
-            )
-        dtype = next(self.net.parameters()).dtype
-        with torch.inference_mode():
-            # channels-last runs the small convolutions ~1.5x faster on CPU (measured)
-            logits, _ = self.net(
-                maps.to(dtype).contiguous(memory_format=torch.channels_last), vel.to(dtype)
-            )
-            p = torch.sigmoid(logits).numpy()
-        predicted = p > self.p_min
-        h_ref = self._reference(h_now, occupied, predicted & ~occupied, cfg)
-        n, _, height, width = costmap.shape
-        flat = np.flatnonzero(predicted)
-        robot, cell = np.divmod(flat, height * width)
-        x, y, r, _ = barrier.cell_table[cell].T
-        q = np.minimum(p.ravel()[flat].astype(np.float64) / self.p_sat, 1.0)
-        # exact action-independent bound (QuasiStaticModel docstring), weighted like g below
-        lower = q * (r - cfg.bounds.v_abs_max * (cfg.dt + cfg.t_h) - cfg.r_min)
-        lower += (1.0 - q) * cfg.r_max
-        selected = np.flatnonzero(lower < required_next(h_ref.ravel()[flat], cfg))
-        considered = np.zeros((n, height, width), dtype=bool)
-        considered.ravel()[flat[selected]] = True
-        cells = QuasiStaticPrepared(
-            n, robot, cell, x, y, h_ref, considered, cfg.t_h, cfg.r_min, cfg.r_max, selected,
-            barrier.closing_only, floor_cells(costmap, barrier, cfg.dt),
-        )  # fmt: skip
-        if self._qs.dt != cfg.dt:
-            self._qs = QuasiStaticModel(cfg.dt)
-        return DeepPrepared(cfg, h_ref, p, cells, q)
+        return self._prepare(costmap, velocity, barrier, occupied, h_now)
+
+    def _prepare(
+        self,
+        costmap: np.ndarray,
+        velocity: np.ndarray,
+        barrier: CostmapBarrier,
+        occupied: np.ndarray,
+        h_now: np.ndarray,
+    ) -> ActionFreePrepared | ActionInputPrepared:
+        """:meth:`prepare` after the checks: ``occupied`` and ``h_now [N, H, W]`` of the last
+        frame."""
+        raise NotImplementedError
 
     def predict(
-        self, prepared: DeepPrepared, action: np.ndarray, *, jacobian: bool = True
+        self, prepared: Any, action: np.ndarray, *, jacobian: bool = True
     ) -> BarrierPrediction:
         """``h_next`` on the current grid and ``d h_next / d(v, w)`` for action [N, 2]."""
         action = np.asarray(action, dtype=np.float64).reshape(-1, 2)
-        cfg = prepared.config
-        n, height, width = prepared.h.shape
-        if self.variant == "b":
-            g, jac_cells = self._qs.barrier_next(prepared.cells, action, jacobian=jacobian)
-            q, cells = prepared.p_cells, prepared.cells
-            flat = cells.robot * (height * width) + cells.cell
-            h_next = np.full((n, height, width), cfg.r_max)
-            # uncapped smooth barrier of the moved points, then the cap
-            h_next.ravel()[flat] = np.minimum(q * g + (1.0 - q) * cfg.r_max, cfg.r_max)
-            jac = None
-            if jac_cells is not None:
-                jac = np.zeros((n, height, width, 2))
-                jac.reshape(-1, 2)[flat] = q[:, None] * jac_cells
-            considered = cells.considered
-        else:
-            h_next, jac = self._predict_a(prepared, action, jacobian)
-            considered = h_next < cfg.r_max - 1e-9
+        h_next, jac, considered = self._predict_dense(prepared, action, jacobian)
         if self.reference == "softmin":
-            return self._softmin(prepared.h, h_next, jac, cfg)
+            return self._softmin(prepared.h, h_next, jac, prepared.config)
         return BarrierPrediction(prepared.h, h_next, jac, considered)
 
+    def _predict_dense(
+        self, prepared: Any, action: np.ndarray, jacobian: bool
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """Dense ``h_next [N, H, W]``, its Jacobian ``[N, H, W, 2]`` (or None) and the
+        considered cells, before the ``"softmin"`` reduction."""
+        raise NotImplementedError
+
     def predict_cells(
-        self, prepared: DeepPrepared, action: np.ndarray, *, jacobian: bool = True
+        self, prepared: Any, action: np.ndarray, *, jacobian: bool = True
     ) -> CellPrediction:
-        """:meth:`predict` on the considered cells only (the filter's fast path; variant b
-        computes those cells alone, the others extract them from the dense prediction)."""
-        if self.variant != "b" or self.reference == "softmin":
-            return cells_from_dense(self.predict(prepared, action, jacobian=jacobian))
-        cells = self._qs.predict_cells(prepared.cells, action, jacobian=jacobian)
-        q = prepared.p_cells[prepared.cells.selected]
-        m = q.size  # the distance-floor rows follow, on cells observed now (q = 1)
-        r_max = prepared.config.r_max
-        h_next = cells.h_next.copy()
-        # min(q f + (1 - q) r_max, r_max) = q min(f, r_max) + (1 - q) r_max for q in [0, 1]
-        h_next[:m] = q * cells.h_next[:m] + (1.0 - q) * r_max
-        jac = cells.jacobian
-        if jac is not None:
-            jac = jac.copy()
-            jac[:m] *= q[:, None]
-        return CellPrediction(cells.robot, cells.cell, cells.h, h_next, jac)
+        """:meth:`predict` on the considered cells only (the filter's fast path)."""
+        return cells_from_dense(self.predict(prepared, action, jacobian=jacobian))
 
     # ----------------------------------------------------------------- helpers
     def _reference(
@@ -512,6 +481,136 @@ class DeepWorldModel:
             out_h.reshape(shape), out_hn.reshape(shape), out_jac, considered.reshape(shape)
         )
 
+
+class ActionFreeWorldModel(DeepWorldModel):
+    """Variant ``"b"``: the network never sees the action and runs once, in ``prepare``; its
+    predicted occupancy moves rigidly with the ego-motion (module docstring). Arguments as
+    :class:`DeepWorldModel`."""
+
+    variant = "b"
+    analytic_jacobian = True
+
+    def __init__(self, net: WorldNet, **kwargs: Any) -> None:
+        super().__init__(net, **kwargs)
+        self._qs = QuasiStaticModel()
+
+    def _prepare(
+        self,
+        costmap: np.ndarray,
+        velocity: np.ndarray,
+        barrier: CostmapBarrier,
+        occupied: np.ndarray,
+        h_now: np.ndarray,
+    ) -> ActionFreePrepared:
+        """One network pass; the cells predicted occupied become obstacle points."""
+        cfg = barrier.config
+        dtype = next(self.net.parameters()).dtype
+        with torch.inference_mode():
+            # channels-last runs the small convolutions faster on CPU (docs/design.md)
+            logits, _ = self.net(
+                torch.from_numpy(costmap).to(dtype).contiguous(memory_format=torch.channels_last),
+                torch.from_numpy(velocity).to(dtype),
+            )
+            p = torch.sigmoid(logits).numpy()
+        predicted = p > self.p_min
+        h_ref = self._reference(h_now, occupied, predicted & ~occupied, cfg)
+        n, _, height, width = costmap.shape
+        flat = np.flatnonzero(predicted)
+        robot, cell = np.divmod(flat, height * width)
+        x, y, r, _ = barrier.cell_table[cell].T
+        q = np.minimum(p.ravel()[flat].astype(np.float64) / self.p_sat, 1.0)
+        # exact action-independent bound (QuasiStaticModel docstring), weighted like g below
+        lower = q * (r - cfg.bounds.v_abs_max * (cfg.dt + cfg.t_h) - cfg.r_min)
+        lower += (1.0 - q) * cfg.r_max
+        selected = np.flatnonzero(lower < required_next(h_ref.ravel()[flat], cfg))
+        considered = np.zeros((n, height, width), dtype=bool)
+        considered.ravel()[flat[selected]] = True
+        cells = QuasiStaticPrepared(
+            n, robot, cell, x, y, h_ref, considered, cfg.t_h, cfg.r_min, cfg.r_max, selected,
+            barrier.closing_only, floor_cells(costmap, barrier, cfg.dt),
+        )  # fmt: skip
+        if self._qs.dt != cfg.dt:
+            self._qs = QuasiStaticModel(cfg.dt)
+        return ActionFreePrepared(cfg, h_ref, p, cells, q)
+
+    def _predict_dense(
+        self, prepared: ActionFreePrepared, action: np.ndarray, jacobian: bool
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """The quasi-static formulas on the predicted points, weighted by their occupancy."""
+        cfg = prepared.config
+        n, height, width = prepared.h.shape
+        g, jac_cells = self._qs.barrier_next(prepared.cells, action, jacobian=jacobian)
+        q, cells = prepared.p_cells, prepared.cells
+        flat = cells.robot * (height * width) + cells.cell
+        h_next = np.full((n, height, width), cfg.r_max)
+        # uncapped smooth barrier of the moved points, then the cap
+        h_next.ravel()[flat] = np.minimum(q * g + (1.0 - q) * cfg.r_max, cfg.r_max)
+        jac = None
+        if jac_cells is not None:
+            jac = np.zeros((n, height, width, 2))
+            jac.reshape(-1, 2)[flat] = q[:, None] * jac_cells
+        return h_next, jac, cells.considered
+
+    def predict_cells(
+        self, prepared: ActionFreePrepared, action: np.ndarray, *, jacobian: bool = True
+    ) -> CellPrediction:
+        """:meth:`predict` on the considered cells only, computed on those cells alone (with
+        ``"softmin"``: extracted from the dense prediction), then the distance-floor rows."""
+        if self.reference == "softmin":
+            return super().predict_cells(prepared, action, jacobian=jacobian)
+        cells = self._qs.predict_cells(prepared.cells, action, jacobian=jacobian)
+        q = prepared.p_cells[prepared.cells.selected]
+        m = q.size  # the distance-floor rows follow, on cells observed now (q = 1)
+        r_max = prepared.config.r_max
+        h_next = cells.h_next.copy()
+        # min(q f + (1 - q) r_max, r_max) = q min(f, r_max) + (1 - q) r_max for q in [0, 1]
+        h_next[:m] = q * cells.h_next[:m] + (1.0 - q) * r_max
+        jac = cells.jacobian
+        if jac is not None:
+            jac = jac.copy()
+            jac[:m] *= q[:, None]
+        return CellPrediction(cells.robot, cells.cell, cells.h, h_next, jac)
+
+
+class ActionInputWorldModel(DeepWorldModel):
+    """Variant ``"a"`` (the paper's): the action is a network input, so every prediction runs
+    the network; the Jacobian comes from forward-mode autograd (module docstring). Arguments as
+    :class:`DeepWorldModel`, and ``resample``: resample the map twice with bilinear warps
+    instead of composing ``T^-1 o T`` exactly."""
+
+    variant = "a"
+    analytic_jacobian = False
+
+    def __init__(self, net: WorldNet, *, resample: bool = False, **kwargs: Any) -> None:
+        super().__init__(net, **kwargs)
+        self.resample = bool(resample)
+        self._grid_cache: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    def _prepare(
+        self,
+        costmap: np.ndarray,
+        velocity: np.ndarray,
+        barrier: CostmapBarrier,
+        occupied: np.ndarray,
+        h_now: np.ndarray,
+    ) -> ActionInputPrepared:
+        """The reference barrier; the network runs in :meth:`predict`."""
+        cfg = barrier.config
+        # any free cell may fill; only those in the square around an occupied cell can match
+        box = 2 * int(self._match_radius_cells(cfg)) + 1
+        near = ndimage.maximum_filter(occupied, size=(1, box, box))
+        h_ref = self._reference(h_now, occupied, near & ~occupied, cfg)
+        return ActionInputPrepared(
+            cfg, h_ref, torch.from_numpy(costmap), torch.from_numpy(velocity)
+        )
+
+    def _predict_dense(
+        self, prepared: ActionInputPrepared, action: np.ndarray, jacobian: bool
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """The network at ``action``; considered: the cells below ``r_max``."""
+        h_next, jac = self._h_next(prepared, action, jacobian)
+        return h_next, jac, h_next < prepared.config.r_max - 1e-9
+
     def _grid(self, cfg: FilterConfig) -> tuple[torch.Tensor, torch.Tensor]:
         key = cfg.grid.shape
         if key not in self._grid_cache:
@@ -542,14 +641,14 @@ class DeepWorldModel:
         h_next_frame = smooth_barrier_torch(q, xs, ys, v_next[:, 0], cfg)
         return bilinear_sample(h_next_frame, xn, yn, cfg.r_max, res)
 
-    def _predict_a(
-        self, prepared: DeepPrepared, action: np.ndarray, jacobian: bool
+    def _h_next(
+        self, prepared: ActionInputPrepared, action: np.ndarray, jacobian: bool
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Variant a: ``h_next`` and, by one forward-mode pass over the batch stacked twice
-        (tangent e_v on the first copy, e_w on the second), its Jacobian."""
+        """``h_next`` and, by one forward-mode pass over the batch stacked twice (tangent e_v
+        on the first copy, e_w on the second), its Jacobian."""
         dtype = next(self.net.parameters()).dtype
-        maps = prepared.tensors["maps"].to(dtype)
-        vel = prepared.tensors["velocity"].to(dtype)
+        maps = prepared.maps.to(dtype)
+        vel = prepared.velocity.to(dtype)
         a = torch.from_numpy(action).to(dtype)
         cfg = prepared.config
         with torch.no_grad():
@@ -565,3 +664,8 @@ class DeepWorldModel:
                 primal, tan = forward_ad.unpack_dual(out)
         jac = torch.stack([tan[:n], tan[n:]], dim=-1)
         return primal[:n].double().numpy(), jac.double().numpy()
+
+
+_VARIANT_CLASSES: dict[str, type[DeepWorldModel]] = {
+    cls.variant: cls for cls in (ActionFreeWorldModel, ActionInputWorldModel)
+}

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+import cbfqp
 import cbfqp.solvers as solvers
-from cbfqp.alm import ALMSettings, cbf_reward, nonlinear_violation, solve_alm
+from cbfqp.alm import ALMSettings, cbf_reward, cbf_reward_cells, nonlinear_violation, solve_alm
 from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
 from cbfqp.qp import CBFQP
-from cbfqp.safety_filter import augmented_lagrangian0
 from cbfqp.world_model import BarrierPrediction, QuasiStaticModel
 
 CONFIG = FilterConfig()
@@ -78,13 +78,13 @@ def test_alm_satisfies_nonlinear_condition_on_toy_model() -> None:
     rng = np.random.default_rng(0)
     model = _toy(rng, n=30, p=12, curvature=-0.3)
     nominal = rng.uniform(CONFIG.bounds.low, CONFIG.bounds.high, (30, 2))
-    before = nonlinear_violation(model.predict(model.p, nominal), CONFIG.alpha)
+    before = nonlinear_violation(model.predict(model.p, nominal), CONFIG)
     assert np.mean(before > 0) > 0.5
     # at action_weights (1, 0.1) this toy needs up to ~60 outer iterations (20 at (1, 1))
     settings = ALMSettings.from_config(CONFIG, tol=1e-5, outer_steps=80)
     result = solve_alm(model, model.p, nominal, settings)
     assert np.all(result.violation <= 1e-5) and np.all(result.converged)
-    after = nonlinear_violation(model.predict(model.p, result.action), CONFIG.alpha)
+    after = nonlinear_violation(model.predict(model.p, result.action), CONFIG)
     np.testing.assert_allclose(after, result.violation)
     assert np.all(result.action >= CONFIG.bounds.low) and np.all(
         result.action <= CONFIG.bounds.high
@@ -132,7 +132,7 @@ def test_cbf_reward_sign() -> None:
     for v in (0.4, 0.7, 1.0):  # faster towards the obstacles: more violation, lower reward
         a = np.array([[v, 0.0]])
         pred = model.predict(model.p, a)
-        if nonlinear_violation(pred, CONFIG.alpha)[0] > 0:
+        if nonlinear_violation(pred, CONFIG)[0] > 0:
             rewards.append(cbf_reward(pred, a, CONFIG)[0])
     assert rewards and all(r < 0 for r in rewards)
     assert all(np.diff(rewards) < 0)
@@ -164,17 +164,63 @@ def test_alm_on_quasi_static_model_and_reward_matches_filter() -> None:
     nominal = rng.uniform(CONFIG.bounds.low, CONFIG.bounds.high, (n, 2))
     prepared = model.prepare(_costmap_batch(rng, n), velocity, CostmapBarrier(CONFIG))
     pred = model.predict(prepared, nominal)
-    before = nonlinear_violation(pred, CONFIG.alpha)
+    before = nonlinear_violation(pred, CONFIG)
     assert np.mean(before > 0) > 0.3
     result = solve_alm(model, prepared, nominal, ALMSettings.from_config(CONFIG, tol=1e-4))
     assert np.mean(result.converged) >= 0.95
     assert np.all(result.violation <= np.maximum(before, 1e-4))
     rc = cbf_reward(pred, nominal, CONFIG)
     assert np.all(rc[before == 0] == 0) and np.all(rc[before > 0] < 0)
-    margin = pred.h_next - (1 - CONFIG.alpha) * pred.h
-    np.testing.assert_allclose(
-        rc, -augmented_lagrangian0(margin, pred.considered, nominal, CONFIG), atol=1e-12
-    )
+
+
+def test_reward_is_minus_the_solvers_lagrangian_at_the_nominal_action() -> None:
+    # two code paths: cbf_reward_cells (the filter's r_c) and solve_alm's L with zero steps
+    rng = np.random.default_rng(6)
+    n = 12
+    model = QuasiStaticModel(CONFIG.dt)
+    velocity = rng.uniform(CONFIG.bounds.low, CONFIG.bounds.high, (n, 2))
+    nominal = rng.uniform(CONFIG.bounds.low, CONFIG.bounds.high, (n, 2))
+    prepared = model.prepare(_costmap_batch(rng, n), velocity, CostmapBarrier(CONFIG))
+    rc = cbf_reward(model.predict(prepared, nominal), nominal, CONFIG)
+    assert np.mean(rc < 0) > 0.3
+    start = solve_alm(model, prepared, nominal, ALMSettings(outer_steps=0))
+    np.testing.assert_allclose(rc, -start.lagrangian, rtol=1e-12, atol=1e-12)
+
+
+def test_reward_dynamics_terms_by_hand() -> None:
+    # no considered cell: only D_up, D_low of the raw nominal action (lambda = sigma = gamma = 1)
+    nominal = np.array([[1.3, -1.9], [-0.2, 0.0], [0.5, 0.5]])
+    up = 0.3, 0.0, 0.0  # ||min(a_max - a, 0)||
+    low = 0.4, 0.2, 0.0  # ||min(a - a_min, 0)||
+    expected = [-(u + lo + 0.5 * (u * u + lo * lo)) for u, lo in zip(up, low, strict=True)]
+    rc = cbf_reward_cells(np.zeros(0), np.zeros(0, dtype=int), nominal, CONFIG)
+    np.testing.assert_allclose(rc, expected, rtol=1e-12)
+
+
+def _wall(distance: float) -> np.ndarray:
+    """A wall 1.6 m wide ``distance`` m ahead, in every frame (static: no distance-floor rows)."""
+    costmap = np.zeros((4, 64, 64), dtype=np.float32)
+    costmap[:, int(np.floor(32 - distance / 0.1)), 24:40] = 1.0
+    return costmap
+
+
+@pytest.mark.parametrize(
+    ("distance", "nominal"), [(0.9, (1.0, 0.3)), (0.8, (1.0, 0.3)), (0.8, (1.0, -0.4))]
+)
+def test_default_alm_and_default_filter_solve_the_same_problem(distance, nominal) -> None:
+    # same weights, box, alpha and condition: the nonlinear ALM optimum is the filter's action
+    # (up to the tolerances); with weights (1, 1), the old ALM default, the optimum differs
+    costmap, velocity = _wall(distance), np.array([nominal[0], 0.0], dtype=np.float32)
+    result = cbfqp.filter({"costmap": costmap, "velocity": velocity}, np.array(nominal))
+    assert result.status == "optimal"
+    model = QuasiStaticModel()
+    prepared = model.prepare(costmap[None], velocity[None], CostmapBarrier(FilterConfig()))
+    alm = solve_alm(model, prepared, np.array([nominal]))
+    assert alm.converged[0]
+    np.testing.assert_allclose(alm.action[0], result.action, atol=2e-3)
+    equal = ALMSettings(config=FilterConfig(action_weights=(1.0, 1.0)))
+    other = solve_alm(model, prepared, np.array([nominal]), equal)
+    assert np.abs(other.action[0] - result.action).max() > 2e-2
 
 
 def test_settings_validation() -> None:
@@ -182,3 +228,5 @@ def test_settings_validation() -> None:
         ALMSettings(rho=1.0)
     with pytest.raises(ValueError):
         ALMSettings(outer_steps=-1)
+    with pytest.raises(ValueError, match="FilterConfig"):
+        ALMSettings(config=0.3)  # type: ignore[arg-type]

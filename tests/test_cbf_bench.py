@@ -1,22 +1,40 @@
-"""Smoke tests of ``python -m cbfqp.bench solvers|filter --quick --json``."""
+"""Smoke tests of ``python -m cbfqp.bench env|filter|solvers|world --quick`` and of the shared
+output options (``--json PATH``, ``--write-docs``)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 
 from cbfqp import solvers
 from cbfqp.bench import filter as filter_bench
-from cbfqp.bench.__main__ import main
+from cbfqp.bench.__main__ import command_line, main
+from cbfqp.bench.report import begin_marker, end_marker, replace_section
+
+
+@pytest.fixture(autouse=True)
+def _restore_torch_threads():
+    """The benches set torch's thread count for the process; put it back."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+def last_json(out: str) -> tuple[dict, str]:
+    """The JSON object of the last line of ``out`` and the text above it."""
+    lines = out.strip().splitlines()
+    return json.loads(lines[-1]), "\n".join(lines[:-1])
 
 
 def test_solver_bench_quick(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["solvers", "--quick", "--json"]) == 0
-    out = capsys.readouterr().out.strip().splitlines()
-    results = json.loads(out[-1])
-    assert "| backend |" in "\n".join(out[:-1])
+    assert main(["solvers", "--quick"]) == 0
+    results, text = last_json(capsys.readouterr().out)
+    assert "| backend |" in text
     assert results["meta"]["quick"] and results["meta"]["qps"] > 0
     assert set(solvers.available()) <= set(results["backends"])
     for name in solvers.EXACT:
@@ -38,10 +56,8 @@ def test_filter_bench_quick(
         monkeypatch.setattr(filter_bench, "ANCHOR_PATH", tmp_path / "proto_filter.py")
     elif not filter_bench.ANCHOR_PATH.is_file():
         pytest.skip(f"no timing anchor at {filter_bench.ANCHOR_PATH}")
-    assert main(["filter", "--quick", "--json", "--rounds", "0", "2"]) == 0
-    out = capsys.readouterr().out.strip().splitlines()
-    results = json.loads(out[-1])
-    text = "\n".join(out[:-1])
+    assert main(["filter", "--quick", "--rounds", "0", "2"]) == 0
+    results, text = last_json(capsys.readouterr().out)
     assert "| rounds |" in text
     assert results["meta"]["quick"]
     assert results["meta"]["anchor_path"] == str(filter_bench.ANCHOR_PATH)
@@ -60,3 +76,74 @@ def test_filter_bench_quick(
         for size in ("1", "8"):
             ours = r[size]["ours_us_per_robot"]
             assert ours > 0 and r[size]["ratio"] == pytest.approx(ours / r["anchor_us"])
+
+
+def test_env_bench_quick_writes_json_and_docs(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    docs = tmp_path / "benchmarks.md"
+    docs.write_text("# Benchmarks\n\nkept above\n\n<!-- bench:env:begin -->\nold\n"
+                    "<!-- bench:env:end -->\n\nkept below\n")  # fmt: skip
+    path = tmp_path / "env.json"
+    argv = ["env", "--quick", "--scenarios", "sparse_4", "--json", str(path), "--write-docs",
+            str(docs)]  # fmt: skip
+    assert main(argv) == 0
+    results, text = last_json(capsys.readouterr().out)
+    assert json.loads(path.read_text()) == results
+    assert results["meta"]["quick"] and results["sparse_4"]["robot_steps_per_s"] > 0
+    irsim = results["irsim_empty_8"]
+    if importlib.util.find_spec("irsim") is None:  # the optional bench extra
+        assert "error" in irsim
+    else:
+        assert irsim["robot_steps_per_s"] > 0
+    written = docs.read_text()
+    assert "old" not in written and "kept above" in written and "kept below" in written
+    assert "`python -m cbfqp.bench env --quick --scenarios sparse_4`" in written
+    assert "--quick smoke run" in written and "| sparse_4 |" in written and "| sparse_4 |" in text
+
+
+def test_world_bench_quick(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    from models.data import collect_episode, save_shard
+
+    rows = collect_episode("sparse_4", "goal", seed=0, max_steps=8)
+    t = len(rows["action"])
+    rows["scenario"] = np.zeros(t, dtype=np.int16)
+    rows["behaviour"] = np.zeros(t, dtype=np.int16)
+    rows["scenario_names"] = np.array(["sparse_4"])
+    save_shard(tmp_path / "sparse_4.npz", rows)
+    assert main(["world", "--quick", "--data", str(tmp_path)]) == 0
+    results, text = last_json(capsys.readouterr().out)
+    assert results["quick"] and results["torch_threads"] == 2
+    assert set(results["prediction"]) == {"sparse_4"}
+    assert {"quasi_static", "deep_b_nearest"} <= set(results["prediction"]["sparse_4"])
+    assert {"quasi_static", "deep_b"} <= set(results["latency"])
+    for per in results["latency"].values():
+        for m in (per["1"], per["8"]):
+            assert 0 < m["filter_min_ms"] <= m["filter_median_ms"] <= m["filter_p90_ms"]
+    assert "| world model |" in text and "| scenario |" in text
+
+
+def test_world_bench_without_data_skips_prediction(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert main(["world", "--quick", "--repeats", "1", "--data", str(tmp_path / "none")]) == 0
+    results, text = last_json(capsys.readouterr().out)
+    assert results["prediction"] is None and "No validation data" in text
+
+
+def test_replace_section_keeps_the_rest_and_appends_when_missing() -> None:
+    text = f"a\n{begin_marker('x')}\nold\n{end_marker('x')}\nb\n"
+    assert (
+        replace_section(text, "x", "new") == f"a\n{begin_marker('x')}\nnew\n{end_marker('x')}\nb\n"
+    )
+    appended = replace_section("a\n", "y", "body")
+    assert appended == f"a\n\n{begin_marker('y')}\nbody\n{end_marker('y')}\n"
+    with pytest.raises(ValueError, match="bench:x"):
+        replace_section(f"{end_marker('x')}\n{begin_marker('x')}\n", "x", "new")
+
+
+def test_command_line_drops_the_output_options() -> None:
+    argv = ["solvers", "--json", "o.json", "--quick", "--write-docs", "--cache", "r.npz"]
+    assert command_line(argv) == "python -m cbfqp.bench solvers --quick --cache r.npz"
+    argv = ["filter", "--write-docs", "d.md", "--rounds", "0", "--json=o.json"]
+    assert command_line(argv) == "python -m cbfqp.bench filter --rounds 0"

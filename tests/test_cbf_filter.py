@@ -14,7 +14,7 @@ import cbfqp.solvers
 from cbfqp import FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
 from cbfqp.exceptions import InputError, SolverFailedError
 from cbfqp.qp import build_qp
-from cbfqp.safety_filter import STATUSES, augmented_lagrangian0
+from cbfqp.safety_filter import STATUSES
 
 CFG = FilterConfig()
 
@@ -146,21 +146,24 @@ def test_r_c_is_minus_the_initial_augmented_lagrangian() -> None:
     margin = pred.h_next - 0.7 * pred.h
     c = np.minimum(margin[pred.considered], 0.0)
     expected = c.sum() - 0.5 * (c * c).sum()  # -( -lambda sum C + sigma/2 sum C^2 ), lambda=sigma=1
-    assert result.r_c == pytest.approx(expected)
-    assert augmented_lagrangian0(margin, pred.considered, np.array([[1.0, 0.0]]), paper)[0] >= 0
+    assert result.r_c == pytest.approx(expected) and result.r_c < 0
     # the default adds the distance-floor rows (the wall is seen in one frame only: moving)
     assert cbfqp.filter(obs, [1.0, 0.0]).r_c < result.r_c
 
 
 def test_relinearisation_does_not_hurt_the_nonlinear_margin() -> None:
-    obs, action = random_obs(11, 8)
-    base = cbfqp.filter(obs, action)
-    relin = cbfqp.filter(obs, action, config=FilterConfig(relinearize_rounds=2))
+    obs, action = random_obs(14, 8)
+    base = cbfqp.filter(obs, action, config=FilterConfig(relinearize_rounds=0))
+    relin = cbfqp.filter(obs, action)  # the default: 2 rounds
+    assert CFG.relinearize_rounds == 2
+    repaired = 0
     for k in range(8):
         if base.status[k] == "optimal" and relin.status[k] == "optimal":
             worst_base = base.margin[k][base.considered[k]].min()
             worst_relin = relin.margin[k][relin.considered[k]].min()
-            assert worst_relin >= min(worst_base, 0.0) - 1e-3
+            assert worst_relin >= min(worst_base, 0.0) - 1e-9
+            repaired += worst_base < -1e-6 and worst_relin >= -CFG.feasibility_tol
+    assert repaired >= 1  # the single linearisation left a violation that the rounds remove
     assert CFG.bounds.contains(relin.action).all()
 
 
@@ -288,19 +291,6 @@ def test_property_safe_action_in_box_and_rows_hold(seed, density, v, w, v0, roun
         assert result.slack <= CFG.feasibility_tol
     if rounds == 0:
         check_rows(result, obs)
-
-
-def test_r_c_matches_the_alm_module() -> None:
-    from cbfqp.alm import cbf_reward
-
-    obs, action = random_obs(21, 6)
-    action[0] = [1.4, -2.0]  # outside the box: the dynamics terms count
-    paper = FilterConfig.paper()  # the ALM module solves the paper's formulation
-    result = cbfqp.filter(obs, action, config=paper)
-    model, bar = QuasiStaticModel(), cbfqp.CostmapBarrier(paper)
-    nominal = np.clip(action, CFG.bounds.low, CFG.bounds.high)
-    pred = model.predict(model.prepare(obs["costmap"], obs["velocity"], bar), nominal)
-    np.testing.assert_allclose(result.r_c, cbf_reward(pred, action, paper), rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("solver", ["clarabel", "osqp", "quadprog"])

@@ -11,7 +11,7 @@ import pytest
 
 import cbfqp
 from cbfqp import CostmapBarrier, FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
-from cbfqp.safety_filter import augmented_lagrangian0
+from cbfqp.alm import cbf_reward_cells
 from cbfqp.world_model import BarrierPrediction
 
 CFG = FilterConfig()
@@ -194,11 +194,11 @@ def test_huge_nominal_next_to_a_normal_one() -> None:
     assert CFG.bounds.contains(result.action).all()
 
 
-def test_augmented_lagrangian0_stays_finite_for_huge_margins() -> None:
-    margin = np.full((1, 64, 64), -1e200)
-    considered = np.ones((1, 64, 64), dtype=bool)
-    value = augmented_lagrangian0(margin, considered, np.zeros((1, 2)), CFG)
-    assert value.tolist() == [1e12]
+def test_cbf_reward_stays_finite_for_huge_margins() -> None:
+    margin = np.full(64 * 64, -1e200)
+    robot = np.zeros(margin.size, dtype=np.intp)
+    value = cbf_reward_cells(margin, robot, np.zeros((1, 2)), CFG)
+    assert value.tolist() == [-1e12]
 
 
 # ------------------------------------------------------------ 5. cells inside the robot

@@ -1,7 +1,9 @@
-"""Gymnasium and PettingZoo wrappers: actions are filtered, interventions counted."""
+"""Gymnasium and PettingZoo wrappers: actions are filtered, interventions counted, any safety
+layer plugs in."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium
@@ -10,7 +12,12 @@ import pytest
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+import cbfqp
+import envs
+from cbfqp.safety_filter import STATUSES
+from cbfqp.safety_layer import SafetyLayer, SafetyLayerResult
 from cbfqp.wrappers import SafetyFilterParallelWrapper, SafetyFilterWrapper
+from models.policies.go_to_goal import GoToGoalPolicy
 
 
 def team_obs() -> dict[str, np.ndarray]:
@@ -66,6 +73,7 @@ def test_gym_wrapper_filters_and_counts() -> None:
         assert info["cbf_r_c"].shape == (2,) and info["cbf_r_c"][0] < 0
         assert reward == pytest.approx(1.0 + info["cbf_r_c"].sum())
     sent = env.unwrapped.received[-1]
+    np.testing.assert_array_equal(sent, info["cbf_action"])
     assert sent.dtype == np.float32 and sent[0, 0] < 1.0
     np.testing.assert_allclose(sent[1], [1.0, 0.2], rtol=1e-6)
     assert env.last_result is not None and env.last_result.action.shape == (2, 2)
@@ -119,15 +127,10 @@ def test_parallel_wrapper_filters_and_counts() -> None:
 
 
 def _greedy(obs: dict[str, np.ndarray]) -> np.ndarray:
-    goal = np.asarray(obs["goal"])
-    heading = np.arctan2(goal[:, 1], goal[:, 0])
-    return np.column_stack([np.ones(goal.shape[0]), np.clip(2.0 * heading, -1.5, 1.5)])
+    return GoToGoalPolicy().act(obs)
 
 
 def test_end_to_end_with_the_simulator() -> None:
-    envs = pytest.importorskip("envs")
-    if not hasattr(envs, "MultiRobotNavGymEnv"):
-        pytest.skip("envs.MultiRobotNavGymEnv not available")
     env = SafetyFilterWrapper(envs.MultiRobotNavGymEnv("dense_4"))
     obs, _ = env.reset(seed=1)
     total = 0
@@ -142,9 +145,6 @@ def test_end_to_end_with_the_simulator() -> None:
 
 
 def test_end_to_end_parallel_env() -> None:
-    envs = pytest.importorskip("envs")
-    if not hasattr(envs, "MultiRobotNavEnv"):
-        pytest.skip("envs.MultiRobotNavEnv not available")
     env = SafetyFilterParallelWrapper(envs.MultiRobotNavEnv("sparse_4"))
     obs, _ = env.reset(seed=0)
     for _ in range(10):
@@ -155,4 +155,90 @@ def test_end_to_end_parallel_env() -> None:
         nominal = dict(zip(live, _greedy(batch), strict=True))
         obs, _, _, _, infos = env.step(nominal)
         for agent in live:
-            assert infos[agent]["cbf_status"] in ("unchanged", "optimal", "relaxed", "fallback")
+            assert infos[agent]["cbf_status"] in STATUSES
+
+
+class RecordingTeamEnv(FakeTeamEnv):
+    """A team env whose step records the action object it was handed, then scribbles on it."""
+
+    def step(self, action):
+        self.received.append(np.array(action))
+        action[...] = -7.0  # an env that clips or normalises in place
+        return team_obs(), 1.0, False, False, {}
+
+
+def test_gym_env_receives_exactly_info_cbf_action() -> None:
+    env = SafetyFilterWrapper(RecordingTeamEnv())
+    env.reset(seed=0)
+    for nominal in ([[1.0, 0.0], [1.0, 0.2]], [[0.7, -0.4], [2.0, 3.0]]):
+        _, _, _, _, info = env.step(np.array(nominal))
+        np.testing.assert_array_equal(env.unwrapped.received[-1], info["cbf_action"])
+        assert info["cbf_action"].dtype == env.action_space.dtype
+    assert info["cbf_action"][1, 0] == pytest.approx(1.0)  # projected onto the box, not -7
+
+
+def test_parallel_env_receives_exactly_info_cbf_action() -> None:
+    env = SafetyFilterParallelWrapper(FakeParallelEnv())
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step({"robot_0": np.array([1.0, 0.0]), "robot_1": [0.5, 0.1]})
+    for agent, sent in env.unwrapped.received.items():
+        np.testing.assert_array_equal(sent, infos[agent]["cbf_action"])
+
+
+def test_safety_filter_satisfies_the_safety_layer_protocol() -> None:
+    flt = cbfqp.SafetyFilter()
+    assert isinstance(flt, SafetyLayer)
+    result = flt.filter({k: team_obs()[k] for k in ("costmap", "velocity")}, np.ones((2, 2)))
+    assert isinstance(result, SafetyLayerResult)
+    assert result.action.shape == (2, 2) and len(result.status) == 2
+    assert result.intervened.shape == result.r_c.shape == result.slack.shape == (2,)
+
+
+@dataclass(frozen=True)
+class BrakeResult:
+    action: np.ndarray
+    nominal: np.ndarray
+    status: list[str]
+    r_c: np.ndarray
+    slack: np.ndarray
+
+    @property
+    def intervened(self) -> np.ndarray:
+        return np.array([s != "unchanged" for s in self.status])
+
+
+class HalfSpeedNearObstacles:
+    """A reactive layer: halves v for robots with any occupied cell in the newest frame."""
+
+    def filter(self, obs: dict[str, Any], action: Any) -> BrakeResult:
+        nominal = np.asarray(action, dtype=np.float64)
+        near = np.asarray(obs["costmap"])[:, -1].reshape(len(nominal), -1).any(axis=1)
+        safe = nominal.copy()
+        safe[near, 0] *= 0.5
+        status = ["braked" if n else "unchanged" for n in near]
+        zeros = np.zeros(len(nominal))
+        return BrakeResult(safe, nominal, status, zeros, zeros)
+
+
+def test_any_safety_layer_plugs_into_both_wrappers() -> None:
+    layer = HalfSpeedNearObstacles()
+    assert isinstance(layer, SafetyLayer)
+    env = SafetyFilterWrapper(RecordingTeamEnv(), layer=layer)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([[0.8, 0.1], [0.8, 0.1]]))
+    np.testing.assert_allclose(info["cbf_action"], [[0.4, 0.1], [0.8, 0.1]], rtol=1e-6)
+    assert info["cbf_status"] == ["braked", "unchanged"]
+    np.testing.assert_array_equal(info["cbf_interventions_total"], [1, 0])
+    penv = SafetyFilterParallelWrapper(FakeParallelEnv(), layer=layer)
+    penv.reset(seed=0)
+    _, _, _, _, infos = penv.step({"robot_0": [0.8, 0.0], "robot_1": [0.6, 0.0]})
+    assert infos["robot_0"]["cbf_status"] == "braked"
+    assert infos["robot_0"]["cbf_action"][0] == pytest.approx(0.4)
+    assert infos["robot_1"]["cbf_action"][0] == pytest.approx(0.6)
+
+
+def test_layer_and_filter_keywords_are_exclusive() -> None:
+    with pytest.raises(ValueError, match="either layer"):
+        SafetyFilterWrapper(FakeTeamEnv(), layer=HalfSpeedNearObstacles(), solver="daqp")
+    env = SafetyFilterParallelWrapper(FakeParallelEnv(), solver="piqp")
+    assert env.layer.config.solver == "piqp"

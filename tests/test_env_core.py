@@ -1,5 +1,6 @@
 """NavCore dynamics and ground-truth events; bad input; determinism; info contents."""
 
+import gymnasium
 import numpy as np
 import pytest
 
@@ -206,7 +207,12 @@ def test_gym_info_keys_and_types():
     assert np.all(np.isinf(info["done_time_s"]))  # +inf while not done
     assert info["collision_kind"] == ["", "", "", ""]
     assert obs["costmap"].shape == (4, 4, 64, 64) and obs["scan"].shape == (4, 4, 360)
-    assert env.unwrapped.core is env.core
+    made = gymnasium.make(envs.GYM_ENV_ID, scenario="sparse_4")  # wrapped by gymnasium
+    made.reset(seed=0)
+    _, _, _, _, made_info = made.step(np.tile([0.5, 0.2], (4, 1)).astype(np.float32))
+    core = made.unwrapped.core  # the core behind the wrappers is the one that stepped
+    assert isinstance(core, envs.NavCore) and core.step_count == 1
+    np.testing.assert_array_equal(core.path_length_m, made_info["path_length_m"])
 
 
 def test_pettingzoo_infos_are_scalars():

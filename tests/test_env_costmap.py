@@ -1,4 +1,5 @@
-"""Costmap rasterisation (SPEC cell formula) and ego-motion compensated stacking."""
+"""Costmap rasterisation (the cell formula of docs/conventions.md) and ego-motion compensated
+stacking."""
 
 import math
 

@@ -1,4 +1,5 @@
-"""Lidar ray casting against pymunk's own segment queries, noise and max-range behaviour."""
+"""Lidar ray casting against pymunk's own segment queries (envs.oracle), noise and max-range
+behaviour."""
 
 import numpy as np
 import pymunk
@@ -6,6 +7,7 @@ import pytest
 
 from envs.core import NavCore
 from envs.lidar import beam_angles, beam_directions, cast_rays
+from envs.oracle import pymunk_space
 from envs.scenario import load_scenario
 
 
@@ -42,7 +44,7 @@ def _random_scene(seed: int) -> NavCore:
 @pytest.mark.parametrize("seed", range(6))
 def test_lidar_matches_pymunk_segment_query(seed):
     core = _random_scene(seed)
-    space = core.space
+    space = pymunk_space(core)
     angles = core.beam_angles
     for i, (p, th) in enumerate(zip(core.positions, core.headings, strict=True)):
         flt = pymunk.ShapeFilter(group=i + 1)
@@ -99,7 +101,7 @@ def test_lidar_matches_pymunk_while_driving(name):
     core.reset(rng)
     for _ in range(15):
         core.step(np.stack([np.full(core.num_robots, 0.8), rng.uniform(-1, 1, core.num_robots)], 1))
-    space = core.space
+    space = pymunk_space(core)
     for i in np.flatnonzero(core.clearances() > 0):
         p, th = core.positions[i], core.headings[i]
         flt = pymunk.ShapeFilter(group=int(i) + 1)

@@ -1,12 +1,14 @@
-"""Baseline policies: go-to-goal control law and reaching; ORCA avoiding a head-on collision."""
+"""Classical policies: go-to-goal control law and reaching; ORCA avoiding a head-on collision."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from envs.core import V_MAX, W_MAX
 from models.experiments.evaluation import make_env, run_episode
-from models.policies.baselines import W_MAX, GoToGoalPolicy, ORCAPolicy
+from models.policies.go_to_goal import GoToGoalPolicy
+from models.policies.orca import ORCAPolicy
 
 HEAD_ON = """
 name = "head_on_2"
@@ -47,12 +49,13 @@ def scenario_file(tmp_path):
 def test_go_to_goal_control_law():
     policy = GoToGoalPolicy()
     goals = np.array([[3.0, 0.0], [0.2, 0.0], [-1.0, 0.0], [1.0, 1.0]], np.float32)
-    a = policy({"goal": goals})
-    assert a.shape == (4, 2) and a.dtype == np.float32
-    np.testing.assert_allclose(a[0], [1.0, 0.0])  # straight ahead, far: full speed
+    a = policy.act({"goal": goals})
+    assert a.shape == (4, 2) and a.dtype == np.float64
+    np.testing.assert_allclose(a[0], [V_MAX, 0.0])  # straight ahead, far: full speed
     np.testing.assert_allclose(a[1], [0.2, 0.0], atol=1e-6)  # near: k_v * dist
     assert a[2, 0] == 0.0 and abs(a[2, 1]) == pytest.approx(W_MAX)  # behind: turn on the spot
-    assert 0.0 < a[3, 0] < 1.0 and a[3, 1] == pytest.approx(W_MAX)  # 45 deg left
+    # 45 deg left, sqrt(2) m away: v = v_max * cos 45 deg, w = k_w * pi / 4 saturates
+    np.testing.assert_allclose(a[3], [V_MAX * np.cos(np.pi / 4), W_MAX])
 
 
 def test_go_to_goal_reaches_goal_in_empty_arena(scenario_file):
@@ -74,4 +77,4 @@ def test_orca_avoids_head_on_collision_where_go_to_goal_collides(scenario_file):
 
 def test_orca_requires_reset():
     with pytest.raises(RuntimeError, match="reset"):
-        ORCAPolicy()({"goal": np.zeros((1, 2))})
+        ORCAPolicy().act({"goal": np.zeros((1, 2))})

@@ -1,4 +1,4 @@
-"""``cbfqp`` command line and ``python -m envs.bench`` smoke tests (tiny budgets)."""
+"""``cbfqp`` command line: evaluate and demo smoke tests (tiny budgets), seeds, method registry."""
 
 from __future__ import annotations
 
@@ -10,7 +10,9 @@ from importlib import resources
 
 import pytest
 
-from cbfqp.cli import DEFAULT_SCENARIOS, METHODS, main, parse_seeds
+from cbfqp.cli import DEFAULT_SCENARIOS, main, parse_seeds
+from models.experiments import methods
+from models.experiments.methods import METHODS
 
 
 def test_evaluate_smoke(tmp_path, capsys):
@@ -36,22 +38,6 @@ def test_demo_writes_gif_and_plot(tmp_path):
 def test_cli_module_does_not_import_the_simulator():
     code = "import sys, cbfqp.cli; assert not {'envs', 'models'} & set(sys.modules), sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
-
-
-def test_bench_quick_last_line_is_json():
-    run = subprocess.run(
-        [sys.executable, "-m", "envs.bench", "--json", "--quick"],
-        check=True,
-        capture_output=True,
-        text=True,
-    )
-    report = json.loads(run.stdout.strip().splitlines()[-1])
-    for scenario in ("sparse_4", "dense_4", "empty_8"):
-        assert report[scenario]["robot_steps_per_s"] > 0
-    irsim = report["irsim_empty_8"]
-    if "error" not in irsim:
-        assert irsim["robot_steps_per_s"] > 0
-        assert report["ratio_ours_over_irsim"] > 0
 
 
 @pytest.mark.parametrize(
@@ -123,3 +109,28 @@ def test_evaluate_refuses_scenarios_with_the_same_stem(tmp_path, capsys):
     assert main([*argv, "--out", str(tmp_path / "res")]) == 2
     assert "would both write to" in capsys.readouterr().err
     assert not (tmp_path / "res").exists()
+
+
+def test_methods_are_the_registry(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--methods", "nope"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'nope'" in err
+    assert all(repr(name) in err for name in METHODS)
+
+
+def test_a_registered_method_runs_without_touching_the_cli(tmp_path, monkeypatch, capsys):
+    spec = methods.MethodSpec("orca", "cbf", "ORCA through the safety filter")
+    monkeypatch.setitem(methods.METHODS, "orca+cbf", spec)
+    text = (resources.files("envs") / "scenarios" / "circle_crossing.toml").read_text()
+    path = tmp_path / "circle_4.toml"
+    path.write_text(text.replace("num_robots = 8", "num_robots = 4").replace("60.0", "1.0"))
+    out = tmp_path / "res"
+    argv = ["evaluate", "--seeds", "1", "--scenarios", str(path), "--methods", "orca+cbf"]
+    assert main([*argv, "--no-gif", "--no-progress", "--out", str(out)]) == 0
+    assert "| orca+cbf |" in capsys.readouterr().out
+    record = json.loads((out / "orca+cbf" / "circle_4" / "episodes" / "seed_0000.json").read_text())
+    assert record["fingerprint"]["policy"].startswith("ORCAPolicy ")
+    assert record["fingerprint"]["env_wrapper"] == "SafetyLayerWrapper('cbf')"
+    assert "status" in record["episode"]["steps_log"]  # the filter ran

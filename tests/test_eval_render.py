@@ -14,14 +14,19 @@ from envs.scenario import CircleObstacle, PolygonObstacle
 PPM = 50.0
 
 
-def fake_core(num_steps: int = 3) -> SimpleNamespace:
-    """The state attributes of a NavCore that the renderer reads: 2 robots, 2 obstacles."""
+MAX_RANGE = 4.0
+
+
+def fake_core(num_steps: int = 3, ranges: np.ndarray | None = None) -> SimpleNamespace:
+    """The state attributes of a NavCore that the renderer reads: 2 robots, 2 obstacles, 36
+    lidar beams of range :data:`MAX_RANGE` (default: beam 0 returns at 1 m, every other misses)."""
     start = np.array([[2.0, 3.0], [7.0, 7.0]])
     history = start[None] + 0.1 * np.arange(num_steps + 1)[:, None, None]
     positions = history[-1]
     beams = np.linspace(0.0, 2.0 * np.pi, 36, endpoint=False)
-    ranges = np.full((2, 36), 4.0)
-    ranges[:, 0] = 1.0
+    if ranges is None:
+        ranges = np.full((2, 36), MAX_RANGE)
+        ranges[:, 0] = 1.0
     points = positions[:, None] + ranges[..., None] * np.stack([np.cos(beams), np.sin(beams)], -1)
     scenario = SimpleNamespace(
         arena_size=(10.0, 10.0),
@@ -40,6 +45,7 @@ def fake_core(num_steps: int = 3) -> SimpleNamespace:
         collided=np.array([False, True]),
         last_scan_points=points,
         last_scan_ranges=ranges,
+        max_range=MAX_RANGE,
         position_history=history,
     )
 
@@ -71,7 +77,25 @@ def test_lidar_rays_are_drawn():
     rays = render_frame(core, show_lidar=True, show_trajectories=False)
     x, y = core.positions[0]
     assert pixel(plain, x + 0.6, y) != pixel(rays, x + 0.6, y)  # beam 0 goes east
-    assert pixel(rays, x + 1.0, y)[0] > 200  # its return dot is red
+    assert _hit_dot(rays, x + 1.0, y)  # its return dot
+    assert not _hit_dot(rays, x + 0.6, y)  # the ray itself is drawn lighter
+    assert not _hit_dot(rays, x, y + MAX_RANGE)  # beam 9 (north) misses: no dot at its end
+
+
+def _hit_dot(frame: np.ndarray, x: float, y: float) -> bool:
+    """A return dot (the renderer's lidar-hit red, not the lighter ray colour) at (x, y) m."""
+    return pixel(frame, x, y) == (220, 30, 30)
+
+
+def test_every_beam_hitting_draws_every_return_dot():
+    ranges = np.linspace(1.0, 3.5, 36)[None].repeat(2, axis=0)  # all below max range
+    core = fake_core(ranges=ranges)
+    frame = render_frame(core, show_lidar=True, show_trajectories=False, pixels_per_metre=PPM)
+    x, y = core.positions[0]
+    for beam in (0, 9, 35):  # the longest real return (beam 35, 3.5 m) included
+        px, py = core.last_scan_points[0, beam]
+        assert _hit_dot(frame, px, py), beam
+    assert not _hit_dot(frame, x + MAX_RANGE, y)  # nothing drawn at the sensor's range
 
 
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])

@@ -96,10 +96,12 @@ class FakeEnv:
 
 
 class ZeroPolicy:
+    """Stands still; counts its resets."""
+
     def __init__(self):
         self.resets = 0
 
-    def __call__(self, obs):
+    def act(self, obs):
         return np.zeros((obs["goal"].shape[0], 2))
 
     def reset(self, env):
@@ -262,7 +264,7 @@ def test_resume_from_episode_files_without_log(fake_make, tmp_path):
 
 def test_filter_log_of_a_real_episode(tmp_path):
     from cbfqp.wrappers import SafetyFilterWrapper
-    from models.policies.baselines import GoToGoalPolicy
+    from models.policies.go_to_goal import GoToGoalPolicy
 
     result = evaluate(
         GoToGoalPolicy(),

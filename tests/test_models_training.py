@@ -30,7 +30,7 @@ def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_shards_round_trip(shards: Path) -> None:
-    assert not list(shards.glob("*.tmp"))
+    assert sorted(p.name for p in shards.iterdir()) == ["empty_8.npz", "sparse_4.npz"]
     data = load_shards(shards)
     assert set(KEYS) <= set(data)
     t = len(data["action"])
@@ -42,6 +42,16 @@ def test_shards_round_trip(shards: Path) -> None:
     # the next scan in the current frame overlaps the current map (mostly static walls)
     inter = (data["next_current"] & data["costmap"][:, -1]).sum()
     assert inter / max(data["next_current"].sum(), 1) > 0.5
+
+
+def test_load_shards_skips_a_killed_writers_temp_file(shards: Path, tmp_path: Path) -> None:
+    for shard in shards.iterdir():
+        (tmp_path / shard.name).write_bytes(shard.read_bytes())
+    (tmp_path / ".sparse_4.k1ll3d.npz").write_bytes(b"PK\x03\x04 half a zip")
+    data, expected = load_shards(tmp_path), load_shards(shards)
+    assert set(data) == set(expected)
+    for key, values in expected.items():
+        np.testing.assert_array_equal(data[key], values, err_msg=key)
 
 
 def _args(data: Path, out: Path, steps: int, variant: str = "b") -> list[str]:
@@ -109,21 +119,3 @@ def test_validate_runs(shards: Path, tmp_path: Path) -> None:
             assert 0 <= m["iou"] <= 1 and 0 <= m["infeasible"] <= 1
             # softmin keeps one robot-level row: no per-cell error
             assert np.isnan(m["h_next_mae"]) if label.endswith("softmin") else m["h_next_mae"] >= 0
-
-
-def test_world_bench_last_line_is_json(shards: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from models.bench import main as bench_main
-
-    threads = torch.get_num_threads()
-    try:
-        argv = ["world", "--data", str(shards), "--per-scenario", "10", "--repeats", "2", "--json"]
-        assert bench_main(argv) == 0
-    finally:
-        torch.set_num_threads(threads)  # the bench runs torch on 2 threads
-    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert report["torch_threads"] == 2
-    assert set(report["prediction"]) == {"sparse_4", "empty_8"}
-    assert {"quasi_static", "deep_b"} <= set(report["latency"])
-    for per in report["latency"].values():
-        for m in (per["1"], per["8"]):
-            assert 0 < m["filter_min_ms"] <= m["filter_median_ms"] <= m["filter_p90_ms"]

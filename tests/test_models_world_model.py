@@ -11,6 +11,8 @@ from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, WorldModel, f
 from models.geometry import smooth_barrier_torch
 from models.world_model import (
     CHECKPOINT_FORMAT,
+    ActionFreeWorldModel,
+    ActionInputWorldModel,
     CheckpointError,
     DeepWorldModel,
     NetConfig,
@@ -36,6 +38,19 @@ def batch() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _model(variant: str, dtype: torch.dtype = torch.float32, **kw: object) -> DeepWorldModel:
     torch.manual_seed(0)
     return DeepWorldModel(WorldNet(NetConfig(variant=variant)).to(dtype), **kw)
+
+
+def test_each_variant_has_its_class() -> None:
+    net_a, net_b = (WorldNet(NetConfig(variant=v)) for v in ("a", "b"))
+    a, b = DeepWorldModel(net_a, resample=True), DeepWorldModel(net_b, reference="raw")
+    assert type(a) is ActionInputWorldModel and a.resample and not a.analytic_jacobian
+    assert type(b) is ActionFreeWorldModel and b.reference == "raw" and b.analytic_jacobian
+    assert isinstance(a, DeepWorldModel) and isinstance(b, DeepWorldModel)
+    assert type(ActionFreeWorldModel(net_b)) is ActionFreeWorldModel
+    with pytest.raises(ValueError, match="variant 'a'"):
+        ActionFreeWorldModel(net_a)
+    with pytest.raises(TypeError, match="resample"):
+        DeepWorldModel(net_b, resample=True)  # variant b has no second warp
 
 
 @pytest.mark.parametrize("variant", ["a", "b"])
@@ -73,7 +88,7 @@ def test_gradient_flows_to_action(batch: tuple) -> None:
 @pytest.mark.parametrize(("variant", "resample"), [("a", False), ("a", True), ("b", False)])
 def test_jacobian_matches_finite_differences(variant: str, resample: bool, batch: tuple) -> None:
     costmap, velocity, action = batch
-    model = _model(variant, torch.float64, resample=resample)
+    model = _model(variant, torch.float64, **({"resample": resample} if resample else {}))
     prepared = model.prepare(costmap, velocity, CostmapBarrier())
     pred = model.predict(prepared, action)
     r_max = prepared.config.r_max
@@ -224,7 +239,7 @@ def test_shipped_checkpoint_loads_and_filters() -> None:
     from envs.core import NavCore
 
     model = DeepWorldModel.load()
-    assert model.variant in ("a", "b")
+    assert isinstance(model, ActionFreeWorldModel) and model.variant == "b"  # the shipped one
     core = NavCore("dense_4")
     core.reset(np.random.default_rng(3))
     for _ in range(5):

@@ -14,6 +14,11 @@ matplotlib.use("Agg")
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 
 
+def test_the_notebooks_are_found() -> None:
+    # an empty NOTEBOOKS would leave test_notebook_runs with no case to run, i.e. skipped
+    assert [p.name for p in NOTEBOOKS] == ["constraint_activity.ipynb"]
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_notebook_runs(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     cells = json.loads(path.read_text())["cells"]

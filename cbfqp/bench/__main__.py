@@ -1,30 +1,116 @@
-"""``python -m cbfqp.bench <command>``: benchmarks that compose cbfqp with envs (and models).
+"""``python -m cbfqp.bench <command> [options]``: every benchmark of the project, one entry point.
 
-Commands:
-    solvers   every QP backend on QPs recorded from simulator rollouts, whole-filter time,
-              and the QP path against the paper's augmented Lagrangian (cbfqp.bench.solvers).
+Commands (each module's docstring says what is measured and how):
+    env       simulator throughput, robot-steps/s with full observations, against ir-sim
+              (cbfqp.bench.env).
     filter    wall time of the whole filter call, 1 robot and batches of 8, on random and on
-              recorded costmaps (cbfqp.bench.filter).
+              recorded costmaps, against the timing anchor when present (cbfqp.bench.filter).
+    solvers   every QP backend on QPs recorded from simulator rollouts, whole-filter time, and
+              the QP path against the paper's augmented Lagrangian (cbfqp.bench.solvers).
+    world     the deep world model: prediction errors on held-out data and whole-filter
+              latency with each world model (cbfqp.bench.world).
+
+Options every command takes:
+    --quick               tiny budget: a smoke test of the whole pipeline; its figures say
+                          nothing about speed or accuracy.
+    --json PATH           also write the JSON object of the last printed line to PATH
+                          (atomically, one line).
+    --write-docs [PATH]   replace this command's section of PATH (default
+                          docs/benchmarks.md, relative to the working directory) by the
+                          markdown tables of this run, between the lines
+                          ``<!-- bench:<command>:begin -->`` and ``<!-- bench:<command>:end -->``
+                          (appended when the markers are missing). The section names the
+                          command line and says when it was a --quick run.
+
+Output: markdown tables on stdout, then, as the LAST line, one JSON object with every figure
+(progress bars and library chatter go to stderr). Timings are wall clock on whatever else the
+machine runs: compare figures of one run.
+
+This package composes cbfqp with the simulator (envs) and the learned models (models); the
+filter itself never imports them.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import shlex
 import sys
 from collections.abc import Sequence
+from datetime import date
+from pathlib import Path
+
+DOCS_PATH = Path("docs/benchmarks.md")
+"""Default ``--write-docs`` target, relative to the working directory (the repository root)."""
+
+
+def command_line(argv: Sequence[str]) -> str:
+    """The ``python -m cbfqp.bench`` command of ``argv`` without the output options
+    (``--json PATH``, ``--write-docs [PATH]``): what reproduces the figures."""
+    kept: list[str] = []
+    k = 0
+    while k < len(argv):
+        arg = argv[k]
+        if arg == "--json" or (arg == "--write-docs" and k + 1 < len(argv)
+                               and not argv[k + 1].startswith("-")):  # fmt: skip
+            k += 2
+            continue
+        if arg != "--write-docs" and not arg.startswith(("--json=", "--write-docs=")):
+            kept.append(arg)
+        k += 1
+    return "python -m cbfqp.bench " + shlex.join(kept)
+
+
+def _docs_section(argv: Sequence[str], quick: bool, tables: str) -> str:
+    run = "a --quick smoke run (its figures are not meaningful)" if quick else "a full run"
+    return f"`{command_line(argv)}`, {run} on {date.today().isoformat()}:\n\n{tables}"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cbfqp.bench", description=__doc__)
-    commands = parser.add_subparsers(dest="command", required=True)
+    """Parse ``argv``, run one benchmark, print its tables and its JSON line; exit status."""
+    from cbfqp.bench import env as env_bench
     from cbfqp.bench import filter as filter_bench
-    from cbfqp.bench import solvers
+    from cbfqp.bench import solvers as solvers_bench
+    from cbfqp.bench import world as world_bench
 
-    modules = {"solvers": solvers, "filter": filter_bench}
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(
+        prog="python -m cbfqp.bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+    modules = {
+        "env": env_bench,
+        "filter": filter_bench,
+        "solvers": solvers_bench,
+        "world": world_bench,
+    }
     for name, module in modules.items():
-        module.add_arguments(commands.add_parser(name, help=module.__doc__.splitlines()[0]))
+        sub = commands.add_parser(name, help=module.__doc__.splitlines()[0])
+        sub.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
+        sub.add_argument("--json", type=Path, metavar="PATH", help="also write the JSON here")
+        sub.add_argument(
+            "--write-docs",
+            type=Path,
+            nargs="?",
+            const=DOCS_PATH,
+            metavar="PATH",
+            help=f"replace this bench's section of PATH (default {DOCS_PATH})",
+        )
+        module.add_arguments(sub)
     args = parser.parse_args(argv)
-    return modules[args.command].run(args)
+    results, tables = modules[args.command].run(args)
+    from cbfqp.bench.report import write_json, write_section
+
+    if args.write_docs is not None:
+        section = _docs_section(argv, args.quick, tables)
+        write_section(args.write_docs, args.command, section)
+    if args.json is not None:
+        write_json(args.json, results)
+    print(tables)
+    print(json.dumps(results))
+    return 0
 
 
 if __name__ == "__main__":

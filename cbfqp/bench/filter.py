@@ -1,6 +1,6 @@
 """Whole-filter benchmark: wall time of ``SafetyFilter.filter`` for 1 robot and batches of 8.
 
-``python -m cbfqp.bench filter [--json] [--quick] [--cache rec.npz] [--rounds 0 1 ...]``
+``python -m cbfqp.bench filter [--quick] [--cache rec.npz] [--rounds 0 1 ...]``
 
 What is timed: one call of :meth:`cbfqp.safety_filter.SafetyFilter.filter` (what ``cbfqp.filter(obs,
 action)`` runs, validation and the dense outputs included) with the quasi-static model and the
@@ -31,7 +31,8 @@ ours is followed by the anchor on the same map(s) in the same process (``--repea
 anchor, and their ratio. Without the file the output says so and the JSON has
 ``"anchor": null``.
 
-Output: markdown tables, then, as the LAST line, one JSON object with every figure.
+Output: markdown tables, then, as the LAST line, one JSON object with every figure
+(:mod:`cbfqp.bench.__main__`).
 """
 
 from __future__ import annotations
@@ -39,7 +40,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.util
-import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -56,6 +56,7 @@ __all__ = [
     "anchor",
     "random_cases",
     "recorded_cases",
+    "report",
     "run",
     "time_against_anchor",
     "time_filter",
@@ -186,8 +187,7 @@ def time_against_anchor(
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="(always) last line is JSON")
-    parser.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
+    """This benchmark's options (the shared ones come from :mod:`cbfqp.bench.__main__`)."""
     parser.add_argument("--cases", type=int, default=300, help="inputs per set and size")
     parser.add_argument("--repeats", type=int, default=3, help="timed passes over the inputs")
     parser.add_argument("--rounds", type=int, nargs="+", default=[0],
@@ -201,10 +201,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="anchor maps (of its random_cases) per setting")  # fmt: skip
 
 
-def _report(results: dict[str, Any]) -> str:
+def report(results: dict[str, Any]) -> str:
+    """Markdown tables of the results."""
     header = ["rounds", "inputs", "1 robot median us", "1 robot p90 us", "8 robots median us",
               "8 robots p90 us", "8 robots median us / robot", "intervened (1 / 8)"]  # fmt: skip
-    lines = ["## Whole filter (quasi-static model, daqp)", "",
+    lines = ["### Whole filter (quasi-static model, daqp)", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]  # fmt: skip
     for key, sets in results["filter"].items():
         for name, r in sets.items():
@@ -215,7 +216,7 @@ def _report(results: dict[str, Any]) -> str:
                 f"{eight['time_us']['median'] / BATCH:.0f}",
                 f"{one['intervened']:.2f} / {eight['intervened']:.2f}",
             ]) + " |")  # fmt: skip
-    lines += ["", "## Against the timing anchor (same maps, same run; us per robot)", ""]
+    lines += ["", "### Against the timing anchor (same maps, same run; us per robot)", ""]
     if results["anchor"] is None:
         lines.append(f"No anchor: {results['meta']['anchor_path']} not found.")
         return "\n".join(lines)
@@ -231,7 +232,8 @@ def _report(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+    """Measure (module docstring); returns the JSON object and its markdown tables."""
     import torch
 
     from cbfqp.bench.solvers import load_or_record
@@ -277,6 +279,4 @@ def run(args: argparse.Namespace) -> int:
             results["anchor"][f"relin{rounds}"] = time_against_anchor(
                 flt, proto, args.anchor_cases, args.repeats
             )
-    print(_report(results))
-    print(json.dumps(results))
-    return 0
+    return results, report(results)

@@ -1,17 +1,15 @@
 """Solver benchmark: QP backends, whole filter, and the QP path against the ALM path.
 
-``python -m cbfqp.bench solvers [--json] [--quick]``
+``python -m cbfqp.bench solvers [--quick] [--cache rec.npz]``
 
-1. Recording. The gymnasium team env (``dense_4`` and ``empty_8``) is rolled out under a
-   go-to-goal nominal controller on the observed goal ``(g_x, g_y)`` (robot frame)::
-
-       v = min(1, |g|) m/s,   w = clip(k_w * atan2(g_y, g_x), -1.5, 1.5) rad/s,   k_w = 2
-
-   with the safety filter (default :class:`~cbfqp.config.FilterConfig`, daqp) applied, so the
-   robots go where a filtered robot goes. Every step's observation (costmap, velocity) and nominal
-   action is kept in memory (``--cache file.npz`` stores / reuses them). From each robot-step whose
-   nominal action violates the nonlinear condition, the filter's QP is rebuilt with
-   :func:`cbfqp.qp.build_qp` under the quasi-static model (linearised at the nominal, pruned).
+1. Recording. The gymnasium team env (``dense_4`` and ``empty_8``) is rolled out under the
+   go-to-goal policy (:class:`models.policies.go_to_goal.GoToGoalPolicy`, default gains) as the
+   nominal controller, with the safety filter (default :class:`~cbfqp.config.FilterConfig`,
+   daqp) applied, so the robots go where a filtered robot goes. Every step's observation
+   (costmap, velocity) and nominal action is kept in memory (``--cache file.npz`` stores /
+   reuses them). From each robot-step whose nominal action violates the nonlinear condition,
+   the filter's QP is rebuilt with :func:`cbfqp.qp.build_qp` under the quasi-static model
+   (linearised at the nominal, pruned).
 2. Backends. Every installed backend solves every recorded QP: median and p90 solve time, max
    action disagreement against the reference (cvxpy formulation, Clarabel at 1e-10), max
    constraint violation ``max(G x - h, lb - x, x - ub, 0)`` and failures (found=False or raised).
@@ -34,7 +32,8 @@
    OSQP failures and disagreement with daqp, and how often the slack is used although the hard
    problem (eps = 0) is feasible (the linear penalty is then not exact).
 
-Output: a markdown report, then, as the LAST line, one JSON object with every figure. Progress
+Output: a markdown report, then, as the LAST line, one JSON object with every figure
+(:mod:`cbfqp.bench.__main__`). Progress
 bars (tqdm) go to stderr. Torch threads are set (``--threads``, default 2) in case a torch world
 model is used. Timings are wall clock on a shared machine: compare medians and ratios of one run.
 """
@@ -43,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -56,22 +54,14 @@ import numpy as np
 from cbfqp import solvers
 from cbfqp.alm import ALMSettings, nonlinear_violation, solve_alm
 from cbfqp.barrier import CostmapBarrier
+from cbfqp.bench.report import markdown_table
 from cbfqp.config import FilterConfig
 from cbfqp.qp import CBFQP, build_qp
 from cbfqp.world_model import QuasiStaticModel
 
-__all__ = ["Recording", "add_arguments", "go_to_goal", "record", "run"]
+__all__ = ["Recording", "add_arguments", "record", "report", "run"]
 
 REFERENCE = "cvxpy"
-K_W = 2.0  # 1/s, heading gain of the go-to-goal controller
-
-
-def go_to_goal(goal: np.ndarray) -> np.ndarray:
-    """Nominal actions ``[N, 2]`` from robot-frame goals ``[N, 2]`` (module docstring)."""
-    goal = np.asarray(goal, dtype=np.float64)
-    dist = np.hypot(goal[:, 0], goal[:, 1])
-    w = np.clip(K_W * np.arctan2(goal[:, 1], goal[:, 0]), -1.5, 1.5)
-    return np.stack([np.minimum(1.0, dist), w], axis=1)
 
 
 @dataclass
@@ -112,15 +102,17 @@ def record(
 
     import envs  # the benchmark composes the simulator; cbfqp itself never imports it
     from cbfqp.safety_filter import SafetyFilter
+    from models.policies.go_to_goal import GoToGoalPolicy
 
     flt = SafetyFilter(config)
+    policy = GoToGoalPolicy()
     rec = Recording()
     runs = [(name, seed) for name in scenarios for seed in seeds]
     for name, seed in tqdm(runs, desc="record rollouts", file=sys.stderr):
         env = envs.MultiRobotNavGymEnv(name)
         obs, _ = env.reset(seed=seed)
         for _ in range(steps):
-            nominal = go_to_goal(obs["goal"])
+            nominal = policy.act(obs)
             costmap = obs["costmap"]
             rec.costmap.append(np.rint(costmap).astype(np.uint8))
             rec.velocity.append(np.asarray(obs["velocity"], dtype=np.float64))
@@ -142,7 +134,7 @@ def build_problems(rec: Recording, config: FilterConfig) -> list[CBFQP]:
         obs = rec.obs(t)
         nominal = np.clip(rec.nominal[t], config.bounds.low, config.bounds.high)
         pred = model.predict(model.prepare(obs["costmap"], obs["velocity"], barrier), nominal)
-        unsafe = nonlinear_violation(pred, config.alpha) > 0.0
+        unsafe = nonlinear_violation(pred, config) > 0.0
         problems += [build_qp(pred, int(k), nominal[k], config) for k in np.flatnonzero(unsafe)]
     return [p for p in problems if p.num_rows]
 
@@ -229,7 +221,7 @@ def bench_qp_vs_alm(
         obs = rec.obs(t)
         nominal = np.clip(rec.nominal[t], config.bounds.low, config.bounds.high)
         pred = model.predict(model.prepare(obs["costmap"], obs["velocity"], barrier), nominal)
-        before = nonlinear_violation(pred, config.alpha)
+        before = nonlinear_violation(pred, config)
         if not np.any(before > 0.0):
             continue
         nominal_viol.append(before)
@@ -308,17 +300,11 @@ def bench_slack_study(
     return out
 
 
-def _table(rows: list[list[str]], header: list[str]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(row) + " |" for row in rows]
-    return "\n".join(lines)
-
-
 def report(results: dict[str, Any]) -> str:
     """Markdown tables of the results."""
     meta = results["meta"]
     parts = [
-        f"## Solver benchmark ({meta['qps']} recorded QPs from {meta['batches']} env steps of "
+        f"### Solver benchmark ({meta['qps']} recorded QPs from {meta['batches']} env steps of "
         f"{', '.join(meta['scenarios'])}; reference {REFERENCE})",
         "",
     ]
@@ -334,10 +320,11 @@ def report(results: dict[str, Any]) -> str:
             f"{b['max_violation']:.1e}",
             f"{b['failures']}/{b['solves']}",
         ])  # fmt: skip
-    parts.append(_table(rows, ["backend", "solve median us", "solve p90 us", "filter median us",
-                               "max dis. vs ref", "max viol.", "failures"]))  # fmt: skip
+    header = ["backend", "solve median us", "solve p90 us", "filter median us",
+              "max dis. vs ref", "max viol.", "failures"]  # fmt: skip
+    parts.append(markdown_table(header, rows))
     cmp = results["qp_vs_alm"]
-    parts += ["", f"## QP path vs ALM path ({cmp['batches']} batches with an unsafe nominal)", ""]
+    parts += ["", f"### QP path vs ALM path ({cmp['batches']} batches with an unsafe nominal)", ""]
     rows = []
     for key in [k for k in cmp if k.startswith("qp_relin")] + ["alm"]:
         c = cmp[key]
@@ -350,25 +337,25 @@ def report(results: dict[str, Any]) -> str:
             str(c.get("violated_where_alm_satisfied", "-")),
             str(c.get("satisfied_where_alm_violated", "-")),
         ])  # fmt: skip
-    parts.append(_table(rows, ["path", "median us / batch", "ALM time / this", "max violation m",
-                               "robots within 1e-6 m", "viol. where ALM ok",
-                               "ok where ALM viol."]))  # fmt: skip
+    header = ["path", "median us / batch", "ALM time / this", "max violation m",
+              "robots within 1e-6 m", "viol. where ALM ok", "ok where ALM viol."]  # fmt: skip
+    parts.append(markdown_table(header, rows))
     if results.get("slack_study"):
-        parts += ["", "## OSQP slack study (vs daqp)", ""]
+        parts += ["", "### OSQP slack study (vs daqp)", ""]
         rows = [
             [k, f"{v['osqp_failures']}/{v['problems']}", f"{v['osqp_max_disagreement']:.1e}",
              f"{v['osqp_solve_us']['median']:.0f}", f"{v['osqp_median_iterations']:.0f}",
              str(v["slack_used_although_hard_feasible"])]
             for k, v in results["slack_study"].items()
         ]  # fmt: skip
-        parts.append(_table(rows, ["slack weights", "osqp failures", "max dis.", "median us",
-                                   "median iters", "slack used, hard feasible"]))  # fmt: skip
+        header = ["slack weights", "osqp failures", "max dis.", "median us", "median iters",
+                  "slack used, hard feasible"]  # fmt: skip
+        parts.append(markdown_table(header, rows))
     return "\n".join(parts)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="(always) last line is JSON")
-    parser.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
+    """This benchmark's options (the shared ones come from :mod:`cbfqp.bench.__main__`)."""
     parser.add_argument("--scenarios", nargs="+", default=["dense_4", "empty_8"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--steps", type=int, default=300, help="env steps per rollout")
@@ -387,7 +374,8 @@ def load_or_record(args: argparse.Namespace, config: FilterConfig) -> Recording:
     return rec
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+    """Measure (module docstring); returns the JSON object and its markdown tables."""
     import torch
 
     torch.set_num_threads(args.threads)
@@ -420,6 +408,4 @@ def run(args: argparse.Namespace) -> int:
     if not args.quick:
         weights = [(1e2, 1e-2), (1e2, 1.0), (1e3, 1e-2), (1e3, 1.0), (1e4, 1.0)]
         results["slack_study"] = bench_slack_study(rec, config, weights)
-    print(report(results))
-    print(json.dumps(results))
-    return 0
+    return results, report(results)

@@ -4,12 +4,9 @@ Every backend module exposes ``solve(problem, *, warm_start=None, **settings) ->
 (see :mod:`cbfqp.solvers.solution`). A backend whose library does not import is left out of
 :data:`SOLVERS`. ``cvxpy`` is the independent reference formulation (slow; for checks).
 
-Measured on 1,265 QPs recorded from filtered rollouts with the default weights (1, 0.1)
-(``python -m cbfqp.bench solvers``; median solve time on a 2-core machine, max action
-disagreement with cvxpy, failures): daqp 27 us / 1.6e-9 / 0, quadprog 62 us / 1.6e-9 / 0,
-piqp 94 us / 4.9e-8 / 0, proxqp 283 us / 3.4e-7 / 0, highs 1110 us / 1.6e-9 / 0,
-clarabel 1388 us / 2.5e-8 / 0, scs 1307 us / 1.0e-6 / 0, osqp 291 us / 9.0e-4 / 113 (found=False).
-Filter chain (``FilterConfig``): daqp, then piqp (a different algorithm family), then clarabel.
+Speed, accuracy and failures of every backend on recorded QPs: ``python -m cbfqp.bench
+solvers`` (figures in docs/design.md). Filter chain (``FilterConfig``): daqp, then piqp (a
+different algorithm family), then clarabel.
 
 The tolerances that decide each backend's accuracy are set explicitly in its module's
 ``DEFAULTS`` (quadprog has none), and ``found`` is True only for a status that means a solution

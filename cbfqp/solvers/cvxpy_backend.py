@@ -13,12 +13,10 @@ The weights are read back from the QP data (``P = diag(2 w_v, 2 w_w, 2 mu)``,
 Parameters is built per (row count, which bounds are finite) and cached, so later solves only
 refresh parameter values (DPP: no re-canonicalisation). ``P`` must be diagonal. Clarabel runs
 with gap / feasibility tolerances 1e-12 and static regularisation 1e-12, as the Clarabel backend
-(see :mod:`cbfqp.solvers.clarabel_backend`: with 1e-10 and the default regularisation the
-reference was up to 2.2e-6 off daqp's exact solution, in the flat ``w`` direction that
-``action_weights = (1, 0.1)`` gives; 1.6e-9 with these). On 1 of
-1,500 recorded QPs Clarabel cycles (gap stuck at 2e-3 until max_iter, at any tolerance) with its
-default step fraction 0.99; when no settings were given, a non-optimal solve is retried once with
-``max_step_fraction = 0.9``, which solves it in 22 iterations.
+(looser settings leave the reference off daqp's exact solution in the flat ``w`` direction that
+``action_weights = (1, 0.1)`` gives). Clarabel can cycle with its default step fraction 0.99
+(gap stuck until max_iter); when no settings were given, a non-optimal solve is retried once with
+``max_step_fraction = 0.9``. The figures behind both choices are in ``docs/design.md``.
 Objective reported as ``0.5 x'Px + q'x`` like every backend (computed in ``make_solution``).
 """
 

@@ -1,7 +1,7 @@
 """DAQP backend: dual active-set, exact (to round-off) on these small dense QPs.
 
 The fastest exact backend for the CBF QP. DAQP's own Python API is called directly (not through
-qpsolvers, whose problem wrapping cost ~10 us a solve, as much as the solve itself), with the
+qpsolvers, whose problem wrapping costs as much as the solve itself), with the
 arrays qpsolvers would pass: the 3 bounds as DAQP's simple bounds (the first entries of
 ``bupper`` / ``blower``), then the rows ``G x <= h`` with lower side ``-1e30``, all of sense 0
 (inequality). Duals: ``lam[:3]`` for the box (positive where an upper bound is active, the
@@ -11,13 +11,10 @@ are DAQP's keyword arguments (``primal_tol``, ``iter_limit``, ...) and override 
 Tolerances (DEFAULTS, every one set explicitly; qpsolvers passes none, so DAQP's defaults
 apply there). DAQP adds a constraint to its working set only when it is violated by more than
 ``primal_tol``, so at its default 1e-6 a solution may violate rows by up to 1e-6 m and, where a
-row's ``w`` coefficient is small (~1e-2), be off by ~1e-4 on ``w``: a symmetric wall (mirror rows
-``g_w = +-c``) was reported at ``w = -1.25e-4`` where the exact answer is 0, and on 1,068
-recorded QPs with mirrored rows added it was 1.1e-5 off quadprog (residual 3.9e-7). These rows
-are O(1) m with O(1) coefficients (round-off ~1e-16), so ``primal_tol = 1e-10`` m is far above
-round-off: 6,407 recorded and perturbed QPs (mirrored or near-duplicate rows, trust-region
-bounds) then agree with quadprog to 1.4e-11 with residuals <= 1e-13, no cycling, at most 16
-iterations and the same time (1e-12 gave identical results). ``dual_tol = 1e-12``,
+row's ``w`` coefficient is small (~1e-2), be off by ~1e-4 on ``w`` (e.g. a symmetric wall with
+mirror rows ``g_w = +-c`` whose exact answer is ``w = 0``). These rows are O(1) m with O(1)
+coefficients (round-off ~1e-16), so ``primal_tol = 1e-10`` m is far above round-off and makes the
+solution exact to round-off (docs/design.md). ``dual_tol = 1e-12``,
 ``zero_tol = 1e-11``, ``pivot_tol = 1e-8``, ``progress_tol = 1e-14`` and ``cycle_tol = 10`` are
 DAQP 0.11's values, pinned; ``iter_limit = 1000`` bounds a failing solve (DAQP: 10000);
 ``eps_prox = 0`` disables the proximal outer loop (DAQP's default ``-1e-6`` switches it on for a

@@ -1,14 +1,12 @@
 """HiGHS backend: the HiGHS QP solver (active set), sparse matrices.
 
-``qp_regularization_value = 0``: HiGHS adds 1e-7 to the Hessian diagonal by default, which moved
-the action by up to 7e-6 against the reference once ``action_weights = (1, 0.1)`` made ``P``'s
-``w`` entry 0.02 (2.7e-7 without it, on the test problems); ``P`` is positive definite anyway
-(``mu > 0``), so no regularisation is needed. ``time_limit = 1 s``: on a few recorded
-re-linearised QPs (trust-region bounds) HiGHS's active-set loop did not return at all; with the
+``qp_regularization_value = 0``: HiGHS adds 1e-7 to the Hessian diagonal by default, which moves
+the action visibly once ``action_weights = (1, 0.1)`` makes ``P``'s ``w`` entry 0.02; ``P`` is
+positive definite anyway (``mu > 0``), so no regularisation is needed. ``time_limit = 1 s``: on
+some re-linearised QPs (trust-region bounds) HiGHS's active-set loop did not return; with the
 limit it stops and the filter moves to the next backend of its chain. Feasibility tolerances
 ``primal_feasibility_tolerance = dual_feasibility_tolerance = 1e-7`` are HiGHS's defaults,
-pinned: on 1,068 recorded QPs with mirrored rows or trust-region bounds added, HiGHS stayed within
-2.6e-8 of quadprog with residuals <= 1.4e-9, while 1e-9 gave 16 instead of 13 failures.
+pinned (tighter ones failed more often). Figures: docs/design.md.
 """
 
 from __future__ import annotations

@@ -4,36 +4,32 @@ OSQP (ADMM, first order) solves ``min 1/2 x'Px + q'x  s.t.  l <= A x <= u`` with
 ``A = [G; I_3]``, ``l = [-inf; lb]``, ``u = [h; ub]``. The sparsity pattern of ``A`` is fixed per
 row count M (every row of G stored with all 3 entries, explicit zeros included), so with
 ``cache_workspace=True`` (default) one workspace is set up per (M, settings) and later solves
-only call ``update(q, l, u, Px, Ax)``: median 335 us against 558 us for a fresh setup on the
-recorded QPs, with identical results, because every solve restarts from ``warm_start`` (or zero),
+only call ``update(q, l, u, Px, Ax)``, faster than a fresh setup and with identical results,
+because every solve restarts from ``warm_start`` (or zero),
 zero duals and the initial ADMM step ``rho``, never from what the workspace solved last. Duals:
 ``y[:M]`` for ``G x <= h`` (>= 0) and ``y[M:]`` for the box, positive where an upper bound is
 active (the qpsolvers sign).
 
-Why these settings (measured on 499 QPs recorded from filtered dense_4 / empty_8 rollouts,
-``python -m cbfqp.bench solvers``; 39 test problems; 20 random all-infeasible problems with up
-to 200 rows). Two things decide whether OSQP finds the solution of these tiny QPs:
+Why these settings (the failure counts that chose them are in docs/design.md). Two things
+decide whether OSQP finds the solution of these tiny QPs:
 
 * Slack scaling (``slack_scale = kappa``; ours, not an OSQP setting). The linear slack weight
-  ``rho = 1e3`` in ``q`` next to ``O(1)`` action terms is what makes ADMM stall (SPEC's
-  failures): unscaled, 54 / 499 recorded QPs fail at ``eps = 1e-3`` and 142 / 499 at 1e-4, and
-  raising max_iter to 20000 barely helps. The backend solves for ``eps' = kappa * eps`` (an exact
-  diagonal change of variables, duals mapped back). Failures on recorded / test / random:
-  kappa = 1: 54 / 2 / 3, kappa = 3: 8 / 1 / 3, **kappa = 10: 1 / 2 / 6**, kappa = 30: 4 / 2 / 8 and
-  the plain infeasible case (v <= -0.5) fails, kappa = 100: 10 / 5 / 13 (and fails it too).
+  ``rho = 1e3`` in ``q`` next to ``O(1)`` action terms is what makes ADMM stall, and more
+  iterations barely help. The backend solves for ``eps' = kappa * eps`` (an exact diagonal change
+  of variables, duals mapped back); ``kappa = 10`` failed least.
 * Polishing. ``polishing=True`` guesses the active set from the ADMM iterate and solves the
-  reduced KKT system, exact when it succeeds (action within 1e-11 of daqp), already from a loose
+  reduced KKT system, exact when it succeeds, already from a loose
   ADMM tolerance ``eps_abs = eps_rel = 1e-3``; tighter tolerances only cost iterations and raise
-  the failures. An unpolished iterate can be off by 1e-3 on the action, so by default
+  the failures. An unpolished iterate is visibly off on the action, so by default
   (``require_polish=True``; ours) ``found`` is True only when OSQP says "solved" AND polishing
   succeeded; any other outcome ("maximum iterations reached", "solved inaccurate", a failed
   polish reported as "solved (polish status -1)") gives ``found=False`` and the filter falls
   back to the next backend.
 
 ``max_iter = 4000`` bounds the time of a failing solve. Slack weights: OSQP failures grow with
-rho, but rho = 1e2 is not an exact penalty on the recorded QPs (85 of 1,994 used the slack
-although eps = 0 was feasible; 0 at rho = 1e3), so FilterConfig keeps rho = 1e3, mu = 1. OSQP is
-still ~5x slower than daqp on these QPs; it is a sparse, warm-startable last fallback.
+rho, but a smaller rho is not an exact penalty (docs/design.md), so FilterConfig keeps
+rho = 1e3, mu = 1. OSQP is slower than daqp on these QPs; it is a sparse, warm-startable
+backend outside the filter's chain.
 """
 
 from __future__ import annotations

@@ -1,14 +1,14 @@
 """ProxQP backend: proxsuite's dense ProxQP called directly, with native box constraints.
 
-Why not through qpsolvers: SPEC measured ProxQP at default settings (``eps_abs = 1e-5``) off by
-up to 0.1 on the action, and with tight tolerances it still reports PRIMAL_INFEASIBLE on 18% of
-our (always feasible) test problems: its infeasibility test (``eps_primal_inf = 1e-4``) fires
+Why not through qpsolvers: at default settings (``eps_abs = 1e-5``) ProxQP is far off on the
+action, and with tight tolerances it still reports PRIMAL_INFEASIBLE on some of our (always
+feasible) test problems (docs/design.md): its infeasibility test (``eps_primal_inf = 1e-4``) fires
 on the large multipliers that the slack weight ``rho ~ 1e3`` produces. qpsolvers does not
 forward ``eps_primal_inf``, so this module sets up ``proxsuite.proxqp.dense.QP`` itself with
 
-* ``eps_abs = 1e-9``, ``eps_rel = 0``: action within ~3e-8 of daqp;
-* ``eps_primal_inf = eps_dual_inf = 1e-12``: no spurious infeasibility certificates (0 of 39
-  test problems, versus 7 of 39 at the default);
+* ``eps_abs = 1e-9``, ``eps_rel = 0``: the action close to daqp's exact one;
+* ``eps_primal_inf = eps_dual_inf = 1e-12``: no spurious infeasibility certificates on the test
+  problems;
 * the bounds as ProxQP box constraints (``box_constraints=True``), infinite bounds as +-1e20.
 
 Duals: ``z[:M]`` for ``G x <= h`` (lower side -1e20, so ``z >= 0``) and ``z[M:]`` for the box,

@@ -1,1 +1,3 @@
-"""Experiments: the evaluation runner that rolls policies (and safety layers) out on scenarios."""
+"""Experiments: the method registry (:mod:`models.experiments.methods`: policy + optional safety
+layer, by name) and the evaluation runner (:mod:`models.experiments.evaluation`) that rolls
+methods out on scenarios."""

@@ -1,4 +1,4 @@
-"""Evaluation runner for the SPEC protocol (paper section V, Table I).
+"""Evaluation runner for the protocol of ``docs/conventions.md`` (paper section V, Table I).
 
 A setup (policy, optionally wrapped by the safety filter, on one scenario) is run for 20 rounds
 with seeds 0..19 in the gymnasium team env ``cbfqp/MultiRobotNav-v0``. Every robot of every round
@@ -8,11 +8,12 @@ is one robot-episode with an outcome:
 * collision: touched an obstacle, a wall or another robot (``collision_kind`` says which);
 * timeout: neither, when the episode was truncated at the time limit.
 
-Rates are over robot-episodes (4 robots x 20 rounds = 80). "Done time" is, as in the SPEC, the
-mean episode duration in seconds (an episode ends when every robot has arrived or collided, or at
-the time limit). Also reported: the mean arrival time of successful robots, path lengths, the
-minimum clearance (surface distance to the nearest obstacle, wall or robot) and, when the safety
-filter's info reports ``cbf_interventions_total``, how often it changed the nominal action.
+Rates are over robot-episodes (4 robots x 20 rounds = 80). "Done time" is, as in
+``docs/conventions.md``, the mean episode duration in seconds (an episode ends when every robot has
+arrived or collided, or at the time limit). Also reported: the mean arrival time of successful
+robots, path lengths, the minimum clearance (surface distance to the nearest obstacle, wall or
+robot) and, when the safety filter's info reports ``cbf_interventions_total``, how often it changed
+the nominal action.
 
 With ``out_dir`` every finished round is stored at once (``episodes/seed_XXXX.json``, atomically)
 and a rerun with the same ``out_dir`` skips the rounds already there, so an interrupted run
@@ -51,7 +52,6 @@ import io
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, field, replace
@@ -59,6 +59,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from envs.files import write_text_atomic
+from models.policies.base import Policy
 
 __all__ = [
     "ENV_ID",
@@ -73,7 +76,6 @@ __all__ = [
     "make_env",
     "run_episode",
     "scenario_label",
-    "write_text_atomic",
 ]
 
 ENV_ID = "cbfqp/MultiRobotNav-v0"
@@ -85,7 +87,6 @@ LOG_DIGITS = 4
 LOG_ZERO = 1e-9
 """Floats in the per-step log smaller than this in magnitude are stored as 0 (solver noise)."""
 
-Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 EnvWrapper = Callable[[Any], Any]
 
 _INFO_LOG_KEYS = {
@@ -268,14 +269,14 @@ class EvaluationResult:
     def summary(self) -> dict[str, Any]:
         """Aggregates: rates are fractions in [0, 1] over robot-episodes, times in s, lengths in m.
 
-        Keys: ``success_rate``, ``collision_rate``, ``timeout_rate``, ``done_time_s`` (mean
-        episode duration, the SPEC's "done time"), ``success_time_s`` (mean arrival time of
-        successful robots), ``path_length_m`` (mean), ``mean_min_clearance_m`` (mean over
+        Keys: ``success_rate``, ``collision_rate``, ``timeout_rate``, ``done_time_s`` (mean episode
+        duration, the "done time" of ``docs/conventions.md``), ``success_time_s`` (mean arrival time
+        of successful robots), ``path_length_m`` (mean), ``mean_min_clearance_m`` (mean over
         robot-episodes of the episode minimum), ``min_clearance_m`` (smallest over all),
         ``collisions_by_kind``, ``interventions_per_robot_episode`` and ``intervention_rate``
         (interventions per robot-step; both nan without a filter), ``filter_status_counts``
-        (robot-steps per filter status, summed over the rounds that have a filter log; ``{}``
-        when none has), ``num_episodes``, ``num_robot_episodes``, ``seeds``, ``wall_time_s``.
+        (robot-steps per filter status, summed over the rounds that have a filter log; ``{}`` when
+        none has), ``num_episodes``, ``num_robot_episodes``, ``seeds``, ``wall_time_s``.
         """
         robots = self.robots
         count = len(robots)
@@ -354,24 +355,6 @@ class EvaluationResult:
         write_text_atomic(out / "robots.csv", self.robots_csv())
 
 
-def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as handle:
-            handle.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def make_env(scenario: Any, env_wrapper: EnvWrapper | None = None, **env_kwargs: Any) -> Any:
     """The gymnasium team env for ``scenario`` (name, path or ``Scenario``), optionally wrapped."""
     import gymnasium
@@ -392,29 +375,26 @@ def run_episode(
 ) -> EpisodeOutcome:
     """Run one round of ``policy`` in ``env`` from ``env.reset(seed=seed)`` to its end.
 
-    Calls ``policy.reset(env)`` after the reset when the policy has one. Outcomes are read from
-    the final step's info (keys ``arrived``, ``collided``, ``collision_kind``, ``done_time_s``,
-    ``path_length_m``, ``min_clearance_m``, ``time_s`` and, if present,
-    ``cbf_interventions_total``). The per-step log (module docstring) is collected from every
-    step's ``cbf_*`` info keys and the core's current clearances, where present.
+    Calls ``policy.reset(env)`` after the reset and ``policy.act(obs)`` before every step. Outcomes
+    are read from the final step's info (keys ``arrived``, ``collided``, ``collision_kind``,
+    ``done_time_s``, ``path_length_m``, ``min_clearance_m``, ``time_s`` and, if present,
+    ``cbf_interventions_total``). The per-step log (module docstring) is collected from every step's
+    ``cbf_*`` info keys and the core's current clearances, where present.
 
     Args:
         env: a gymnasium env with the team API (actions ``[N, 2]``).
-        policy: ``policy(obs) -> actions [N, 2]`` (m/s, rad/s).
+        policy: a :class:`models.policies.base.Policy` (actions ``[N, 2]``, m/s and rad/s).
         seed: reset seed.
         frames: if given, a rendered frame (``envs.render.render_frame`` of
             ``env.unwrapped.core``) is appended after the reset and after every step.
-        pixels_per_metre: scale of those frames (40: a 10 m arena is 424 px wide, 0.5 MB a
-            frame in memory).
+        pixels_per_metre: scale of those frames, pixels per metre.
 
     Returns:
         The round's outcome.
     """
     start = time.perf_counter()
     obs, info = env.reset(seed=seed)
-    reset = getattr(policy, "reset", None)
-    if callable(reset):
-        reset(env)
+    policy.reset(env)
     if frames is not None:
         from envs.render import render_frame
 
@@ -424,7 +404,7 @@ def run_episode(
     steps = 0
     terminated = truncated = False
     while not (terminated or truncated):
-        obs, _, terminated, truncated, info = env.step(policy(obs))
+        obs, _, terminated, truncated, info = env.step(policy.act(obs))
         steps += 1
         for info_key, log_key in _INFO_LOG_KEYS.items():
             if info_key in info:
@@ -569,10 +549,10 @@ def evaluate(
     resume: bool = True,
     **env_kwargs: Any,
 ) -> EvaluationResult:
-    """Evaluate ``policy`` on ``scenario`` for the given rounds (SPEC protocol: seeds 0..19).
+    """Evaluate ``policy`` on ``scenario`` for the given rounds (protocol: seeds 0..19).
 
     Args:
-        policy: ``policy(obs_batch) -> actions [N, 2]`` (m/s, rad/s), optional ``reset(env)``.
+        policy: a :class:`models.policies.base.Policy` (actions ``[N, 2]``, m/s and rad/s).
         scenario: scenario name (``"sparse_4"``), TOML path or ``Scenario``.
         seeds: reset seeds, one round each.
         env_wrapper: ``env -> env`` applied to every env made (e.g. ``SafetyFilterWrapper``).

@@ -1,94 +1,23 @@
-"""Hand-written baseline policies: go-to-goal (no avoidance) and ORCA (privileged avoidance).
+"""ORCA: Optimal Reciprocal Collision Avoidance, a privileged reference policy.
 
-Both follow the policy protocol of the evaluation runner: ``policy(obs_batch) -> actions [N, 2]``
-physical ``(v, w)`` in m/s and rad/s, with an optional ``reset(env)`` hook called after every
-environment reset.
-
-* :class:`GoToGoalPolicy` uses only the observation (the robot-frame goal), so it is the nominal
-  controller that the safety filter is meant to make safe.
-* :class:`ORCAPolicy` wraps the RVO2 library (``pyrvo``) and reads the ground-truth state of the
-  simulator (``env.unwrapped.core``: positions, velocities, goals, obstacles): it is a
-  privileged, centralised-information reference, not a sensor-based method.
+:class:`ORCAPolicy` wraps the RVO2 library (``pyrvo``) and reads the ground-truth state of the
+simulator (``env.unwrapped.core``: positions, velocities, goals, obstacles): it is a privileged,
+centralised-information reference, not a sensor-based method.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from envs.core import V_MAX, W_MAX  # the SPEC bounds: v in [0, V_MAX], w in [-W_MAX, W_MAX]
+from envs.core import DT, V_MAX, W_MAX
+from models.policies.base import JSONParameters
+from models.policies.go_to_goal import unicycle_tracking
 
-__all__ = ["V_MAX", "W_MAX", "GoToGoalPolicy", "ORCAPolicy", "unicycle_tracking"]
-
-
-def _wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Angles wrapped to [-pi, pi), radians."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def unicycle_tracking(
-    heading_error: np.ndarray,
-    speed: np.ndarray,
-    *,
-    k_w: float,
-    v_max: float = V_MAX,
-    w_max: float = W_MAX,
-) -> np.ndarray:
-    """(v, w) that steer a unicycle onto a desired direction of travel.
-
-    ``w = clip(k_w * err, -w_max, w_max)`` and ``v = clip(speed, 0, v_max) * max(cos err, 0)``:
-    full speed when aligned, slowing with the cosine of the heading error and turning on the spot
-    when the desired direction is more than 90 degrees off.
-
-    Args:
-        heading_error: ``[N]`` desired direction minus heading, radians (any range).
-        speed: ``[N]`` desired speed, m/s.
-        k_w: heading gain, (rad/s) per rad.
-        v_max: linear velocity bound, m/s.
-        w_max: angular velocity bound, rad/s.
-
-    Returns:
-        ``float32 [N, 2]`` actions ``(v, w)``.
-    """
-    err = _wrap_angle(heading_error)
-    w = np.clip(k_w * err, -w_max, w_max)
-    v = np.clip(np.asarray(speed), 0.0, v_max) * np.maximum(np.cos(err), 0.0)
-    return np.stack([v, w], axis=-1).astype(np.float32)
-
-
-class GoToGoalPolicy:
-    """Proportional unicycle controller driving each robot straight at its goal.
-
-    From the observation's robot-frame goal ``(gx, gy)`` (metres): heading error
-    ``err = atan2(gy, gx)``, ``w = clip(k_w * err)``, ``v = clip(k_v * dist) * max(cos err, 0)``.
-    It ignores obstacles and other robots.
-
-    Args:
-        k_v: distance gain, (m/s) per m; with 1.0 the robot cruises at ``v_max`` until 1 m from
-            its goal, then slows down linearly.
-        k_w: heading gain, (rad/s) per rad; 2.0 saturates ``w_max`` = 1.5 rad/s beyond about
-            43 degrees of error and settles a heading error with a 0.5 s time constant.
-        v_max: linear velocity bound, m/s.
-        w_max: angular velocity bound, rad/s.
-    """
-
-    def __init__(
-        self, k_v: float = 1.0, k_w: float = 2.0, v_max: float = V_MAX, w_max: float = W_MAX
-    ) -> None:
-        self.k_v = float(k_v)
-        self.k_w = float(k_w)
-        self.v_max = float(v_max)
-        self.w_max = float(w_max)
-
-    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Actions ``float32 [N, 2]`` (m/s, rad/s) from a batched observation's ``goal``."""
-        goal = np.asarray(obs["goal"], dtype=float).reshape(-1, 2)
-        err = np.arctan2(goal[:, 1], goal[:, 0])
-        dist = np.hypot(goal[:, 0], goal[:, 1])
-        return unicycle_tracking(
-            err, self.k_v * dist, k_w=self.k_w, v_max=self.v_max, w_max=self.w_max
-        )
+__all__ = ["ORCAPolicy"]
 
 
 def _circle_polygon(center: np.ndarray, radius: float, segments: int) -> list[tuple[float, float]]:
@@ -110,7 +39,8 @@ def _ccw(vertices: np.ndarray) -> list[tuple[float, float]]:
     return [(float(px), float(py)) for px, py in ordered]
 
 
-class ORCAPolicy:
+@dataclass(kw_only=True)
+class ORCAPolicy(JSONParameters):
     """Optimal Reciprocal Collision Avoidance (RVO2 via ``pyrvo``) for differential-drive robots.
 
     ``reset(env)`` builds an RVO simulator from ``env.unwrapped.core``: one agent per robot
@@ -138,34 +68,19 @@ class ORCAPolicy:
         w_max: angular velocity bound, rad/s.
     """
 
-    def __init__(
-        self,
-        *,
-        neighbor_dist: float = 3.0,
-        max_neighbors: int = 10,
-        time_horizon: float = 2.0,
-        time_horizon_obst: float = 1.0,
-        radius_margin: float = 0.05,
-        k_pref: float = 1.0,
-        k_w: float = 3.0,
-        circle_segments: int = 16,
-        dt: float = 0.1,
-        v_max: float = V_MAX,
-        w_max: float = W_MAX,
-    ) -> None:
-        self.neighbor_dist = float(neighbor_dist)
-        self.max_neighbors = int(max_neighbors)
-        self.time_horizon = float(time_horizon)
-        self.time_horizon_obst = float(time_horizon_obst)
-        self.radius_margin = float(radius_margin)
-        self.k_pref = float(k_pref)
-        self.k_w = float(k_w)
-        self.circle_segments = int(circle_segments)
-        self.dt = float(dt)
-        self.v_max = float(v_max)
-        self.w_max = float(w_max)
-        self._core: Any = None
-        self._sim: Any = None
+    neighbor_dist: float = 3.0
+    max_neighbors: int = 10
+    time_horizon: float = 2.0
+    time_horizon_obst: float = 1.0
+    radius_margin: float = 0.05
+    k_pref: float = 1.0
+    k_w: float = 3.0
+    circle_segments: int = 16
+    dt: float = DT
+    v_max: float = V_MAX
+    w_max: float = W_MAX
+    _core: Any = field(default=None, init=False, repr=False, compare=False)
+    _sim: Any = field(default=None, init=False, repr=False, compare=False)
 
     def reset(self, env: Any) -> None:
         """Rebuild the RVO simulator for the episode that ``env`` has just been reset to."""
@@ -213,8 +128,8 @@ class ORCAPolicy:
         sim.process_obstacles()
         self._sim = sim
 
-    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Actions ``float32 [N, 2]`` (m/s, rad/s) from the simulator's true state.
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Actions ``float64 [N, 2]`` (m/s, rad/s) from the simulator's true state.
 
         ``obs`` is not read (ORCA is privileged); :meth:`reset` must have been called.
         """

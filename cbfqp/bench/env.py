@@ -1,6 +1,7 @@
 """Simulator throughput: robot-steps per second of our env against ir-sim.
 
-``python -m envs.bench --json`` steps the gymnasium team env with full observations (lidar
+``python -m cbfqp.bench env [--quick] [--seconds S] [--scenarios ...] [--no-irsim]`` steps the
+gymnasium team env (:class:`envs.MultiRobotNavGymEnv`) with full observations (lidar
 and the stacked costmaps of every robot) under the go-to-goal policy, single process, for
 ``sparse_4``, ``dense_4`` and ``empty_8`` (an episode that ends is reset with the next seed), then
 runs ir-sim (PyPI ``ir-sim``) headless on a comparable scene: 8 differential-drive robots of
@@ -8,7 +9,8 @@ radius 0.2 m with a 2-D lidar of 360 beams over 360 degrees and 4 m range each, 
 10 m x 10 m world, driven by ir-sim's own go-to-goal ``dash`` behaviour, dt = 0.1 s, reset when
 done. One robot-step = one robot advanced by one control period, with its sensing.
 
-The last line printed is a JSON object::
+``--quick`` measures 0.3 s each. ir-sim is the ``bench`` extra (``pip install -e ".[bench]"``);
+without it the JSON says so. The JSON object (last line, see :mod:`cbfqp.bench.__main__`)::
 
     {"sparse_4": {"robot_steps_per_s": ...}, "dense_4": {...}, "empty_8": {...},
      "irsim_empty_8": {"robot_steps_per_s": ...}, "ratio_ours_over_irsim": ...}
@@ -20,15 +22,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["IRSIM_WORLD_YAML", "bench_irsim", "bench_ours", "main"]
+from cbfqp.bench.report import markdown_table
+
+__all__ = ["IRSIM_WORLD_YAML", "add_arguments", "bench_irsim", "bench_ours", "run"]
 
 IRSIM_WORLD_YAML = """\
 world:
@@ -65,22 +67,20 @@ def bench_ours(scenario: str, seconds: float) -> dict[str, float]:
     Returns:
         ``robot_steps_per_s``, ``env_steps_per_s``, ``num_robots`` and the measured ``steps``.
     """
-    import gymnasium
+    import envs
+    from models.policies.go_to_goal import GoToGoalPolicy
 
-    import envs  # noqa: F401  (registers the env id)
-    from models.policies.baselines import GoToGoalPolicy
-
-    env = gymnasium.make("cbfqp/MultiRobotNav-v0", scenario=scenario, disable_env_checker=True)
+    env = envs.MultiRobotNavGymEnv(scenario)
     policy = GoToGoalPolicy()
     seed = 0
     obs, _ = env.reset(seed=seed)
     num_robots = int(obs["goal"].shape[0])
     for _ in range(5):  # warm-up: caches, first costmaps
-        obs, _, terminated, truncated, _ = env.step(policy(obs))
+        obs, _, terminated, truncated, _ = env.step(policy.act(obs))
     steps = 0
     start = time.perf_counter()
     while True:
-        obs, _, terminated, truncated, _ = env.step(policy(obs))
+        obs, _, terminated, truncated, _ = env.step(policy.act(obs))
         steps += 1
         if terminated or truncated:
             seed += 1
@@ -111,7 +111,7 @@ def bench_irsim(seconds: float) -> dict[str, Any]:
         with contextlib.redirect_stdout(sys.stderr):
             import irsim
     except ImportError as exc:
-        return {"error": f"ir-sim not importable: {exc} (pip install 'cbfqp[bench]')"}
+        return {"error": f"ir-sim not importable: {exc} (pip install -e '.[bench]')"}
     with tempfile.TemporaryDirectory() as folder:
         world = Path(folder) / "empty_8_lidar.yaml"
         world.write_text(IRSIM_WORLD_YAML, encoding="utf-8")
@@ -141,41 +141,52 @@ def bench_irsim(seconds: float) -> dict[str, Any]:
     }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the benchmark; ``--json`` ends the output with the JSON line."""
-    parser = argparse.ArgumentParser(
-        prog="python -m envs.bench", description=__doc__.split("\n")[0]
-    )
-    parser.add_argument("--json", action="store_true", help="print the JSON summary line last")
-    parser.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """This benchmark's options (the shared ones come from :mod:`cbfqp.bench.__main__`)."""
     parser.add_argument("--seconds", type=float, default=5.0, help="wall time per measurement, s")
     parser.add_argument(
         "--scenarios", nargs="+", default=["sparse_4", "dense_4", "empty_8"], metavar="NAME"
     )
     parser.add_argument("--no-irsim", action="store_true", help="skip the ir-sim comparison")
-    args = parser.parse_args(argv)
-    seconds = 0.3 if args.quick else args.seconds
 
-    report: dict[str, Any] = {}
+
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+    """Measure (module docstring); returns the JSON object and its markdown table."""
+    seconds = 0.3 if args.quick else args.seconds
+    results: dict[str, Any] = {}
     for scenario in args.scenarios:
-        report[scenario] = bench_ours(scenario, seconds)
-        print(f"ours {scenario}: {report[scenario]['robot_steps_per_s']:.0f} robot-steps/s")
+        results[scenario] = bench_ours(scenario, seconds)
     if not args.no_irsim:
         irsim_result = bench_irsim(seconds)
-        report["irsim_empty_8"] = irsim_result
-        if "error" in irsim_result:
-            print(f"ir-sim: {irsim_result['error']}")
-        else:
-            print(f"ir-sim empty_8: {irsim_result['robot_steps_per_s']:.0f} robot-steps/s")
-            if "empty_8" in report:
-                report["ratio_ours_over_irsim"] = (
-                    report["empty_8"]["robot_steps_per_s"] / irsim_result["robot_steps_per_s"]
-                )
-                print(f"ratio ours / ir-sim on empty_8: {report['ratio_ours_over_irsim']:.1f}x")
-    if args.json:
-        print(json.dumps(report))
-    return 0
+        results["irsim_empty_8"] = irsim_result
+        if "error" not in irsim_result and "empty_8" in results:
+            results["ratio_ours_over_irsim"] = (
+                results["empty_8"]["robot_steps_per_s"] / irsim_result["robot_steps_per_s"]
+            )
+    results["meta"] = {"seconds": seconds, "quick": bool(args.quick)}
+    return results, report(results)
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def report(results: dict[str, Any]) -> str:
+    """Markdown table: robot-steps/s per scenario, ir-sim and the ratio."""
+    rows = []
+    for name, r in results.items():
+        if name in ("meta", "ratio_ours_over_irsim"):
+            continue
+        label = "ir-sim, 8 robots, empty 10 m x 10 m" if name == "irsim_empty_8" else name
+        if "error" in r:
+            rows.append([label, r["error"], "-", "-"])
+            continue
+        rows.append(
+            [label, f"{r['robot_steps_per_s']:,.0f}", f"{r['env_steps_per_s']:,.0f}",
+             str(r["num_robots"])]
+        )  # fmt: skip
+    lines = [
+        f"### Simulator throughput ({results['meta']['seconds']:g} s per measurement, "
+        "full observations, single process)",
+        "",
+        markdown_table(["scene", "robot-steps/s", "env steps/s", "robots"], rows),
+    ]
+    if "ratio_ours_over_irsim" in results:
+        lines += ["", f"empty_8 against ir-sim: {results['ratio_ours_over_irsim']:.1f}x."]
+    return "\n".join(lines)

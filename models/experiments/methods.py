@@ -1,0 +1,160 @@
+"""Methods by name: a policy (:data:`models.policies.POLICIES`) and an optional safety layer.
+
+:data:`SAFETY_LAYERS` names the layers that filter a policy's actions, :data:`METHODS` names
+each method's (policy, safety layer) pair, and :func:`build_method` builds one. ``cbfqp evaluate
+--methods`` and ``cbfqp demo --method`` read these registries, so a new policy or layer plugs in
+here without touching the CLI.
+
+A safety layer is any :class:`cbfqp.safety_layer.SafetyLayer` (``filter(obs, action)``
+returning the safe actions ``[N, 2]`` in m/s and rad/s with a status and ``r_c`` per robot);
+:func:`wrap_env` puts one between a policy and the team env. One layer object serves every env
+of a built method, one env after the other.
+
+Importing this module is cheap (standard library only): the CLI lists the names without
+loading the simulator, torch or the world models.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from models.policies.base import Policy
+
+__all__ = [
+    "METHODS",
+    "SAFETY_LAYERS",
+    "Method",
+    "MethodSpec",
+    "SafetyLayerSpec",
+    "SafetyLayerWrapper",
+    "build_method",
+    "make_safety_layer",
+    "wrap_env",
+]
+
+
+def _cbf_quasi_static() -> Any:
+    """The costmap CBF filter with its default (quasi-static) world model."""
+    from cbfqp.safety_filter import SafetyFilter
+
+    return SafetyFilter()
+
+
+def _cbf_deep() -> Any:
+    """The costmap CBF filter with the shipped deep world model."""
+    from cbfqp.safety_filter import SafetyFilter
+    from models.world_model import DeepWorldModel
+
+    return SafetyFilter(world_model=DeepWorldModel.load())
+
+
+@dataclass(frozen=True)
+class SafetyLayerSpec:
+    """A registered safety layer.
+
+    Attributes:
+        build: ``() -> layer``, called once per built method.
+        description: one line for the command-line help.
+    """
+
+    build: Callable[[], Any]
+    description: str
+
+
+SAFETY_LAYERS: dict[str, SafetyLayerSpec] = {
+    "cbf": SafetyLayerSpec(_cbf_quasi_static, "the CBF safety filter, quasi-static world model"),
+    "cbf-deep": SafetyLayerSpec(_cbf_deep, "the CBF safety filter, shipped deep world model"),
+}
+"""Safety-layer name -> how to build it."""
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A registered method: policy name (in ``models.policies.POLICIES``), safety-layer name
+    (in :data:`SAFETY_LAYERS`) or None, and one line for the command-line help."""
+
+    policy: str
+    safety_layer: str | None
+    description: str
+
+
+METHODS: dict[str, MethodSpec] = {
+    "goal": MethodSpec("goal", None, "go-to-goal"),
+    "orca": MethodSpec("orca", None, "ORCA (privileged state)"),
+    "goal+cbf": MethodSpec(
+        "goal", "cbf", "go-to-goal through the safety filter (quasi-static world model)"
+    ),
+    "goal+cbf-deep": MethodSpec(
+        "goal", "cbf-deep", "go-to-goal through the safety filter (shipped deep world model)"
+    ),
+}
+"""Method name -> (policy, safety layer); ``cbfqp evaluate`` runs them in this order."""
+
+
+def make_safety_layer(name: str) -> Any:
+    """A new safety layer of the registered name.
+
+    Raises:
+        ValueError: ``name`` is not in :data:`SAFETY_LAYERS`; the message lists the known names.
+        ImportError: the layer needs a package that is not installed.
+    """
+    if name not in SAFETY_LAYERS:
+        raise ValueError(
+            f"unknown safety layer {name!r}; known safety layers: {', '.join(SAFETY_LAYERS)}"
+        )
+    return SAFETY_LAYERS[name].build()
+
+
+def wrap_env(env: Any, layer: Any) -> Any:
+    """``env`` with every team action passed through ``layer`` first
+    (:class:`cbfqp.wrappers.SafetyFilterWrapper`, which adds the ``cbf_*`` info keys)."""
+    from cbfqp.wrappers import SafetyFilterWrapper
+
+    return SafetyFilterWrapper(env, layer=layer)
+
+
+class SafetyLayerWrapper:
+    """``env -> wrap_env(env, layer)`` for :func:`models.experiments.evaluation.evaluate`.
+
+    Its ``repr`` names the layer, so the evaluation's resume fingerprint tells layers apart.
+    """
+
+    def __init__(self, name: str, layer: Any) -> None:
+        self.name = name
+        self.layer = layer
+
+    def __call__(self, env: Any) -> Any:
+        return wrap_env(env, self.layer)
+
+    def __repr__(self) -> str:
+        return f"SafetyLayerWrapper({self.name!r})"
+
+
+@dataclass(frozen=True)
+class Method:
+    """A built method: its name, the policy, and the env wrapper of its safety layer (or None)."""
+
+    name: str
+    policy: Policy
+    env_wrapper: SafetyLayerWrapper | None
+
+
+def build_method(name: str) -> Method:
+    """The policy and safety layer of method ``name`` (:data:`METHODS`), built.
+
+    Raises:
+        ValueError: ``name`` is not in :data:`METHODS`; the message lists the known names.
+        ImportError: the method needs a package that is not installed.
+    """
+    from models.policies import make_policy
+
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; known methods: {', '.join(METHODS)}")
+    spec = METHODS[name]
+    wrapper = None
+    if spec.safety_layer is not None:
+        wrapper = SafetyLayerWrapper(spec.safety_layer, make_safety_layer(spec.safety_layer))
+    return Method(name, make_policy(spec.policy), wrapper)

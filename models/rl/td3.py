@@ -1,0 +1,176 @@
+"""TD3 (Fujimoto, van Hoof and Meger, 2018): the learner shared by every trained policy.
+
+Actions live in the normalised box ``[-1, 1]^d``; the caller maps them to the environment's
+box (for the robots: ``v`` in m/s, ``w`` in rad/s, see :func:`scale_action`). Observations are
+whatever the networks take: a tensor, or a dict of tensors (costmaps, goal, velocity).
+
+The twin critic is ONE module, ``critic(obs, action) -> (q1, q2)`` (each ``[B]``), so that an
+observation trunk can be shared by both heads (computed once per update) or kept apart (two
+independent networks inside the module, as in the paper of TD3).
+
+One :meth:`TD3.update` on a batch ``(obs, action, reward, next_obs, done)``:
+
+1. target smoothing: ``a' = clip(pi_target(s') + clip(N(0, policy_noise), +-noise_clip), -1, 1)``;
+2. ``y = r + gamma (1 - done) min(Q1_target, Q2_target)(s', a')`` (``done`` means terminated,
+   not truncated: a time limit bootstraps);
+3. both critics regress ``y`` (mean squared error, summed over the two heads);
+4. every ``policy_delay``-th update, the actor ascends ``Q1(s, pi(s))`` and all target networks
+   move by Polyak averaging with factor ``tau``.
+
+Randomness (target noise) comes from the agent's own ``torch.Generator``, saved with
+:meth:`TD3.state_dict`, so a resumed run draws the same noise as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+Obs = torch.Tensor | dict[str, torch.Tensor]
+
+
+@dataclass(frozen=True)
+class TD3Config:
+    """TD3 hyper-parameters. Noise scales are in normalised action units (the box is [-1, 1])."""
+
+    gamma: float = 0.99
+    """discount factor per environment step"""
+    tau: float = 0.005
+    """Polyak factor of the target networks (fraction of the online weights per update)"""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the actor"""
+    critic_lr: float = 1e-4
+    """Adam learning rate of the twin critic"""
+    policy_noise: float = 0.1
+    """std of the Gaussian target-policy smoothing noise"""
+    noise_clip: float = 0.15
+    """the smoothing noise is clipped to +- this"""
+    policy_delay: int = 2
+    """the actor and the targets are updated every this many critic updates"""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "gamma": 0.0 <= self.gamma <= 1.0,
+            "tau": 0.0 < self.tau <= 1.0,
+            "actor_lr": self.actor_lr > 0.0,
+            "critic_lr": self.critic_lr > 0.0,
+            "policy_noise": self.policy_noise >= 0.0,
+            "noise_clip": self.noise_clip >= 0.0,
+            "policy_delay": isinstance(self.policy_delay, int) and self.policy_delay >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"TD3Config.{name} is out of range: {getattr(self, name)!r}")
+
+
+def scale_action(normalised: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Map actions from ``[-1, 1]`` to the box ``[low, high]`` (affine, per dimension)."""
+    return low + (np.asarray(normalised, dtype=np.float64) + 1.0) * 0.5 * (high - low)
+
+
+def normalise_action(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`scale_action`: the box ``[low, high]`` to ``[-1, 1]``."""
+    return 2.0 * (np.asarray(action, dtype=np.float64) - low) / (high - low) - 1.0
+
+
+class TD3:
+    """The TD3 learner around an ``actor(obs) -> [B, d]`` in ``[-1, 1]`` (tanh output) and a
+    twin ``critic(obs, action) -> (q1 [B], q2 [B])``.
+
+    Args:
+        actor: the policy network; its target copy is made here.
+        critic: the twin critic; its target copy is made here.
+        config: hyper-parameters.
+        seed: seeds the generator of the target smoothing noise.
+    """
+
+    def __init__(self, actor: nn.Module, critic: nn.Module, config: TD3Config, seed: int = 0):
+        self.config = config
+        self.actor, self.critic = actor, critic
+        self.actor_target = copy.deepcopy(actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(critic).requires_grad_(False)
+        self.actor_optimizer = torch.optim.Adam(actor.parameters(), lr=config.actor_lr)
+        self.critic_optimizer = torch.optim.Adam(critic.parameters(), lr=config.critic_lr)
+        self.generator = torch.Generator().manual_seed(seed)
+        self.updates = 0
+
+    @torch.no_grad()
+    def act(self, obs: Obs) -> np.ndarray:
+        """Deterministic normalised actions ``[B, d]`` (float64) for a batch of observations."""
+        return self.actor(obs).double().numpy()
+
+    def update(
+        self, obs: Obs, action: torch.Tensor, reward: torch.Tensor, next_obs: Obs,
+        done: torch.Tensor,
+    ) -> dict[str, float]:  # fmt: skip
+        """One TD3 update on a batch (``action [B, d]`` normalised, ``reward``/``done [B]``).
+
+        Returns the critic loss, the mean target value and, on actor steps, the actor loss."""
+        cfg = self.config
+        with torch.no_grad():
+            next_action = self.actor_target(next_obs)
+            noise = torch.randn(next_action.shape, generator=self.generator) * cfg.policy_noise
+            noise = noise.clamp(-cfg.noise_clip, cfg.noise_clip)
+            next_action = (next_action + noise).clamp(-1.0, 1.0)
+            q1_next, q2_next = self.critic_target(next_obs, next_action)
+            target = reward + cfg.gamma * (1.0 - done) * torch.minimum(q1_next, q2_next)
+        q1, q2 = self.critic(obs, action)
+        critic_loss = nn.functional.mse_loss(q1, target) + nn.functional.mse_loss(q2, target)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+        self.updates += 1
+        metrics = {"critic_loss": critic_loss.item(), "target_q": target.mean().item()}
+        if self.updates % cfg.policy_delay == 0:
+            q1_pi, _ = self.critic(obs, self.actor(obs))
+            actor_loss = -q1_pi.mean()
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_optimizer.step()
+            self.critic.zero_grad(set_to_none=True)  # the actor step left gradients there
+            with torch.no_grad():
+                for online, target_net in (
+                    (self.actor, self.actor_target),
+                    (self.critic, self.critic_target),
+                ):
+                    for p, p_target in zip(
+                        online.parameters(), target_net.parameters(), strict=True
+                    ):
+                        p_target.lerp_(p, cfg.tau)
+            metrics["actor_loss"] = actor_loss.item()
+        return metrics
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything a resumed run needs: networks, targets, optimisers, noise generator (a deep
+        copy: the optimisers' state tensors would otherwise be shared with this agent)."""
+        return copy.deepcopy(
+            {
+                "config": asdict(self.config),
+                "actor": self.actor.state_dict(),
+                "critic": self.critic.state_dict(),
+                "actor_target": self.actor_target.state_dict(),
+                "critic_target": self.critic_target.state_dict(),
+                "actor_optimizer": self.actor_optimizer.state_dict(),
+                "critic_optimizer": self.critic_optimizer.state_dict(),
+                "generator": self.generator.get_state(),
+                "updates": self.updates,
+            }
+        )
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` (the networks must have the same architecture)."""
+        if state["config"] != asdict(self.config):
+            raise ValueError(
+                f"TD3 state was saved with config {state['config']}, not {asdict(self.config)}"
+            )
+        for name in ("actor", "critic", "actor_target", "critic_target"):
+            getattr(self, name).load_state_dict(state[name])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.generator.set_state(state["generator"])
+        self.updates = int(state["updates"])

@@ -1,0 +1,72 @@
+"""The method and safety-layer registries: every method resolves; names fail loudly."""
+
+from __future__ import annotations
+
+import pytest
+
+from cbfqp.safety_filter import SafetyFilter
+from cbfqp.world_model import QuasiStaticModel
+from cbfqp.wrappers import SafetyFilterWrapper
+from models.experiments.evaluation import make_env
+from models.experiments.methods import (
+    METHODS,
+    SAFETY_LAYERS,
+    SafetyLayerWrapper,
+    build_method,
+    make_safety_layer,
+)
+from models.policies import POLICIES
+
+
+@pytest.mark.parametrize("name", list(METHODS))
+def test_every_method_names_a_registered_policy_and_layer(name):
+    spec = METHODS[name]
+    assert spec.policy in POLICIES
+    assert spec.safety_layer is None or spec.safety_layer in SAFETY_LAYERS
+    assert spec.description
+
+
+def test_built_methods_wrap_the_env_with_their_layer():
+    plain = build_method("goal")
+    assert isinstance(plain.policy, POLICIES["goal"]) and plain.env_wrapper is None
+    filtered = build_method("goal+cbf")
+    assert isinstance(filtered.policy, POLICIES["goal"])
+    assert repr(filtered.env_wrapper) == "SafetyLayerWrapper('cbf')"
+    env = make_env("sparse_4", filtered.env_wrapper)
+    try:
+        assert isinstance(env, SafetyFilterWrapper)
+        assert isinstance(env.layer, SafetyFilter)
+        assert isinstance(env.layer.world_model, QuasiStaticModel)
+    finally:
+        env.close()
+
+
+def test_the_deep_layer_filters_with_the_shipped_deep_model():
+    from models.world_model import DeepWorldModel
+
+    layer = make_safety_layer("cbf-deep")
+    assert isinstance(layer, SafetyFilter) and isinstance(layer.world_model, DeepWorldModel)
+    env = make_env("sparse_4", SafetyLayerWrapper("cbf-deep", layer))
+    try:
+        assert env.layer is layer
+    finally:
+        env.close()
+
+
+def test_unknown_names_list_the_known_ones():
+    with pytest.raises(ValueError, match="unknown method 'x'; known methods: goal, orca, goal"):
+        build_method("x")
+    with pytest.raises(ValueError, match="unknown safety layer 'x'; known safety layers: cbf"):
+        make_safety_layer("x")
+
+
+def test_the_registry_module_imports_no_simulator_and_no_torch():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, models.experiments.methods; "
+        "loaded = {'envs', 'torch', 'cbfqp.safety_filter'} & set(sys.modules); "
+        "assert not loaded, loaded"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

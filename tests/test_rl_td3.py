@@ -1,0 +1,86 @@
+"""TD3 core: an update changes the networks, state round-trips, and it learns Pendulum."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from models.rl.pendulum import Actor, Args, TwinCritic, train
+from models.rl.td3 import TD3, TD3Config, normalise_action, scale_action
+
+
+def _agent(seed: int = 0, **config) -> TD3:
+    torch.manual_seed(seed)
+    return TD3(Actor(3, 1, 16), TwinCritic(3, 1, 16), TD3Config(**config), seed=seed)
+
+
+def _batch(seed: int = 0, size: int = 8) -> tuple[torch.Tensor, ...]:
+    g = torch.Generator().manual_seed(seed)
+    return (
+        torch.randn(size, 3, generator=g), torch.rand(size, 1, generator=g) * 2 - 1,
+        torch.randn(size, generator=g), torch.randn(size, 3, generator=g), torch.zeros(size),
+    )  # fmt: skip
+
+
+def _params(module: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def _changed(before: list[torch.Tensor], module: torch.nn.Module) -> bool:
+    return any(not torch.equal(a, b) for a, b in zip(before, module.parameters(), strict=True))
+
+
+def test_one_update_moves_the_critic_and_the_delayed_actor_and_targets():
+    agent = _agent(policy_delay=2)
+    critic, actor = _params(agent.critic), _params(agent.actor)
+    actor_target, critic_target = _params(agent.actor_target), _params(agent.critic_target)
+    metrics = agent.update(*_batch())
+    assert _changed(critic, agent.critic) and not _changed(actor, agent.actor)
+    assert "actor_loss" not in metrics and np.isfinite(metrics["critic_loss"])
+    assert not _changed(critic_target, agent.critic_target)
+    metrics = agent.update(*_batch(1))  # the delayed actor step and the Polyak targets
+    assert "actor_loss" in metrics
+    assert _changed(actor, agent.actor)
+    assert _changed(actor_target, agent.actor_target)
+    assert _changed(critic_target, agent.critic_target)
+
+
+def test_state_dict_resume_gives_the_same_updates():
+    a = _agent(3)
+    a.update(*_batch(0))
+    b = _agent(99)  # other initial weights and noise seed: all of it comes from the state
+    b.load_state_dict(a.state_dict())
+    for k in range(1, 4):
+        assert a.update(*_batch(k)) == b.update(*_batch(k))
+    for p, q in zip(a.actor.parameters(), b.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
+    with pytest.raises(ValueError, match="config"):
+        _agent(0, tau=0.5).load_state_dict(a.state_dict())
+
+
+def test_config_rejects_out_of_range_values():
+    with pytest.raises(ValueError, match="policy_delay"):
+        TD3Config(policy_delay=0)
+    with pytest.raises(ValueError, match="tau"):
+        TD3Config(tau=0.0)
+
+
+def test_action_scaling_maps_the_unit_box_onto_the_robot_box():
+    low, high = np.array([0.0, -1.5]), np.array([1.0, 1.5])
+    np.testing.assert_allclose(scale_action(np.array([-1.0, 1.0]), low, high), [0.0, 1.5])
+    a = np.array([0.3, -0.7])
+    np.testing.assert_allclose(scale_action(normalise_action(a, low, high), low, high), a)
+
+
+def test_pendulum_short_budget_clearly_beats_a_random_policy():
+    """A random policy scores about -1,200 on Pendulum-v1; 5,000 steps of TD3 must do much
+    better (the full check, -250 within 20,000 steps, is ``python -m models.rl.pendulum``)."""
+    result = train(Args(total_steps=5_000, learning_starts=1_000, eval_episodes=5,
+                        threads=1, progress=False))  # fmt: skip
+    assert result["eval_return"] > -700, result
+
+
+def test_pendulum_is_repeatable_for_a_seed():
+    args = Args(total_steps=400, learning_starts=200, eval_episodes=1, threads=1, progress=False)
+    assert train(args) == train(args)
