@@ -5,6 +5,10 @@ World frame: x east, y north, metres, angles CCW in radians; the arena spans
 as unicycles: each step the commanded ``(v, w)`` (m/s, rad/s) is clipped to the bounds and the
 pose integrated exactly along the arc over ``dt = 0.1 s``.
 
+The obstacles of an episode are the scenario's fixed ones plus, with ``[random_obstacles]``,
+those drawn at its reset (``NavCore.obstacles``): collisions, clearances, the lidar and the
+renderer all read that set.
+
 Ground-truth events come from exact geometry at the end of each step, never from the lidar:
 a robot collides when its disc touches (distance <= 0) another robot, an obstacle or a wall; it
 arrives when its centre is within ``goal_tolerance_m`` of its goal (a collision in the same step
@@ -29,10 +33,10 @@ from typing import Any
 import numpy as np
 
 from envs.costmap import CostmapStack, world_to_robot
-from envs.geometry import wall_distance
+from envs.geometry import ObstacleGeometry, wall_distance
 from envs.lidar import add_noise, beam_angles, beam_directions, cast_rays
 from envs.reward import RewardConfig, compute_rewards
-from envs.scenario import Scenario, load_scenario, sample_starts_goals
+from envs.scenario import Obstacle, Scenario, load_scenario, sample_episode
 
 DT = 0.1
 V_MIN, V_MAX = 0.0, 1.0
@@ -75,6 +79,12 @@ class NavCore:
         history: number K of stacked scans / costmaps.
         grid_size, resolution: costmap side in cells and cell size (m).
         reward: :class:`RewardConfig` or a mapping of overrides of the scenario's reward.
+
+    Attributes:
+        obstacles: the obstacles of the current episode (the scenario's fixed ones, then those
+            drawn for ``[random_obstacles]`` at the last :meth:`reset`; before the first reset
+            the fixed ones). Collisions, clearances, the lidar and the renderer read these.
+        geometry: ``obstacles`` as an :class:`ObstacleGeometry` (m, world frame).
     """
 
     def __init__(
@@ -114,14 +124,10 @@ class NavCore:
         self.reward_config = self.scenario.reward.updated(reward)
         self.max_steps = self.scenario.max_steps
         self.beam_angles = beam_angles(self.num_beams)
-        self._geometry = self.scenario.geometry
         self._arena = self.scenario.arena_size
-        n = self.num_robots
-        self._exclude = np.zeros((n, n + len(self._geometry.circle_radii)), dtype=bool)
-        self._exclude[np.arange(n), np.arange(n)] = True
-        self._circle_radii = np.concatenate([np.full(n, self.radius), self._geometry.circle_radii])
+        self._set_obstacles(self.scenario.obstacles, self.scenario.geometry)
         self._stack = CostmapStack(
-            n,
+            self.num_robots,
             self.num_beams,
             k=self.history,
             height=self.grid_size,
@@ -131,6 +137,16 @@ class NavCore:
         self._ready = False
 
     # ------------------------------------------------------------------ setup
+    def _set_obstacles(self, obstacles: tuple[Obstacle, ...], geometry: ObstacleGeometry) -> None:
+        """Make ``obstacles`` (with their ``geometry``) the episode's; the lidar's disc list is
+        the robots, then the obstacle circles, and each robot's own disc is hidden from it."""
+        n = self.num_robots
+        self.obstacles = obstacles
+        self.geometry = geometry
+        self._exclude = np.zeros((n, n + len(geometry.circle_radii)), dtype=bool)
+        self._exclude[np.arange(n), np.arange(n)] = True
+        self._circle_radii = np.concatenate([np.full(n, self.radius), geometry.circle_radii])
+
     def _reset_state(self, starts: np.ndarray, headings: np.ndarray, goals: np.ndarray) -> None:
         n = self.num_robots
         self.positions = np.array(starts, dtype=float).reshape(n, 2)
@@ -157,12 +173,18 @@ class NavCore:
         headings: np.ndarray | None = None,
         goals: np.ndarray | None = None,
     ) -> None:
-        """Start an episode: sample starts, headings and goals from ``rng`` (or use those given).
+        """Start an episode: draw its obstacles, starts, headings and goals from ``rng``.
 
-        ``rng`` is also the source of lidar noise during the episode. Explicit ``starts`` /
-        ``goals`` ([N, 2], world frame, m) and ``headings`` ([N], rad) are used as given and
-        only the missing ones are sampled (see :func:`envs.scenario.sample_starts_goals`: with
+        The scenario's ``[random_obstacles]`` are drawn first (they keep clear of given and
+        fixed starts and goals), then the missing starts / goals away from every obstacle of the
+        episode (:func:`envs.scenario.sample_episode`). ``rng`` is also the source of lidar
+        noise during the episode. Explicit ``starts`` / ``goals`` ([N, 2], world frame, m) and
+        ``headings`` ([N], rad) are used as given and only the missing ones are sampled (with
         ``heading = "goal"`` the robots face the given goals from the given starts).
+
+        Raises:
+            ValueError: a given array of the wrong shape or not finite.
+            RuntimeError: the obstacles, starts or goals could not be placed.
         """
         n = self.num_robots
         for label, value, shape in (
@@ -177,9 +199,9 @@ class NavCore:
                         f"{label}: expected finite array of shape {shape}, got {value!r}"
                     )
         self._rng = rng
-        self._reset_state(
-            *sample_starts_goals(self.scenario, rng, starts=starts, headings=headings, goals=goals)
-        )
+        layout = sample_episode(self.scenario, rng, starts=starts, headings=headings, goals=goals)
+        self._set_obstacles(layout.obstacles, layout.geometry)
+        self._reset_state(layout.starts, layout.headings, layout.goals)
         self.min_clearance_m = self.clearances()
         self._ready = True
         self._scan()
@@ -200,7 +222,7 @@ class NavCore:
             robot = d.min(axis=1) - 2.0 * self.radius
         else:
             robot = np.full(n, np.inf)
-        obstacle = self._geometry.signed_distance(p) - self.radius
+        obstacle = self.geometry.signed_distance(p) - self.radius
         wall = wall_distance(p, self._arena) - self.radius
         return np.stack([robot, obstacle, wall], axis=-1)
 
@@ -223,7 +245,7 @@ class NavCore:
         return np.stack(self._head_hist)
 
     def _scan(self) -> None:
-        centers = np.concatenate([self.positions, self._geometry.circle_centers])
+        centers = np.concatenate([self.positions, self.geometry.circle_centers])
         dx, dy = beam_directions(self.headings, self.beam_angles)
         ranges = cast_rays(
             self.positions,
@@ -232,8 +254,8 @@ class NavCore:
             self.max_range,
             centers,
             self._circle_radii,
-            self._geometry.seg_a,
-            self._geometry.seg_b,
+            self.geometry.seg_a,
+            self.geometry.seg_b,
             exclude=self._exclude,
             arena_size=self._arena,
         )

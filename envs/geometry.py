@@ -1,7 +1,8 @@
 """Vectorised planar geometry in the world frame (metres): obstacle sets and distances.
 
-Used by scenario validation, start/goal sampling and the simulator's ground-truth events
-(collisions, clearances). Everything here is exact analytic geometry, independent of the lidar.
+Used by scenario validation, the placement of random obstacles, start/goal sampling and the
+simulator's ground-truth events (collisions, clearances). Everything here is exact analytic
+geometry, independent of the lidar.
 """
 
 from __future__ import annotations
@@ -27,6 +28,27 @@ def point_segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) ->
     qy = points[:, 1:2] - a[None, :, 1]
     t = np.clip((qx * ex + qy * ey) / np.maximum(ex * ex + ey * ey, 1e-18), 0.0, 1.0)
     return np.hypot(qx - t * ex, qy - t * ey)
+
+
+def segments_cross(a1: np.ndarray, b1: np.ndarray, a2: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """Whether each segment ``a1 b1`` [P, 2] meets each segment ``a2 b2`` [Q, 2] (m).
+
+    Returns:
+        [P, Q] bool; touching counts as meeting, and so do collinear segments, overlapping or
+        not (conservative: a caller rejecting meeting shapes never accepts an overlap).
+    """
+
+    def orientation(o: np.ndarray, d: np.ndarray, p: np.ndarray) -> np.ndarray:
+        # z of (d - o) x (p - o), broadcast over the leading axes
+        return (d[..., 0] - o[..., 0]) * (p[..., 1] - o[..., 1]) - (d[..., 1] - o[..., 1]) * (
+            p[..., 0] - o[..., 0]
+        )
+
+    p1, q1 = a1[:, None], b1[:, None]  # [P, 1, 2]
+    p2, q2 = a2[None], b2[None]  # [1, Q, 2]
+    side_a2, side_b2 = orientation(p1, q1, p2), orientation(p1, q1, q2)
+    side_a1, side_b1 = orientation(p2, q2, p1), orientation(p2, q2, q1)
+    return (side_a2 * side_b2 <= 0.0) & (side_a1 * side_b1 <= 0.0)
 
 
 def is_convex_ccw(vertices: np.ndarray) -> bool:
@@ -106,6 +128,40 @@ class ObstacleGeometry:
             dk = np.minimum.reduceat(dist, starts, axis=1)
             best = np.minimum(best, np.min(np.where(inside, -dk, dk), axis=1))
         return best
+
+
+def shape_gaps(
+    shape: ObstacleGeometry, centers: np.ndarray, others: ObstacleGeometry
+) -> np.ndarray:
+    """Surface gap (m) between one shape moved to each of ``centers`` [B, 2] and ``others``.
+
+    ``shape`` holds a single circle or a single convex polygon in its own frame (its origin goes
+    to each centre, no rotation). The gap is exact while the two are apart; where they touch or
+    overlap it is <= 0 (a negative value is then not a penetration depth; ``-inf`` where edges
+    cross). ``+inf`` when ``others`` is empty.
+
+    Returns:
+        [B] gaps (m).
+    """
+    centers = np.asarray(centers, dtype=float).reshape(-1, 2)
+    count = len(centers)
+    if len(shape.circle_radii):
+        return others.signed_distance(centers) - shape.circle_radii[0]
+    vertices = centers[:, None] + shape.polygons[0][None]  # [B, V, 2]
+    gap = others.signed_distance(vertices.reshape(-1, 2)).reshape(count, -1).min(axis=1)
+    if len(others.circle_radii):
+        relative = others.circle_centers[None] - centers[:, None]  # [B, C, 2]
+        to_circles = shape.signed_distance(relative.reshape(-1, 2)).reshape(count, -1)
+        gap = np.minimum(gap, (to_circles - others.circle_radii[None]).min(axis=1))
+    if len(others.seg_a):
+        relative = others.seg_a[None] - centers[:, None]  # other polygons' vertices [B, S, 2]
+        to_vertices = shape.signed_distance(relative.reshape(-1, 2)).reshape(count, -1)
+        gap = np.minimum(gap, to_vertices.min(axis=1))
+        edge_a = (centers[:, None] + shape.seg_a[None]).reshape(-1, 2)
+        edge_b = (centers[:, None] + shape.seg_b[None]).reshape(-1, 2)
+        cross = segments_cross(edge_a, edge_b, others.seg_a, others.seg_b)
+        gap = np.where(cross.reshape(count, -1).any(axis=1), -np.inf, gap)
+    return gap
 
 
 def wall_distance(points: np.ndarray, arena_size: tuple[float, float]) -> np.ndarray:

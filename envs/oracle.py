@@ -32,7 +32,7 @@ def pymunk_space(core: Any) -> pymunk.Space:
     starts, ends = wall_segments(core.scenario.arena_size)
     for a, b in zip(starts, ends, strict=True):
         space.add(pymunk.Segment(static, tuple(a), tuple(b), 0.0))
-    for obstacle in core.scenario.obstacles:
+    for obstacle in core.obstacles:
         if isinstance(obstacle, CircleObstacle):
             space.add(pymunk.Circle(static, obstacle.radius, obstacle.center))
         elif isinstance(obstacle, PolygonObstacle):

@@ -89,7 +89,7 @@ def render_frame(
 ) -> np.ndarray:
     """Draw the current state of a ``NavCore`` as an RGB image.
 
-    Draws the arena and its walls, the obstacles (circles and polygons), each robot as a
+    Draws the arena and its walls, the episode's obstacles (circles and polygons), each robot as a
     coloured disc of the robot radius with a black heading line, its goal as a circle outline of
     the same colour, optionally the lidar rays of the current scan (from
     ``core.last_scan_points``; beams with a return, range below the sensor's ``core.max_range``,
@@ -99,10 +99,10 @@ def render_frame(
 
     Args:
         core: the simulator core (``envs.core.NavCore`` or any object with the same state
-            attributes: ``scenario.arena_size``, ``scenario.obstacles``, ``positions``,
-            ``headings``, ``goals``, ``radius``, ``arrived``, ``collided`` and, as used,
-            ``last_scan_points``, ``last_scan_ranges``, ``max_range`` (m),
-            ``position_history``).
+            attributes: ``scenario.arena_size``, ``obstacles`` (the current episode's, random
+            ones included), ``positions``, ``headings``, ``goals``, ``radius``, ``arrived``,
+            ``collided`` and, as used, ``last_scan_points``, ``last_scan_ranges``,
+            ``max_range`` (m), ``position_history``).
         show_lidar: draw the lidar rays of the current scan.
         show_trajectories: draw each robot's path so far.
         pixels_per_metre: image scale, pixels per metre.
@@ -122,7 +122,7 @@ def render_frame(
         [*corners[0], *corners[1]], fill=_ARENA_FILL, outline=_WALL, width=max(2, int(ppm / 20))
     )
 
-    for obstacle in scenario.obstacles:
+    for obstacle in core.obstacles:
         if _is_circle(obstacle):
             draw.ellipse(canvas.circle_box(obstacle.center, obstacle.radius), fill=_OBSTACLE)
         else:
@@ -302,11 +302,12 @@ def plot_trajectories(
 
 
 def plot_core(core: Any, path: str | os.PathLike, *, title: str | None = None) -> Path:
-    """:func:`plot_trajectories` of the episode recorded in a ``NavCore`` so far."""
+    """:func:`plot_trajectories` of the episode recorded in a ``NavCore`` so far (with that
+    episode's obstacles, ``core.obstacles``)."""
     return plot_trajectories(
         core.position_history,
         core.goals,
-        core.scenario.obstacles,
+        core.obstacles,
         core.scenario.arena_size,
         path,
         title=title,

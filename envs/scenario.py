@@ -13,6 +13,23 @@ border:
 - ``[[obstacles]]``: ``type = "circle"`` with ``center = [x, y]``, ``radius``;
   ``type = "polygon"`` with convex ``vertices = [[x, y], ...]`` (either orientation, stored CCW);
   ``type = "box"`` with ``center``, ``size = [sx, sy]`` and optional ``angle`` (rad, CCW)
+- ``[random_obstacles]`` (optional): obstacles drawn anew at every reset, after the fixed ones
+  and before the starts and goals (see :func:`sample_obstacles`):
+
+  - ``count = [min, max]`` (integers >= 0, inclusive; or one integer): how many, uniform;
+  - ``types`` (default ``["circle", "box"]``): the shapes, each obstacle's drawn uniformly;
+  - ``radius_range = [min, max]`` (m, default ``[0.2, 0.6]``): circle radius, uniform;
+  - ``side_range = [min, max]`` (m, default ``[0.3, 1.2]``): each side of a box, drawn
+    independently, uniform; the box angle is uniform in [0, pi);
+  - ``clearance`` (m, default 0.3): least surface gap to the walls, to the fixed obstacles and
+    between random obstacles;
+  - ``max_tries`` (default 1000): candidate positions per obstacle.
+
+  A random obstacle also keeps ``robot_radius + sampling.obstacle_clearance`` from the starts and
+  goals known before it is drawn (``mode = "fixed"`` points, points given to the reset); the
+  starts and goals drawn after it keep the usual clearances from it. Not available with
+  ``mode = "circle"``. Checked on loading: the largest circle and box fit in the empty arena
+  with the clearance.
 - ``[sampling]``: where the robots start and go. ``obstacle_clearance`` and ``wall_clearance``
   (gap between the robot's edge and the obstacle / wall, m, default 0.3 each) apply to every
   mode. The modes:
@@ -42,13 +59,20 @@ import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from envs.geometry import ObstacleGeometry, is_convex_ccw, polygon_area, wall_distance
+from envs.geometry import (
+    ObstacleGeometry,
+    is_convex_ccw,
+    polygon_area,
+    shape_gaps,
+    wall_distance,
+)
 from envs.reward import RewardConfig
 
 _TOP_KEYS = {
@@ -60,6 +84,7 @@ _TOP_KEYS = {
     "time_limit_s",
     "goal_tolerance_m",
     "obstacles",
+    "random_obstacles",
     "sampling",
     "reward",
 }
@@ -80,6 +105,15 @@ _SAMPLING_DEFAULTS: dict[str, Any] = {
     "headings": None,
 }
 _FIXED_KEYS = ("starts", "goals", "headings")
+RANDOM_OBSTACLE_TYPES = ("circle", "box")
+_RANDOM_OBSTACLE_DEFAULTS: dict[str, Any] = {
+    "types": list(RANDOM_OBSTACLE_TYPES),
+    "radius_range": [0.2, 0.6],
+    "side_range": [0.3, 1.2],
+    "clearance": 0.3,
+    "max_tries": 1000,
+}
+_OBSTACLE_BATCH = 64
 
 
 @dataclass(frozen=True)
@@ -95,6 +129,31 @@ class PolygonObstacle:
     """Static convex polygon: ``vertices`` ((x, y), ...) in m, world frame, counter-clockwise."""
 
     vertices: tuple[tuple[float, float], ...]
+
+
+Obstacle = CircleObstacle | PolygonObstacle
+
+
+@dataclass(frozen=True)
+class RandomObstacleConfig:
+    """Obstacles drawn at every reset (the ``[random_obstacles]`` table, module docstring).
+
+    Attributes:
+        count: (min, max) number of obstacles, inclusive, uniform.
+        types: the shapes to draw from ("circle", "box"), uniformly.
+        radius_range: (min, max) circle radius, m, uniform.
+        side_range: (min, max) box side, m; each side drawn independently, uniform.
+        clearance: least surface gap (m) to the walls, the fixed and the other random obstacles.
+        max_tries: candidate positions per obstacle (drawn in batches of 64, so rounded up to
+            a multiple of 64).
+    """
+
+    count: tuple[int, int]
+    types: tuple[str, ...]
+    radius_range: tuple[float, float]
+    side_range: tuple[float, float]
+    clearance: float
+    max_tries: int
 
 
 @dataclass(frozen=True)
@@ -133,15 +192,20 @@ class Scenario:
     arena_size: tuple[float, float]
     time_limit_s: float
     goal_tolerance_m: float
-    obstacles: tuple[CircleObstacle | PolygonObstacle, ...]
+    obstacles: tuple[Obstacle, ...]
+    random_obstacles: RandomObstacleConfig | None
     sampling: SamplingConfig
     reward: RewardConfig
     raw: dict[str, Any] = field(repr=False, compare=False)
 
-    @property
+    @cached_property
     def geometry(self) -> ObstacleGeometry:
-        """The static obstacles as arrays for distance queries."""
-        return _obstacle_geometry(self.obstacles)
+        """The fixed obstacles (``obstacles``) as arrays for distance queries.
+
+        An episode's obstacles, random ones included, are ``NavCore.obstacles`` and
+        ``NavCore.geometry`` (drawn by :func:`sample_episode`).
+        """
+        return obstacle_geometry(self.obstacles)
 
     @property
     def max_steps(self) -> int:
@@ -149,9 +213,8 @@ class Scenario:
         return round(self.time_limit_s / 0.1)
 
 
-def _obstacle_geometry(
-    obstacles: tuple[CircleObstacle | PolygonObstacle, ...],
-) -> ObstacleGeometry:
+def obstacle_geometry(obstacles: tuple[Obstacle, ...]) -> ObstacleGeometry:
+    """Circles and polygons as one :class:`ObstacleGeometry` (circles, then polygons, in order)."""
     circles = [(o.center, o.radius) for o in obstacles if isinstance(o, CircleObstacle)]
     polys = [np.array(o.vertices) for o in obstacles if isinstance(o, PolygonObstacle)]
     return ObstacleGeometry.build(circles, polys)
@@ -270,7 +333,16 @@ def _validate(raw: dict[str, Any]) -> Scenario:
     sampling_raw = raw.get("sampling", {})
     if not isinstance(sampling_raw, Mapping):
         raise ValueError("field 'sampling': expected a table")
-    sampling = _sampling(sampling_raw, arena, num, radius, _obstacle_geometry(obstacles))
+    sampling = _sampling(sampling_raw, arena, num, radius, obstacle_geometry(obstacles))
+
+    random_obstacles = None
+    if "random_obstacles" in raw:
+        random_obstacles = _random_obstacles(raw["random_obstacles"], arena)
+        if sampling.mode == "circle":
+            raise ValueError(
+                "field 'random_obstacles': not available with sampling.mode = 'circle' (the "
+                "circle layout is drawn after the obstacles and could land on one)"
+            )
 
     reward_raw = raw.get("reward", {})
     if not isinstance(reward_raw, Mapping):
@@ -286,13 +358,14 @@ def _validate(raw: dict[str, Any]) -> Scenario:
         time_limit_s=time_limit,
         goal_tolerance_m=tolerance,
         obstacles=obstacles,
+        random_obstacles=random_obstacles,
         sampling=sampling,
         reward=reward,
         raw=copy.deepcopy(raw),
     )
 
 
-def _obstacle(raw: Any, k: int, arena: tuple[float, float]) -> CircleObstacle | PolygonObstacle:
+def _obstacle(raw: Any, k: int, arena: tuple[float, float]) -> Obstacle:
     where = f"obstacles[{k}]."
     if not isinstance(raw, Mapping):
         raise ValueError(f"field 'obstacles[{k}]': expected a table, got {raw!r}")
@@ -327,9 +400,7 @@ def _obstacle(raw: Any, k: int, arena: tuple[float, float]) -> CircleObstacle | 
             or not math.isfinite(angle)
         ):
             raise ValueError(f"field {where}'angle': expected a finite number, got {angle!r}")
-        c, s = math.cos(angle), math.sin(angle)
-        local = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]]) / 2.0
-        verts = local @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+        verts = _box_vertices((cx, cy), (sx, sy), angle)
     else:
         vertices = raw["vertices"]
         if not isinstance(vertices, list) or len(vertices) < 3:
@@ -342,6 +413,98 @@ def _obstacle(raw: Any, k: int, arena: tuple[float, float]) -> CircleObstacle | 
     if np.any(verts < -1e-9) or np.any(verts[:, 0] > w + 1e-9) or np.any(verts[:, 1] > h + 1e-9):
         raise ValueError(f"field {where[:-1]}: {kind} is outside the arena [0, {w}] x [0, {h}]")
     return PolygonObstacle(tuple((float(x), float(y)) for x, y in verts))
+
+
+def _box_vertices(
+    center: tuple[float, float] | np.ndarray, size: tuple[float, float] | np.ndarray, angle: float
+) -> np.ndarray:
+    """Corners [4, 2] (m, counter-clockwise) of a ``size`` box at ``center`` turned by ``angle``
+    (rad, CCW)."""
+    c, s = math.cos(angle), math.sin(angle)
+    sx, sy = size
+    local = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]]) / 2.0
+    return local @ np.array([[c, s], [-s, c]]) + np.asarray(center, dtype=float)
+
+
+def _value_range(raw: Mapping[str, Any], key: str, where: str) -> tuple[float, float]:
+    """A ``[min, max]`` pair (m) of finite numbers with ``0 < min <= max``."""
+    value = raw[key]
+    ok = isinstance(value, list) and len(value) == 2
+    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    if not ok or not all(math.isfinite(v) for v in value) or not 0 < value[0] <= value[1]:
+        raise ValueError(
+            f"field '{where}{key}': expected [min, max] (m), finite with 0 < min <= max, "
+            f"got {value!r}"
+        )
+    return float(value[0]), float(value[1])
+
+
+def _random_obstacles(raw: Any, arena: tuple[float, float]) -> RandomObstacleConfig:
+    """Validated ``[random_obstacles]`` table."""
+    where = "random_obstacles."
+    if not isinstance(raw, Mapping):
+        raise ValueError(f"field 'random_obstacles': expected a table, got {raw!r}")
+    valid = {"count", *_RANDOM_OBSTACLE_DEFAULTS}
+    unknown = sorted(set(raw) - valid)
+    if unknown:
+        raise ValueError(
+            f"field 'random_obstacles': unknown key(s) {unknown}; valid keys: {sorted(valid)}"
+        )
+    if "count" not in raw:
+        raise ValueError("field 'random_obstacles.count': missing")
+    merged = {**_RANDOM_OBSTACLE_DEFAULTS, **raw}
+    count = merged["count"]
+    bounds = count if isinstance(count, list) else [count, count]
+    is_int = [isinstance(v, int) and not isinstance(v, bool) for v in bounds]
+    if len(bounds) != 2 or not all(is_int) or not 0 <= bounds[0] <= bounds[1]:
+        raise ValueError(
+            "field 'random_obstacles.count': expected an integer >= 0 or [min, max] with "
+            f"integers 0 <= min <= max, got {count!r}"
+        )
+    types = merged["types"]
+    known = isinstance(types, list) and all(t in RANDOM_OBSTACLE_TYPES for t in types)
+    if not known or not types or len(set(types)) != len(types):
+        raise ValueError(
+            f"field 'random_obstacles.types': expected distinct names out of "
+            f"{list(RANDOM_OBSTACLE_TYPES)}, at least one, got {types!r}"
+        )
+    radius_range = _value_range(merged, "radius_range", where)
+    side_range = _value_range(merged, "side_range", where)
+    clearance = merged["clearance"]
+    if (
+        isinstance(clearance, bool)
+        or not isinstance(clearance, int | float)
+        or not math.isfinite(clearance)
+        or clearance < 0
+    ):
+        raise ValueError(
+            f"field 'random_obstacles.clearance': expected a finite number >= 0 (m), "
+            f"got {clearance!r}"
+        )
+    tries = merged["max_tries"]
+    if isinstance(tries, bool) or not isinstance(tries, int) or tries < 1:
+        raise ValueError(
+            f"field 'random_obstacles.max_tries': expected an integer >= 1, got {tries!r}"
+        )
+    room = min(arena)
+    if "circle" in types and 2.0 * (radius_range[1] + clearance) > room:
+        raise ValueError(
+            f"field 'random_obstacles.radius_range': a circle of radius {radius_range[1]} m with "
+            f"clearance {clearance} m does not fit in the arena {list(arena)}"
+        )
+    if "box" in types and math.sqrt(2.0) * side_range[1] + 2.0 * clearance > room:
+        raise ValueError(
+            f"field 'random_obstacles.side_range': a turned box of side {side_range[1]} m with "
+            f"clearance {clearance} m does not fit in the arena {list(arena)}"
+        )
+    return RandomObstacleConfig(
+        count=(bounds[0], bounds[1]),
+        types=tuple(types),
+        radius_range=radius_range,
+        side_range=side_range,
+        clearance=float(clearance),
+        max_tries=tries,
+    )
 
 
 def _sampling(
@@ -495,6 +658,128 @@ def _headings(value: Any, num_robots: int) -> tuple[float, ...]:
     return tuple(float(v) for v in value)
 
 
+@dataclass(frozen=True)
+class EpisodeLayout:
+    """What a reset draws (world frame, m): see :func:`sample_episode`.
+
+    Attributes:
+        obstacles: the fixed obstacles, then the random ones in the order drawn.
+        geometry: ``obstacles`` as arrays for distance queries and ray casting.
+        starts, goals: [N, 2] positions (m).
+        headings: [N] start headings (rad).
+    """
+
+    obstacles: tuple[Obstacle, ...]
+    geometry: ObstacleGeometry
+    starts: np.ndarray
+    headings: np.ndarray
+    goals: np.ndarray
+
+
+def sample_episode(
+    scenario: Scenario,
+    rng: np.random.Generator,
+    *,
+    starts: np.ndarray | None = None,
+    headings: np.ndarray | None = None,
+    goals: np.ndarray | None = None,
+) -> EpisodeLayout:
+    """The obstacles, starts, headings and goals of one episode, drawn from ``rng`` only.
+
+    First the obstacles (:func:`sample_obstacles`; they keep clear of the ``mode = "fixed"``
+    points and of the given ``starts`` / ``goals``), then the starts, goals and headings
+    (:func:`sample_starts_goals`, clear of every obstacle of the episode). Without
+    ``[random_obstacles]`` nothing is drawn for the obstacles, so a seed keeps its layout.
+    """
+    sampling = scenario.sampling  # its starts / goals are None unless mode = "fixed"
+    known = (
+        sampling.starts if starts is None else starts,
+        sampling.goals if goals is None else goals,
+    )
+    points = [np.asarray(p, dtype=float).reshape(-1, 2) for p in known if p is not None]
+    keep_clear = np.concatenate(points) if points else None
+    obstacles = sample_obstacles(scenario, rng, keep_clear=keep_clear)
+    if scenario.random_obstacles is None:
+        geometry = scenario.geometry
+    else:
+        geometry = obstacle_geometry(obstacles)
+    starts, headings, goals = sample_starts_goals(
+        scenario, rng, starts=starts, headings=headings, goals=goals, geometry=geometry
+    )
+    return EpisodeLayout(obstacles, geometry, starts, headings, goals)
+
+
+def sample_obstacles(
+    scenario: Scenario, rng: np.random.Generator, *, keep_clear: np.ndarray | None = None
+) -> tuple[Obstacle, ...]:
+    """The obstacles of one episode: the fixed ones, then those of ``[random_obstacles]``.
+
+    Without ``[random_obstacles]`` the fixed obstacles are returned and nothing is drawn. Else,
+    from ``rng`` in this order: the count; per obstacle its type, its shape (radius; or both
+    sides, then the angle in [0, pi)), then candidate centres in batches, uniform over the
+    positions where the shape keeps ``clearance`` from the walls, until one also keeps
+    ``clearance`` from every obstacle placed so far (fixed ones included) and
+    ``robot_radius + sampling.obstacle_clearance`` from each ``keep_clear`` point ([P, 2], m).
+    The shape is not redrawn, so sizes stay uniform over their ranges.
+
+    Raises:
+        RuntimeError: an arena too full: ``max_tries`` candidates for one obstacle did not fit
+            (the message names the scenario, the obstacle and its shape). Fewer obstacles are
+            never placed silently.
+    """
+    config = scenario.random_obstacles
+    if config is None:
+        return scenario.obstacles
+    width, height = scenario.arena_size
+    robot_gap = scenario.robot_radius + scenario.sampling.obstacle_clearance
+    keep_clear = np.zeros((0, 2)) if keep_clear is None else np.asarray(keep_clear, dtype=float)
+    placed, geometry = list(scenario.obstacles), scenario.geometry
+    count = int(rng.integers(config.count[0], config.count[1] + 1))
+    for k in range(count):
+        kind = config.types[int(rng.integers(len(config.types)))]
+        if kind == "circle":
+            radius = float(rng.uniform(*config.radius_range))
+            shape = ObstacleGeometry.build([((0.0, 0.0), radius)], [])
+            half_extent = np.array([radius, radius])
+            what = f"circle of radius {radius:.3f} m"
+        else:
+            sides = rng.uniform(*config.side_range, size=2)
+            angle = float(rng.uniform(0.0, np.pi))
+            corners = _box_vertices((0.0, 0.0), sides, angle)
+            shape = ObstacleGeometry.build([], [corners])
+            half_extent = np.abs(corners).max(axis=0)
+            what = f"box of {sides[0]:.3f} m x {sides[1]:.3f} m"
+        low = half_extent + config.clearance
+        high = np.array([width, height]) - half_extent - config.clearance
+        center = None
+        for _ in range(math.ceil(config.max_tries / _OBSTACLE_BATCH)):
+            candidates = rng.uniform(low, high, size=(_OBSTACLE_BATCH, 2))
+            ok = shape_gaps(shape, candidates, geometry) >= config.clearance
+            if len(keep_clear):
+                relative = keep_clear[None] - candidates[:, None]  # [B, P, 2]
+                to_points = shape.signed_distance(relative.reshape(-1, 2))
+                ok &= to_points.reshape(len(candidates), -1).min(axis=1) >= robot_gap
+            hits = np.flatnonzero(ok)
+            if len(hits):
+                center = candidates[hits[0]]
+                break
+        if center is None:
+            raise RuntimeError(
+                f"scenario {scenario.name}: could not place random obstacle {k + 1} of {count} "
+                f"(a {what}) after {config.max_tries} tries: the arena is too full; lower "
+                "random_obstacles.count, the sizes or random_obstacles.clearance, or raise "
+                "random_obstacles.max_tries"
+            )
+        if kind == "circle":
+            obstacle: Obstacle = CircleObstacle((float(center[0]), float(center[1])), radius)
+        else:
+            vertices = _box_vertices(center, sides, angle)
+            obstacle = PolygonObstacle(tuple((float(x), float(y)) for x, y in vertices))
+        placed.append(obstacle)
+        geometry = obstacle_geometry(tuple(placed))
+    return tuple(placed)
+
+
 def sample_starts_goals(
     scenario: Scenario,
     rng: np.random.Generator,
@@ -502,11 +787,14 @@ def sample_starts_goals(
     starts: np.ndarray | None = None,
     headings: np.ndarray | None = None,
     goals: np.ndarray | None = None,
+    geometry: ObstacleGeometry | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Start positions [N, 2], start headings [N] (rad) and goals [N, 2] (world frame, m).
 
-    ``starts``, ``headings`` and ``goals``, when given, are used as they are (not checked) and
-    only the missing ones are drawn, with the scenario's mode:
+    ``geometry`` is the obstacles the drawn points keep clear of (default: the scenario's fixed
+    obstacles; :func:`sample_episode` passes the episode's). ``starts``, ``headings`` and
+    ``goals``, when given, are used as they are (not checked) and only the missing ones are
+    drawn, with the scenario's mode:
 
     * ``random``: rejection sampling (raises RuntimeError when ``sampling.max_tries``
       candidates per robot do not suffice); given starts (goals) are the reference for
@@ -522,6 +810,7 @@ def sample_starts_goals(
     """
     s = scenario.sampling
     n = scenario.num_robots
+    geometry = scenario.geometry if geometry is None else geometry
     starts = None if starts is None else np.array(starts, dtype=float)
     goals = None if goals is None else np.array(goals, dtype=float)
     if s.mode == "fixed":
@@ -530,13 +819,12 @@ def sample_starts_goals(
     elif s.mode == "circle":
         center = _circle_center(scenario)
         if starts is None and goals is None:
-            starts, goals = _circle_layout(scenario, rng)
+            starts, goals = _circle_layout(scenario, geometry, rng)
         elif goals is None:
             goals = 2.0 * center - starts
         elif starts is None:
             starts = 2.0 * center - goals
     else:
-        geometry = scenario.geometry
         if starts is None:
             starts = _rejection(scenario, geometry, rng, goals, s.min_start_separation, "start")
         if goals is None:
@@ -560,7 +848,9 @@ def _circle_center(scenario: Scenario) -> np.ndarray:
     return np.array(center if center is not None else (w / 2.0, h / 2.0))
 
 
-def _circle_layout(scenario: Scenario, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _circle_layout(
+    scenario: Scenario, geometry: ObstacleGeometry, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     s = scenario.sampling
     n = scenario.num_robots
     center = _circle_center(scenario)
@@ -582,7 +872,7 @@ def _circle_layout(scenario: Scenario, rng: np.random.Generator) -> tuple[np.nda
             f"scenario {scenario.name}: the circle of radius {s.radius} m does not fit in the "
             f"arena with wall_clearance {s.wall_clearance} m"
         )
-    clear = scenario.geometry.signed_distance(np.concatenate([starts, goals]))
+    clear = geometry.signed_distance(np.concatenate([starts, goals]))
     if np.any(clear < scenario.robot_radius + s.obstacle_clearance):
         raise RuntimeError(f"scenario {scenario.name}: a circle position lies too near an obstacle")
     return starts, goals

@@ -27,7 +27,15 @@ radius = 0.4
 """
 
 
-BUILTIN = ["circle_crossing", "circle_crossing_16", "dense_4", "empty_8", "sparse_4"]
+BUILTIN = [
+    "circle_crossing",
+    "circle_crossing_16",
+    "dense_4",
+    "empty_8",
+    "sparse_4",
+    "train_4",
+    "train_8",
+]
 
 FIXED = """
 name = "fixed3"

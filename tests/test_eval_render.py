@@ -37,6 +37,7 @@ def fake_core(num_steps: int = 3, ranges: np.ndarray | None = None) -> SimpleNam
     )
     return SimpleNamespace(
         scenario=scenario,
+        obstacles=scenario.obstacles,
         positions=positions,
         headings=np.array([0.0, np.pi / 2]),
         goals=np.array([[8.0, 2.0], [2.0, 2.0]]),

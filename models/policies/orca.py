@@ -1,8 +1,8 @@
 """ORCA: Optimal Reciprocal Collision Avoidance, a privileged reference policy.
 
 :class:`ORCAPolicy` wraps the RVO2 library (``pyrvo``) and reads the ground-truth state of the
-simulator (``env.unwrapped.core``: positions, velocities, goals, obstacles): it is a privileged,
-centralised-information reference, not a sensor-based method.
+simulator (``env.unwrapped.core``: positions, velocities, goals, the episode's obstacles): it is
+a privileged, centralised-information reference, not a sensor-based method.
 """
 
 from __future__ import annotations
@@ -44,14 +44,14 @@ class ORCAPolicy(JSONParameters):
     """Optimal Reciprocal Collision Avoidance (RVO2 via ``pyrvo``) for differential-drive robots.
 
     ``reset(env)`` builds an RVO simulator from ``env.unwrapped.core``: one agent per robot
-    (radius = robot radius + ``radius_margin``), obstacles as polygons (circles circumscribed by
-    ``circle_segments``-gons) and the four arena walls as slabs outside the arena. Each call
-    copies the robots' true positions and world velocity vectors ``v * (cos th, sin th)`` into
-    the simulator, sets each preferred velocity towards the goal with speed
-    ``min(v_max, k_pref * distance)``, runs one ORCA step of ``dt`` and converts the resulting
-    holonomic velocity into ``(v, w)`` with :func:`unicycle_tracking` (heading error to the
-    velocity's direction -> w; v = |vel| * max(cos err, 0)). Robots that arrived or collided
-    stay in the simulator as static agents with zero preferred velocity.
+    (radius = robot radius + ``radius_margin``), the episode's obstacles (``core.obstacles``) as
+    polygons (circles circumscribed by ``circle_segments``-gons) and the four arena walls as
+    slabs outside the arena. Each call copies the robots' true positions and world velocity
+    vectors ``v * (cos th, sin th)`` into the simulator, sets each preferred velocity towards the
+    goal with speed ``min(v_max, k_pref * distance)``, runs one ORCA step of ``dt`` and converts
+    the resulting holonomic velocity into ``(v, w)`` with :func:`unicycle_tracking` (heading
+    error to the velocity's direction -> w; v = |vel| * max(cos err, 0)). Robots that arrived or
+    collided stay in the simulator as static agents with zero preferred velocity.
 
     Args:
         neighbor_dist: agents considered within this distance, m.
@@ -99,8 +99,7 @@ class ORCAPolicy(JSONParameters):
         )
         for position in np.asarray(core.positions, dtype=float):
             sim.add_agent((float(position[0]), float(position[1])))
-        scenario = core.scenario
-        for obstacle in scenario.obstacles:
+        for obstacle in core.obstacles:  # this episode's, random ones included
             if hasattr(obstacle, "radius") and hasattr(obstacle, "center"):
                 polygon = _circle_polygon(
                     np.asarray(obstacle.center, dtype=float),
@@ -110,7 +109,7 @@ class ORCAPolicy(JSONParameters):
             else:
                 polygon = _ccw(np.asarray(obstacle.vertices, dtype=float))
             sim.add_obstacle(polygon)
-        width, height = (float(s) for s in scenario.arena_size)
+        width, height = (float(s) for s in core.scenario.arena_size)
         slab = 1.0
         walls = (
             [(-slab, -slab), (width + slab, -slab), (width + slab, 0.0), (-slab, 0.0)],

@@ -175,28 +175,28 @@ class ReplayBuffer:
         return out
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the whole buffer, counters and sampling RNG state atomically (``.npz``)."""
-        arrays = {f"obs/{k}": v for k, v in self._obs.items()}
-        arrays |= {f"data/{k}": v for k, v in self._data.items()}
+        """Write the filled part of the buffer, its counters and the sampling RNG state
+        atomically (``.npz``, uncompressed: the maps are bit-packed already)."""
 
         def spec(fields: dict[str, Field]) -> dict[str, list[Any]]:
             return {k: [list(f.shape), f.dtype, f.binary] for k, f in fields.items()}
 
+        slots, rows = min(self.obs_written, self.slots), len(self)
+        arrays = {f"obs/{k}": v[:slots] for k, v in self._obs.items()}
+        arrays |= {f"data/{k}": v[:rows] for k, v in self._data.items()}
         meta = {
             "capacity": self.capacity,
             "slots": self.slots,
             "obs_written": self.obs_written,
             "added": self.added,
             "rng": self.rng.bit_generator.state,
-            "obs_fields": {
-                k: [list(f.shape), f.dtype, f.binary] for k, f in self.obs_fields.items()
-            },
-            "fields": {k: [list(f.shape), f.dtype, f.binary] for k, f in self.fields.items()},
+            "obs_fields": spec(self.obs_fields),
+            "fields": spec(self.fields),
         }
         with atomic_path(Path(path)) as tmp, open(tmp, "wb") as handle:
             np.savez(
-                handle, meta=np.array(json.dumps(meta)), slot_stamp=self._slot_stamp,
-                ends=self._ends, stamps=self._stamps, **arrays,
+                handle, meta=np.array(json.dumps(meta)), slot_stamp=self._slot_stamp[:slots],
+                ends=self._ends[:rows], stamps=self._stamps[:rows], **arrays,
             )  # fmt: skip
         return Path(path)
 
@@ -213,13 +213,15 @@ class ReplayBuffer:
                 meta["capacity"], fields(meta["obs_fields"]), fields(meta["fields"]),
                 slack_slots=meta["slots"] - meta["capacity"],
             )  # fmt: skip
+            slots = min(int(meta["obs_written"]), buffer.slots)
+            rows = min(int(meta["added"]), buffer.capacity)
             for k in buffer._obs:
-                buffer._obs[k][...] = blob[f"obs/{k}"]
+                buffer._obs[k][:slots] = blob[f"obs/{k}"]
             for k in buffer._data:
-                buffer._data[k][...] = blob[f"data/{k}"]
-            buffer._slot_stamp[...] = blob["slot_stamp"]
-            buffer._ends[...] = blob["ends"]
-            buffer._stamps[...] = blob["stamps"]
+                buffer._data[k][:rows] = blob[f"data/{k}"]
+            buffer._slot_stamp[:slots] = blob["slot_stamp"]
+            buffer._ends[:rows] = blob["ends"]
+            buffer._stamps[:rows] = blob["stamps"]
         buffer.obs_written, buffer.added = int(meta["obs_written"]), int(meta["added"])
         buffer.rng.bit_generator.state = meta["rng"]
         return buffer

@@ -1,0 +1,321 @@
+"""Train a shared navigation policy with TD3, with or without the CBF filter in the loop.
+
+The paper's Algorithm 1 and the learned rows of its Table I::
+
+    python -m models.rl.train --method rl_cbf_joint --scenario train_4 --seed 0 --episodes 200
+
+Methods (``--method``):
+
+* ``rl``: no filter; reward ``r_g`` = the env's reward (progress, arrival, collision penalty,
+  proximity penalty; :class:`envs.reward.RewardConfig`).
+* ``rl_cbf_refine``: every action passes the filter at training (and evaluation); reward ``r_g``.
+* ``rl_cbf_joint``: the filter in the loop and the reward ``r = r_g + r_c`` with ``r_g`` the
+  goal terms alone (no collision or proximity penalty, as in the paper) and ``r_c <= 0`` the
+  filter's CBF reward of that robot (``FilterResult.r_c``).
+
+Every robot of the team acts with the one policy; the transitions of every robot that was
+active before the step go into one replay memory: ``(s, a, a*, r, s', done)`` with ``a`` the
+nominal (policy) action and ``a*`` the executed one, both normalised to ``[-1, 1]``;
+``--critic-action`` picks the one the critic learns on. ``done`` is the robot's own
+termination (arrived or collided); a time limit bootstraps.
+
+Steps: uniformly random normalised actions for the first ``random_steps`` steps, then the
+policy plus Gaussian noise (``exploration_noise``, multiplied by ``noise_decay`` per episode
+after ``noise_decay_after`` episodes); one TD3 update every ``update_every`` env steps once
+``random_steps`` have been taken.
+
+Outputs in ``--out`` (default ``runs/<method>/<scenario>/seed<k>``): ``config.json`` (this
+config), ``episodes.csv`` (one row per episode: success and collision rates of the team,
+steps, mean return, noise, seconds spent in env / filter / policy / updates), TensorBoard
+events in ``tb/``, ``policy.pt`` (the actor and its config, the file evaluation loads) and
+``checkpoint/`` (everything to resume: networks, optimisers, replay memory, RNG states,
+counters; written every ``checkpoint_every`` episodes). A run given an ``--out`` that holds a
+checkpoint resumes from it and gives the same result as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import tyro
+from tqdm import tqdm
+
+from cbfqp import FilterConfig
+from cbfqp.actions import ActionBounds
+from cbfqp.wrappers import SafetyFilterWrapper
+from envs import MultiRobotNavGymEnv
+from envs.files import atomic_path, write_text_atomic
+from models.policies.td3 import TD3Policy
+from models.rl.networks import Actor, NetConfig, TwinCritic, network_inputs, to_tensors
+from models.rl.replay import Field, ReplayBuffer
+from models.rl.td3 import TD3, TD3Config, normalise_action, scale_action
+
+METHODS = ("rl", "rl_cbf_refine", "rl_cbf_joint")
+FILTERED = ("rl_cbf_refine", "rl_cbf_joint")
+EPISODE_COLUMNS = (
+    "episode", "steps", "global_step", "success", "collision", "timeout", "mean_return",
+    "mean_r_c", "interventions", "noise", "env_s", "filter_s", "policy_s", "update_s",
+)  # fmt: skip
+
+
+@dataclass
+class TrainConfig:
+    method: Literal["rl", "rl_cbf_refine", "rl_cbf_joint"] = "rl_cbf_joint"
+    """rl: no filter; rl_cbf_refine: filter, env reward; rl_cbf_joint: filter, r_g + r_c"""
+    scenario: str = "train_4"
+    """training scenario (built-in name or TOML path; not an evaluation scene)"""
+    seed: int = 0
+    """seeds the networks, the noise, the replay sampling and the episodes (env seeds)"""
+    episodes: int = 200
+    """training episodes (a resumed run continues up to this many)"""
+    max_episode_steps: int = 400
+    """steps per training episode at most (the scenario's time limit is set to this)"""
+    random_steps: int = 3_000
+    """uniformly random actions for this many env steps (Algorithm 1's E)"""
+    exploration_noise: float = 0.2
+    """std of the Gaussian noise on the normalised action"""
+    noise_decay_after: int = 30
+    """episodes at full exploration noise"""
+    noise_decay: float = 0.98
+    """the noise is multiplied by this per episode after noise_decay_after"""
+    batch_size: int = 64
+    """transitions per TD3 update"""
+    update_every: int = 2
+    """env steps per TD3 update (1: one update per step)"""
+    buffer_capacity: int = 400_000
+    """robot transitions kept in the replay memory"""
+    critic_action: Literal["nominal", "executed"] = "executed"
+    """the action the critic learns on: the policy's (judged by r_c) or the filter's"""
+    td3: TD3Config = field(default_factory=TD3Config)
+    """TD3 hyper-parameters"""
+    net: NetConfig = field(default_factory=NetConfig)
+    """actor / critic shapes"""
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    """the safety filter (quasi-static world model) of the filtered methods"""
+    checkpoint_every: int = 10
+    """episodes between checkpoints (and at the end)"""
+    out: Path | None = None
+    """run directory (default runs/<method>/<scenario stem>/seed<seed>)"""
+    threads: int = 2
+    """torch CPU threads"""
+    progress: bool = True
+    """show a progress bar"""
+
+
+def run_dir(config: TrainConfig) -> Path:
+    """The run's output directory."""
+    if config.out is not None:
+        return Path(config.out)
+    return Path("runs") / config.method / Path(config.scenario).stem / f"seed{config.seed}"
+
+
+def make_env(config: TrainConfig) -> Any:
+    """The team env of the training scenario, with the filter for the filtered methods."""
+    reward = None
+    if config.method == "rl_cbf_joint":  # r_g: the goal terms alone
+        reward = {"collision_penalty": 0.0, "proximity_weight": 0.0}
+    env = MultiRobotNavGymEnv(
+        config.scenario, time_limit_s=config.max_episode_steps * config.filter.dt, reward=reward
+    )
+    if config.method in FILTERED:
+        env = SafetyFilterWrapper(env, config=config.filter)
+    return env
+
+
+def save_checkpoint(out: Path, agent: TD3, buffer: ReplayBuffer, progress: dict[str, Any]) -> None:
+    """Write ``checkpoint/ep<k>/`` (agent state, replay memory), then point ``latest.json`` at
+    it and drop the older one: a kill at any moment leaves one complete checkpoint."""
+    root = out / "checkpoint"
+    target = root / f"ep{progress['episode']:05d}"
+    if target.exists():
+        shutil.rmtree(target)
+    with atomic_path(target / "state.pt") as tmp:
+        torch.save({"agent": agent.state_dict(), "progress": progress}, tmp)
+    buffer.save(target / "replay.npz")
+    write_text_atomic(root / "latest.json", json.dumps({"dir": target.name}) + "\n")
+    for old in root.glob("ep*"):
+        if old != target:
+            shutil.rmtree(old)
+
+
+def load_checkpoint(out: Path, agent: TD3) -> tuple[ReplayBuffer, dict[str, Any]] | None:
+    """The replay memory and progress of the latest checkpoint (agent restored in place)."""
+    latest = out / "checkpoint" / "latest.json"
+    if not latest.exists():
+        return None
+    target = out / "checkpoint" / json.loads(latest.read_text())["dir"]
+    state = torch.load(target / "state.pt", weights_only=False)
+    agent.load_state_dict(state["agent"])
+    return ReplayBuffer.load(target / "replay.npz"), state["progress"]
+
+
+def save_policy(path: Path, agent: TD3, config: TrainConfig, progress: dict[str, Any]) -> None:
+    """The actor alone (what evaluation loads, :class:`models.policies.td3.TD3Policy`)."""
+    info = {
+        "method": config.method,
+        "episodes": progress["episode"],
+        "config": json.loads(config_json(config)),
+    }
+    TD3Policy(agent.actor, config.net, info).save(path)
+
+
+def config_json(config: TrainConfig) -> str:
+    return json.dumps(asdict(config), indent=2, default=str) + "\n"
+
+
+def episodes_csv(rows: list[dict[str, Any]]) -> str:
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=EPISODE_COLUMNS)
+    writer.writeheader()
+    writer.writerows(rows)
+    return text.getvalue()
+
+
+def train(config: TrainConfig) -> dict[str, Any]:
+    """Run (or resume) one training run; returns the final progress record."""
+    torch.set_num_threads(config.threads)
+    torch.set_flush_denormal(True)  # denormal Adam moments slow every op ~100x on this CPU
+    torch.manual_seed(config.seed)
+    out = run_dir(config)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "config.json", config_json(config))
+
+    env = make_env(config)
+    filtered = config.method in FILTERED
+    bounds = ActionBounds()
+    low, high = bounds.low, bounds.high
+    agent = TD3(Actor(config.net), TwinCritic(config.net), config.td3, seed=config.seed)
+    pooled = config.net.grid // config.net.pool
+    obs_fields = {
+        "costmap": Field((config.net.frames, pooled, pooled), binary=True),
+        "goal": Field((2,)),
+        "velocity": Field((2,)),
+    }
+    transition_fields = {
+        "nominal": Field((2,)), "executed": Field((2,)), "reward": Field(()), "done": Field(()),
+    }  # fmt: skip
+    resumed = load_checkpoint(out, agent)
+    if resumed is None:
+        buffer = ReplayBuffer(config.buffer_capacity, obs_fields, transition_fields, config.seed)
+        rng = np.random.default_rng(config.seed)
+        progress: dict[str, Any] = {"episode": 0, "global_step": 0, "rows": []}
+    else:
+        buffer, progress = resumed
+        rng = np.random.default_rng()
+        rng.bit_generator.state = progress["rng"]
+    from torch.utils.tensorboard import SummaryWriter  # heavy import, only for a real run
+
+    writer = SummaryWriter(out / "tb", purge_step=progress["global_step"])  # x axis: env steps
+    bar = tqdm(total=config.episodes, initial=progress["episode"], disable=not config.progress,
+               desc=f"{config.method} seed {config.seed}")  # fmt: skip
+
+    while progress["episode"] < config.episodes:
+        episode = progress["episode"]
+        noise = config.exploration_noise * config.noise_decay ** max(
+            0, episode - config.noise_decay_after
+        )
+        obs, info = env.reset(seed=config.seed * 100_000 + episode)
+        n = np.asarray(obs["velocity"]).shape[0]
+        active = np.ones(n, dtype=bool)
+        state = network_inputs(obs, config.net)
+        slots = buffer.start(state)
+        returns, r_c_sum, interventions = np.zeros(n), np.zeros(n), 0
+        times = dict.fromkeys(("env_s", "filter_s", "policy_s", "update_s"), 0.0)
+        steps = 0
+        while steps < config.max_episode_steps:
+            steps += 1
+            t0 = time.perf_counter()
+            if progress["global_step"] < config.random_steps:
+                nominal = rng.uniform(-1.0, 1.0, (n, 2))
+            else:
+                nominal = agent.act(to_tensors(state))
+                nominal = np.clip(nominal + rng.normal(0.0, noise, (n, 2)), -1.0, 1.0)
+            t1 = time.perf_counter()
+            next_obs, _, terminated, truncated, info = env.step(scale_action(nominal, low, high))
+            t2 = time.perf_counter()
+            if filtered:
+                executed = normalise_action(info["cbf_action"], low, high)
+                r_c = np.asarray(info["cbf_r_c"], dtype=np.float64)
+                filter_s = float(env.last_result.filter_time_s)
+                interventions += int(np.asarray(info["cbf_interventions"])[active].sum())
+            else:
+                executed, r_c, filter_s = nominal, np.zeros(n), 0.0
+            reward = np.asarray(info["robot_reward"], dtype=np.float64)
+            if config.method == "rl_cbf_joint":
+                reward = reward + r_c
+            done = (np.asarray(info["arrived"]) | np.asarray(info["collided"])) & active
+            next_state = network_inputs(next_obs, config.net)
+            slots[active] = buffer.add(
+                slots[active], {k: v[active] for k, v in next_state.items()},
+                nominal=nominal[active], executed=executed[active], reward=reward[active],
+                done=done[active].astype(np.float64),
+            )  # fmt: skip
+            returns += np.where(active, reward, 0.0)
+            r_c_sum += np.where(active, r_c, 0.0)
+            active &= ~done
+            state = next_state
+            progress["global_step"] += 1
+            t3 = time.perf_counter()
+            if (
+                progress["global_step"] > config.random_steps
+                and progress["global_step"] % config.update_every == 0
+            ):
+                batch = to_tensors(buffer.sample(config.batch_size))
+                obs_b = {k: batch[f"obs/{k}"] for k in obs_fields}
+                next_b = {k: batch[f"next_obs/{k}"] for k in obs_fields}
+                metrics = agent.update(obs_b, batch[config.critic_action], batch["reward"],
+                                       next_b, batch["done"])  # fmt: skip
+                if agent.updates % 100 == 0:
+                    for key, value in metrics.items():
+                        writer.add_scalar(f"train/{key}", value, progress["global_step"])
+            t4 = time.perf_counter()
+            times["policy_s"] += t1 - t0
+            times["env_s"] += t2 - t1 - filter_s
+            times["filter_s"] += filter_s
+            times["update_s"] += t4 - t3
+            if terminated or truncated or not active.any():
+                break
+        arrived, collided = np.asarray(info["arrived"]), np.asarray(info["collided"])
+        row = {
+            "episode": episode, "steps": steps, "global_step": progress["global_step"],
+            "success": float(arrived.mean()), "collision": float(collided.mean()),
+            "timeout": float((~arrived & ~collided).mean()), "mean_return": float(returns.mean()),
+            "mean_r_c": float(r_c_sum.mean()), "interventions": interventions, "noise": noise,
+            **{k: round(v, 4) for k, v in times.items()},
+        }  # fmt: skip
+        progress["rows"].append(row)
+        for key in ("success", "collision", "mean_return", "mean_r_c", "steps"):
+            writer.add_scalar(f"episode/{key}", row[key], progress["global_step"])
+        progress["episode"] = episode + 1
+        write_text_atomic(out / "episodes.csv", episodes_csv(progress["rows"]))
+        if progress["episode"] % config.checkpoint_every == 0 or (
+            progress["episode"] == config.episodes
+        ):
+            progress["rng"] = rng.bit_generator.state
+            save_checkpoint(out, agent, buffer, progress)
+            save_policy(out / "policy.pt", agent, config, progress)
+        bar.update(1)
+        bar.set_postfix(success=f"{row['success']:.2f}", collision=f"{row['collision']:.2f}")
+    bar.close()
+    writer.close()
+    return progress
+
+
+def main() -> None:
+    progress = train(tyro.cli(TrainConfig))
+    last = progress["rows"][-10:]
+    summary = {k: float(np.mean([r[k] for r in last])) for k in ("success", "collision")}
+    print(json.dumps({"episodes": progress["episode"], "last_10": summary}))
+
+
+if __name__ == "__main__":
+    main()
