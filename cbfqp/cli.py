@@ -1,4 +1,5 @@
-"""The ``cbfqp`` command line: ``cbfqp evaluate`` (Table I) and ``cbfqp demo`` (one GIF).
+"""The ``cbfqp`` command line: ``cbfqp evaluate`` (Table I), ``cbfqp train`` (a TD3 policy) and
+``cbfqp demo`` (one GIF).
 
 ``cbfqp evaluate`` with no arguments runs the evaluation protocol of ``docs/conventions.md``
 (20 rounds, seeds 0..19) for every method of :data:`models.experiments.methods.METHODS` (today
@@ -120,7 +121,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         format_table,
         scenario_label,
     )
-    from models.experiments.methods import build_method
+    from models.experiments.methods import METHODS, build_method, policy_method
 
     out = Path(args.out)
     seeds = args.seeds
@@ -136,14 +137,29 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             return 2
     results: dict[str, list[EvaluationResult]] = {}
     skipped: list[str] = []
-    start = time.perf_counter()
-    for name in args.methods:
+    builds = []
+    methods = args.methods
+    if methods is None:  # every registered method, unless only trained policies were asked
+        methods = [] if args.policy else list(METHODS)
+    for name in methods:
         try:
-            built = build_method(name)
+            builds.append(build_method(name))
         except ImportError as exc:
             print(f"cbfqp evaluate: skipping {name}: {exc}", file=sys.stderr)
             skipped.append(name)
-            continue
+    for path in args.policy:
+        try:
+            builds.append(policy_method(path))
+        except (OSError, ValueError) as exc:
+            print(f"cbfqp evaluate: --policy {path}: {exc}", file=sys.stderr)
+            return 2
+    names = [b.name for b in builds]
+    if len(set(names)) != len(names):
+        print(f"cbfqp evaluate: two methods share a name in {names}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    for built in builds:
+        name = built.name
         for scenario, label in zip(args.scenarios, labels, strict=True):
             gif_seed = None
             if not args.no_gif and (name, label) == _GIF_SETUP[:2] and _GIF_SETUP[2] in seeds:
@@ -248,10 +264,18 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--methods",
         nargs="+",
-        default=list(METHODS),
+        default=None,
         choices=list(METHODS),
         help="; ".join(f"{name}: {spec.description}" for name, spec in METHODS.items())
-        + " (default: all, in this order)",
+        + " (default: all, in this order; none when --policy is given)",
+    )
+    ev.add_argument(
+        "--policy",
+        nargs="+",
+        default=[],
+        metavar="PATH",
+        help="trained policy files (policy.pt of `cbfqp train`), evaluated as methods named "
+        "after their training method, with the CBF filter when trained with it",
     )
     ev.add_argument(
         "--seeds",
@@ -269,6 +293,12 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-progress", action="store_true", help="no progress bars")
     ev.set_defaults(func=_cmd_evaluate)
 
+    sub.add_parser(
+        "train",
+        add_help=False,
+        help="train a TD3 policy (python -m models.rl.train; `cbfqp train --help` lists its "
+        "typed config)",
+    )
     demo = sub.add_parser("demo", help="record one episode as a GIF (or .mp4) and a plot")
     demo.add_argument("--scenario", default="dense_4")
     demo.add_argument("--method", default="goal+cbf", choices=list(METHODS))
@@ -281,6 +311,12 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``cbfqp`` console script; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["train"]:  # its typed config parses its own options (tyro)
+        from models.rl.train import main as train_main
+
+        train_main(argv[1:], prog="cbfqp train")
+        return 0
     args = _parser().parse_args(argv)
     return int(args.func(args))
 

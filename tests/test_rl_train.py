@@ -122,3 +122,33 @@ def test_trained_policy_loads_acts_in_the_box_and_round_trips(tmp_path):
     with pytest.raises(ValueError, match="not a cbfqp TD3 policy"):
         torch.save({"format": "other"}, tmp_path / "bad.pt")
         TD3Policy.load(tmp_path / "bad.pt")
+    blob = torch.load(tmp_path / "policy.pt", weights_only=False)
+    name = next(iter(blob["actor"]))
+    blob["actor"][name].view(-1)[0] = float("nan")
+    torch.save(blob, tmp_path / "nan.pt")
+    with pytest.raises(ValueError, match="non-finite"):
+        TD3Policy.load(tmp_path / "nan.pt")
+    raw = (tmp_path / "policy.pt").read_bytes()
+    (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ValueError, match="cannot be read"):
+        TD3Policy.load(tmp_path / "cut.pt")
+
+
+def test_cli_trains_and_evaluates_a_policy(tmp_path, capsys):
+    from cbfqp.cli import main
+
+    run = tmp_path / "run"
+    argv = ["train", "--method", "rl_cbf_refine", "--scenario", SCENARIO, "--episodes", "1",
+            "--max-episode-steps", "5", "--random-steps", "5", "--batch-size", "4",
+            "--threads", "1", "--no-progress", "--out", str(run)]  # fmt: skip
+    assert main(argv) == 0
+    assert '"episodes": 1' in capsys.readouterr().out
+    out = tmp_path / "eval"
+    argv = ["evaluate", "--policy", str(run / "policy.pt"), "--scenarios", "empty_8",
+            "--seeds", "1", "--out", str(out), "--no-gif", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    assert (out / "rl_cbf_refine" / "empty_8" / "summary.json").exists()
+    assert not (out / "goal").exists()  # --policy alone evaluates only the policy
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert main(["evaluate", "--policy", str(bad), "--out", str(out), "--no-gif"]) == 2

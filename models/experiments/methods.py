@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -32,6 +33,7 @@ __all__ = [
     "SafetyLayerWrapper",
     "build_method",
     "make_safety_layer",
+    "policy_method",
     "wrap_env",
 ]
 
@@ -158,3 +160,21 @@ def build_method(name: str) -> Method:
     if spec.safety_layer is not None:
         wrapper = SafetyLayerWrapper(spec.safety_layer, make_safety_layer(spec.safety_layer))
     return Method(name, make_policy(spec.policy), wrapper)
+
+
+def policy_method(path: str | Path) -> Method:
+    """The method of a trained policy file (``policy.pt`` of :mod:`models.rl.train`): the
+    policy, and the CBF filter (quasi-static model) when it was trained with one
+    (``rl_cbf_refine``, ``rl_cbf_joint``; ``rl`` runs unfiltered). Named after the training
+    method.
+
+    Raises:
+        ValueError: the file is not a TD3 policy.
+    """
+    from models.policies.td3 import TD3Policy
+
+    policy = TD3Policy.load(path)
+    wrapper = None
+    if policy.method != "rl":
+        wrapper = SafetyLayerWrapper("cbf", make_safety_layer("cbf"))
+    return Method(policy.method, policy, wrapper)

@@ -70,16 +70,28 @@ class TD3Policy:
         """Read a ``policy.pt``.
 
         Raises:
-            ValueError: the file is not a TD3 policy of this format.
+            FileNotFoundError: no file at ``path``.
+            ValueError: the file is not a TD3 policy of this format, is corrupted, or its
+                weights do not fit its network config or are not finite.
         """
-        blob = torch.load(path, map_location="cpu", weights_only=False)
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=False)
+        except FileNotFoundError:
+            raise
+        except Exception as exc:  # torch raises pickle, zip and EOF errors alike
+            raise ValueError(f"{path} cannot be read as a cbfqp TD3 policy: {exc}") from exc
         if not isinstance(blob, dict) or blob.get("format") != POLICY_FORMAT:
             raise ValueError(f"{path} is not a cbfqp TD3 policy (format {POLICY_FORMAT!r})")
-        net_fields = dict(blob["net"])
-        for key in ("channels", "hidden", "velocity_scale"):
-            net_fields[key] = tuple(net_fields[key])
-        net = NetConfig(**net_fields)
-        actor = Actor(net)
-        actor.load_state_dict(blob["actor"])
+        try:
+            net_fields = dict(blob["net"])
+            for key in ("channels", "hidden", "velocity_scale"):
+                net_fields[key] = tuple(net_fields[key])
+            net = NetConfig(**net_fields)
+            actor = Actor(net)
+            actor.load_state_dict(blob["actor"])
+        except (KeyError, TypeError, RuntimeError) as exc:
+            raise ValueError(f"{path}: the policy's weights do not fit its config: {exc}") from exc
+        if not all(torch.isfinite(p).all() for p in actor.state_dict().values()):
+            raise ValueError(f"{path}: the policy has non-finite weights")
         info = {k: v for k, v in blob.items() if k not in ("format", "version", "net", "actor")}
         return cls(actor, net, info)

@@ -310,8 +310,10 @@ def train(config: TrainConfig) -> dict[str, Any]:
     return progress
 
 
-def main() -> None:
-    progress = train(tyro.cli(TrainConfig))
+def main(argv: list[str] | None = None, prog: str | None = None) -> None:
+    """``python -m models.rl.train`` / ``cbfqp train``: parse the typed config, train, and print
+    one JSON line with the success and collision rates of the last 10 episodes."""
+    progress = train(tyro.cli(TrainConfig, args=argv, prog=prog))
     last = progress["rows"][-10:]
     summary = {k: float(np.mean([r[k] for r in last])) for k in ("success", "collision")}
     print(json.dumps({"episodes": progress["episode"], "last_10": summary}))
