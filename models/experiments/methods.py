@@ -39,18 +39,19 @@ __all__ = [
 
 
 def _cbf_quasi_static() -> Any:
-    """The costmap CBF filter with its default (quasi-static) world model."""
-    from cbfqp.safety_filter import SafetyFilter
+    """The costmap CBF filter as evaluated: the paper's formulation with the crowd-safe
+    backstop (:meth:`cbfqp.cascade.CascadeFilter.paper_with_backstop`), quasi-static model."""
+    from cbfqp.cascade import CascadeFilter
 
-    return SafetyFilter()
+    return CascadeFilter.paper_with_backstop()
 
 
 def _cbf_deep() -> Any:
-    """The costmap CBF filter with the shipped deep world model."""
-    from cbfqp.safety_filter import SafetyFilter
+    """The same cascade with the shipped deep world model (one instance per stage)."""
+    from cbfqp.cascade import CascadeFilter
     from models.world_model import DeepWorldModel
 
-    return SafetyFilter(world_model=DeepWorldModel.load())
+    return CascadeFilter.paper_with_backstop((DeepWorldModel.load(), DeepWorldModel.load()))
 
 
 @dataclass(frozen=True)
