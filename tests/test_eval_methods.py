@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from cbfqp.safety_filter import SafetyFilter
+from cbfqp import CascadeFilter, FilterConfig
+from cbfqp.cascade import BACKSTOP_R_MIN
 from cbfqp.world_model import QuasiStaticModel
 from cbfqp.wrappers import SafetyFilterWrapper
 from models.experiments.evaluation import make_env
@@ -35,8 +36,12 @@ def test_built_methods_wrap_the_env_with_their_layer():
     env = make_env("sparse_4", filtered.env_wrapper)
     try:
         assert isinstance(env, SafetyFilterWrapper)
-        assert isinstance(env.layer, SafetyFilter)
-        assert isinstance(env.layer.world_model, QuasiStaticModel)
+        assert isinstance(env.layer, CascadeFilter)  # the paper's formulation + backstop
+        assert [stage.config for stage in env.layer.stages] == [
+            FilterConfig.paper(),
+            FilterConfig(r_min=BACKSTOP_R_MIN),
+        ]
+        assert all(isinstance(s.world_model, QuasiStaticModel) for s in env.layer.stages)
     finally:
         env.close()
 
@@ -45,7 +50,9 @@ def test_the_deep_layer_filters_with_the_shipped_deep_model():
     from models.world_model import DeepWorldModel
 
     layer = make_safety_layer("cbf-deep")
-    assert isinstance(layer, SafetyFilter) and isinstance(layer.world_model, DeepWorldModel)
+    assert isinstance(layer, CascadeFilter)
+    models = [stage.world_model for stage in layer.stages]
+    assert all(isinstance(m, DeepWorldModel) for m in models) and models[0] is not models[1]
     env = make_env("sparse_4", SafetyLayerWrapper("cbf-deep", layer))
     try:
         assert env.layer is layer

@@ -165,17 +165,19 @@ def build_method(name: str) -> Method:
 
 def policy_method(path: str | Path) -> Method:
     """The method of a trained policy file (``policy.pt`` of :mod:`models.rl.train`): the
-    policy, and the CBF filter (quasi-static model) when it was trained with one
-    (``rl_cbf_refine``, ``rl_cbf_joint``; ``rl`` runs unfiltered). Named after the training
-    method.
+    policy, and the safety layer it was trained with (``rl_cbf_refine``, ``rl_cbf_joint``:
+    the run's ``layer``, quasi-static model; a run without that field used the single
+    default filter; ``rl`` runs unfiltered). Named after the training method.
 
     Raises:
         ValueError: the file is not a TD3 policy.
     """
     from models.policies.td3 import TD3Policy
+    from models.rl.train import make_layer
 
     policy = TD3Policy.load(path)
     wrapper = None
     if policy.method != "rl":
-        wrapper = SafetyLayerWrapper("cbf", make_safety_layer("cbf"))
+        kind = policy.info.get("config", {}).get("layer", "single")
+        wrapper = SafetyLayerWrapper(f"cbf-{kind}", make_layer(kind))
     return Method(policy.method, policy, wrapper)

@@ -49,7 +49,7 @@ import torch
 import tyro
 from tqdm import tqdm
 
-from cbfqp import FilterConfig
+from cbfqp import CascadeFilter, FilterConfig, SafetyFilter
 from cbfqp.actions import ActionBounds
 from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
@@ -99,8 +99,12 @@ class TrainConfig:
     """TD3 hyper-parameters"""
     net: NetConfig = field(default_factory=NetConfig)
     """actor / critic shapes"""
+    layer: Literal["cascade", "single"] = "cascade"
+    """the filtered methods' safety layer (quasi-static world model): cascade = the paper's
+    formulation with the crowd-safe backstop (what goal+cbf evaluates), single = one
+    SafetyFilter with the filter config below"""
     filter: FilterConfig = field(default_factory=FilterConfig)
-    """the safety filter (quasi-static world model) of the filtered methods"""
+    """the config of the single-stage layer"""
     checkpoint_every: int = 10
     """episodes between checkpoints (and at the end)"""
     out: Path | None = None
@@ -127,8 +131,17 @@ def make_env(config: TrainConfig) -> Any:
         config.scenario, time_limit_s=config.max_episode_steps * config.filter.dt, reward=reward
     )
     if config.method in FILTERED:
-        env = SafetyFilterWrapper(env, config=config.filter)
+        env = SafetyFilterWrapper(env, layer=make_layer(config.layer, config.filter))
     return env
+
+
+def make_layer(kind: str, filter_config: FilterConfig | None = None) -> Any:
+    """The safety layer of a filtered method (``TrainConfig.layer``), quasi-static model."""
+    if kind == "cascade":
+        return CascadeFilter.paper_with_backstop()
+    if kind == "single":
+        return SafetyFilter(filter_config)
+    raise ValueError(f"unknown safety layer kind {kind!r}: cascade or single")
 
 
 def save_checkpoint(out: Path, agent: TD3, buffer: ReplayBuffer, progress: dict[str, Any]) -> None:
