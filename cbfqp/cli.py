@@ -174,6 +174,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 progress=not args.no_progress,
                 method=name,
                 resume=not args.fresh,
+                **built.env_kwargs,
             )
             results.setdefault(name, []).append(result)
             s = result.summary()

@@ -1,4 +1,5 @@
-"""TD3 navigation training: smoke runs of every method, resume, stored actions and rewards."""
+"""TD3 navigation training: smoke runs of every method, resume, stored actions and rewards, the
+networks' inputs per method and the policy files."""
 
 from __future__ import annotations
 
@@ -13,9 +14,11 @@ import models.rl.train as train_module
 from cbfqp.actions import ActionBounds
 from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
+from models.policies.td3 import TD3Policy
+from models.rl.networks import Actor, NetConfig, TwinCritic, env_options, network_inputs, to_tensors
 from models.rl.replay import ReplayBuffer
 from models.rl.td3 import normalise_action
-from models.rl.train import METHODS, TrainConfig, train
+from models.rl.train import METHODS, TrainConfig, method_net, replay_obs_fields, train
 
 SCENARIO = "train_4"
 TIMING = {"env_s", "filter_s", "policy_s", "update_s"}
@@ -104,9 +107,89 @@ def test_config_is_a_typed_dataclass_with_documented_defaults():
     assert dataclasses.is_dataclass(config.td3) and config.td3.policy_delay == 2
 
 
+# method -> (name, shape of one robot's stack, dtype) of the network's observation input
+INPUTS = {
+    "rl": ("costmap", (4, 32, 32), np.bool_),
+    "rl_cbf_refine": ("costmap", (4, 32, 32), np.bool_),
+    "rl_cbf_joint": ("costmap", (4, 32, 32), np.bool_),
+    "fdmca": ("scan", (3, 360), np.float32),
+    "mnds": ("costmap", (10, 32, 32), np.bool_),
+}
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_network_inputs_of_each_method_fit_its_env_networks_and_replay(method):
+    net = TrainConfig(method=method).net
+    key, shape, dtype = INPUTS[method]
+    env = MultiRobotNavGymEnv(SCENARIO, **env_options(net))
+    obs, _ = env.reset(seed=1)
+    inputs = network_inputs(obs, net)
+    assert set(inputs) == {key, "goal", "velocity"}
+    assert inputs[key].shape == (4, *shape) and inputs[key].dtype == dtype
+    assert inputs["goal"].shape == inputs["velocity"].shape == (4, 2)
+    if key == "scan":  # ranges divided by the max range
+        np.testing.assert_allclose(inputs["scan"], obs["scan"] / net.max_range, rtol=1e-6)
+        assert inputs["scan"].min() >= 0.0 and inputs["scan"].max() == 1.0
+    x = to_tensors(inputs)
+    assert Actor(net)(x).shape == (4, 2)
+    q1, q2 = TwinCritic(net)(x, torch.zeros(4, 2))
+    assert q1.shape == q2.shape == (4,)
+    buffer = ReplayBuffer(16, replay_obs_fields(net), {})
+    buffer.start(inputs)  # the replay fields take the inputs as they are
+    assert buffer.obs_fields[key].dtype == ("float16" if key == "scan" else "float32")
+    wrong = MultiRobotNavGymEnv(SCENARIO, history=net.frames + 1).reset(seed=1)[0]
+    with pytest.raises(ValueError, match="make the env with"):
+        network_inputs(wrong, net)
+
+
+def test_method_fixes_its_net_fields_and_a_contradicting_net_raises():
+    assert TrainConfig(method="rl").net == NetConfig()
+    fdmca = TrainConfig(method="fdmca", net=NetConfig(embed=16)).net
+    assert (fdmca.inputs, fdmca.frames, fdmca.hidden, fdmca.embed) == ("scan", 3, (128,), 16)
+    assert TrainConfig(method="mnds").net.frames == 10
+    assert method_net("mnds", TrainConfig(method="mnds").net) == TrainConfig(method="mnds").net
+    assert TrainConfig(method="rl", net=NetConfig(frames=6)).net.frames == 6  # rl leaves K free
+    with pytest.raises(ValueError, match=r"'mnds' takes net\.frames = 10, got 5"):
+        TrainConfig(method="mnds", net=NetConfig(frames=5))
+    with pytest.raises(ValueError, match=r"'rl_cbf_joint' takes net\.inputs = 'costmap'"):
+        TrainConfig(net=NetConfig(inputs="scan"))
+    with pytest.raises(ValueError, match=r"takes net\.hidden"):
+        TrainConfig(method="fdmca", net=NetConfig(hidden=(64, 64)))
+    with pytest.raises(ValueError, match="unknown method"):
+        method_net("ppo")
+
+
+@pytest.mark.parametrize("method", ["fdmca", "mnds"])
+def test_baseline_policy_acts_in_its_env_and_round_trips(tmp_path, method):
+    net = TrainConfig(method=method).net
+    torch.manual_seed(0)
+    policy = TD3Policy.load(TD3Policy(Actor(net), net, {"method": method}).save(tmp_path / "p.pt"))
+    assert policy.method == method and policy.net == net
+    assert policy.env_options == env_options(net) and policy.env_options["history"] == net.frames
+    obs, _ = MultiRobotNavGymEnv(SCENARIO, **policy.env_options).reset(seed=2)
+    actions = policy.act(obs)
+    bounds = ActionBounds()
+    assert (
+        actions.shape == (4, 2) and np.all(actions >= bounds.low) and np.all(actions <= bounds.high)
+    )
+    again = TD3Policy.load(policy.save(tmp_path / "copy.pt"))
+    np.testing.assert_array_equal(again.act(obs), actions)
+    with pytest.raises(ValueError, match="make the env with"):  # the default history-4 env
+        policy.act(MultiRobotNavGymEnv(SCENARIO).reset(seed=2)[0])
+
+
+def test_policy_file_of_an_older_net_config_still_loads(tmp_path):
+    net = NetConfig()
+    TD3Policy(Actor(net), net, {"method": "rl"}).save(tmp_path / "new.pt")
+    blob = torch.load(tmp_path / "new.pt", weights_only=False)
+    new_fields = ("inputs", "beams", "max_range", "scan_channels", "scan_kernels", "scan_hidden")
+    blob["net"] = {k: v for k, v in blob["net"].items() if k not in new_fields}
+    torch.save(blob, tmp_path / "old.pt")
+    assert TD3Policy.load(tmp_path / "old.pt").net == net
+
+
 def test_trained_policy_loads_acts_in_the_box_and_round_trips(tmp_path):
     from models.policies import Policy
-    from models.policies.td3 import TD3Policy
 
     train(_tiny(tmp_path, method="rl", episodes=1))
     policy = TD3Policy.load(tmp_path / "policy.pt")
@@ -152,3 +235,20 @@ def test_cli_trains_and_evaluates_a_policy(tmp_path, capsys):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
     assert main(["evaluate", "--policy", str(bad), "--out", str(out), "--no-gif"]) == 2
+
+
+@pytest.mark.parametrize("method", ["mnds", "fdmca", "rl_cbf_joint"])
+def test_policy_method_uses_the_training_layer_and_env(tmp_path, method):
+    from models.experiments.methods import policy_method
+
+    train(_tiny(tmp_path, method=method, episodes=1, max_episode_steps=4, random_steps=4))
+    built = policy_method(tmp_path / "policy.pt")
+    assert built.name == method
+    assert (built.env_wrapper is not None) == (method == "rl_cbf_joint")
+    expected = {"mnds": {"history": 10}, "fdmca": {"history": 3}, "rl_cbf_joint": {}}[method]
+    assert {k: built.env_kwargs[k] for k in expected} == expected
+    if method == "rl_cbf_joint":
+        assert built.env_kwargs == {}  # the defaults: earlier results still resume
+    env = MultiRobotNavGymEnv(SCENARIO, **built.env_kwargs)
+    obs, _ = env.reset(seed=0)
+    assert built.policy.act(obs).shape == (4, 2)

@@ -17,7 +17,7 @@ loading the simulator, torch or the world models.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -138,11 +138,13 @@ class SafetyLayerWrapper:
 
 @dataclass(frozen=True)
 class Method:
-    """A built method: its name, the policy, and the env wrapper of its safety layer (or None)."""
+    """A built method: its name, the policy, the env wrapper of its safety layer (or None),
+    and the env settings its policy needs (e.g. ``{"history": 10}``; empty: the defaults)."""
 
     name: str
     policy: Policy
     env_wrapper: SafetyLayerWrapper | None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
 
 
 def build_method(name: str) -> Method:
@@ -173,11 +175,18 @@ def policy_method(path: str | Path) -> Method:
         ValueError: the file is not a TD3 policy.
     """
     from models.policies.td3 import TD3Policy
-    from models.rl.train import make_layer
+    from models.rl.train import FILTERED, make_layer
 
     policy = TD3Policy.load(path)
     wrapper = None
-    if policy.method != "rl":
+    if policy.method in FILTERED:
         kind = policy.info.get("config", {}).get("layer", "single")
         wrapper = SafetyLayerWrapper(f"cbf-{kind}", make_layer(kind))
-    return Method(policy.method, policy, wrapper)
+    import inspect
+
+    from envs.core import NavCore
+
+    # only the settings that differ from the env's defaults (so earlier results still resume)
+    defaults = inspect.signature(NavCore).parameters
+    env_kwargs = {k: v for k, v in policy.env_options.items() if defaults[k].default != v}
+    return Method(policy.method, policy, wrapper, env_kwargs)

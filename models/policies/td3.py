@@ -2,10 +2,13 @@
 
 The file is the ``policy.pt`` a training run writes: the actor's weights, its
 :class:`models.rl.networks.NetConfig` and the run's method and config. :meth:`TD3Policy.act`
-turns a team observation into the network's inputs (:func:`models.rl.train.features`: pooled
-binary costmaps, goal, velocity), runs the actor and maps its ``[-1, 1]`` output onto the
-action box. It is deterministic (no exploration noise). Whether a safety filter runs at
-evaluation is the method's business (``method``: ``rl`` none, ``rl_cbf_*`` the CBF filter).
+turns a team observation into the network's inputs (:func:`models.rl.networks.network_inputs`:
+pooled binary costmaps or normalised raw scans, as the config says; goal, velocity), runs the
+actor and maps its ``[-1, 1]`` output onto the action box. It is deterministic (no exploration
+noise). The env it acts in must stack the observations its network takes
+(:attr:`TD3Policy.env_options`: ``history`` 4 for the costmap methods' default, 3 for
+``fdmca``, 10 for ``mnds``). Whether a safety filter runs at evaluation is the method's
+business (``method``: ``rl``, ``fdmca``, ``mnds`` none, ``rl_cbf_*`` the CBF filter).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import torch
 
 from cbfqp.actions import ActionBounds
 from envs.files import atomic_path
-from models.rl.networks import Actor, NetConfig, network_inputs, to_tensors
+from models.rl.networks import Actor, NetConfig, env_options, network_inputs, to_tensors
 from models.rl.td3 import scale_action
 
 POLICY_FORMAT = "cbfqp-td3-policy"
@@ -32,7 +35,7 @@ class TD3Policy:
 
     Args:
         actor: the trained actor network.
-        net: its shape (also fixes the costmap pooling of the inputs).
+        net: its shape (also fixes the inputs: costmaps and their pooling, or scans).
         info: provenance kept with the weights (``method``, ``episodes``, ``config``).
     """
 
@@ -45,10 +48,19 @@ class TD3Policy:
 
     @property
     def method(self) -> str:
-        """The training method (``rl``, ``rl_cbf_refine``, ``rl_cbf_joint``)."""
+        """The training method (``rl``, ``rl_cbf_refine``, ``rl_cbf_joint``, ``fdmca``,
+        ``mnds``)."""
         return str(self.info.get("method", "rl"))
 
+    @property
+    def env_options(self) -> dict[str, Any]:
+        """The core options the env must be made with for this policy (keyword arguments of
+        :class:`envs.MultiRobotNavGymEnv`, e.g. ``{"history": 10}``)."""
+        return env_options(self.net)
+
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Actions ``[N, 2]`` (m/s, rad/s) of a team observation; raises ``ValueError`` when the
+        observation does not stack what the network takes (see :attr:`env_options`)."""
         with torch.no_grad():
             normalised = self.actor(to_tensors(network_inputs(obs, self.net))).double().numpy()
         return scale_action(normalised, self._low, self._high)
@@ -84,8 +96,10 @@ class TD3Policy:
             raise ValueError(f"{path} is not a cbfqp TD3 policy (format {POLICY_FORMAT!r})")
         try:
             net_fields = dict(blob["net"])
-            for key in ("channels", "hidden", "velocity_scale"):
-                net_fields[key] = tuple(net_fields[key])
+            tuples = ("channels", "hidden", "velocity_scale", "scan_channels", "scan_kernels")
+            for key in tuples:  # a file of an older NetConfig lacks the scan fields
+                if key in net_fields:
+                    net_fields[key] = tuple(net_fields[key])
             net = NetConfig(**net_fields)
             actor = Actor(net)
             actor.load_state_dict(blob["actor"])

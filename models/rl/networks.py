@@ -1,28 +1,40 @@
-"""Actor and twin critic for the robots: stacked costmaps, goal and velocity in, ``(v, w)`` out.
+"""Actor and twin critic for the robots: stacked costmaps (or raw scans), goal and velocity in,
+``(v, w)`` out.
 
-Layout after the lab's model-free TD3 for this family of policies (costmap trunk with 4, 8, 16,
-32 channels; goal and velocity each embedded to 32; fully connected 256 -> 256 -> 64 -> 2 with
-tanh; critics of the same shape with the action embedded to 32), shrunk for the CPU:
+Two observation trunks, picked by :attr:`NetConfig.inputs`, under the same heads (fully
+connected ``hidden`` widths, tanh on the actor's output; the twin critic computes the trunk ONCE
+for both heads and embeds the action to ``embed``):
 
-* the trunk is 2-D, the K frames of the stack are its input channels (a 3-D trunk over the
-  frames costs about ten times more per update);
-* the binary ``64 x 64`` maps are max-pooled by ``pool`` before they reach the network, by
-  :func:`pool_costmap` in numpy when the robot acts and when a transition is stored (an
-  occupied cell stays occupied in the coarser map; the replay memory holds the small maps),
-  then three stride-2 convolutions bring them to ``32 x 4 x 4`` (at ``pool = 2``);
-* the twin critic computes the trunk ONCE for both heads.
+* ``"costmap"`` (:class:`CostmapTrunk`, the default), after the lab's model-free TD3 for this
+  family of policies (costmap trunk with 4, 8, 16, 32 channels; goal and velocity each
+  embedded to 32; fully connected 256 -> 256 -> 64 -> 2), shrunk for the CPU: the trunk is
+  2-D, the K frames of the stack are its input channels (a 3-D trunk over the frames costs
+  about ten times more per update); the binary ``64 x 64`` maps are max-pooled by ``pool``
+  before they reach the network, by :func:`pool_costmap` in numpy when the robot acts and
+  when a transition is stored (an occupied cell stays occupied in the coarser map; the replay
+  memory holds the small maps), then three stride-2 convolutions bring them to ``32 x 4 x 4``
+  (at ``pool = 2``);
+* ``"scan"`` (:class:`ScanTrunk`), after Long et al., "Towards optimally decentralized
+  multi-robot collision avoidance via deep reinforcement learning" (ICRA 2018): the last K raw
+  lidar scans as the input channels of two stride-2 1-D convolutions over the beams (32
+  filters of width 5, 32 of width 3, no padding), a fully connected layer of 256, then the
+  scaled goal and velocity appended unembedded.
 
-Inputs (one robot per row, float32): ``costmap [B, K, 64 / pool, 64 / pool]`` in {0, 1} (from
-:func:`pool_costmap`), ``goal [B, 2]``
-(robot frame, m; divided by ``goal_scale``), ``velocity [B, 2]`` (m/s, rad/s; divided by the
-box's largest magnitudes). The actor's output is the normalised action in ``[-1, 1]^2``
-(:func:`models.rl.td3.scale_action` maps it to the box).
+Inputs (one robot per row, float32, from :func:`network_inputs`): ``costmap [B, K, 64 / pool,
+64 / pool]`` in {0, 1} (from :func:`pool_costmap`) or ``scan [B, K, beams]`` in [0, 1] (ranges
+divided by ``max_range``), ``goal [B, 2]`` (robot frame, m; divided by ``goal_scale``),
+``velocity [B, 2]`` (m/s, rad/s; divided by the box's largest magnitudes). The actor's output
+is the normalised action in ``[-1, 1]^2`` (:func:`models.rl.td3.scale_action` maps it to the
+box). The env that feeds a network must stack K = ``frames`` observations (and, for scans,
+have ``beams`` beams of ``max_range``): :func:`env_options` gives those core options.
 """
 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -35,8 +47,10 @@ Obs = dict[str, torch.Tensor]
 class NetConfig:
     """Shape of the actor and critic networks (see the module docstring)."""
 
+    inputs: Literal["costmap", "scan"] = "costmap"
+    """observation trunk: stacked binary costmaps (2-D conv) or raw lidar scans (1-D conv)"""
     frames: int = 4
-    """K, costmap frames in the stack"""
+    """K, costmap frames or scans in the stack (the env's ``history``)"""
     grid: int = 64
     """cells per side of the costmap"""
     pool: int = 2
@@ -51,6 +65,35 @@ class NetConfig:
     """m; the goal vector is divided by this"""
     velocity_scale: tuple[float, float] = (1.0, 1.5)
     """m/s, rad/s; the velocity is divided by these"""
+    beams: int = 360
+    """scan inputs: lidar beams per scan (the env's ``num_beams``)"""
+    max_range: float = 4.0
+    """scan inputs: m, the lidar range (the env's ``max_range``); the ranges are divided by it"""
+    scan_channels: tuple[int, ...] = (32, 32)
+    """scan inputs: output channels of the stride-2 1-D convolutions (the input has K)"""
+    scan_kernels: tuple[int, ...] = (5, 3)
+    """scan inputs: kernel widths (beams) of those convolutions, one per layer, no padding"""
+    scan_hidden: int = 256
+    """scan inputs: width of the fully connected layer after the convolutions"""
+
+    def __post_init__(self) -> None:
+        if self.inputs not in ("costmap", "scan"):
+            raise ValueError(f"NetConfig.inputs must be 'costmap' or 'scan', got {self.inputs!r}")
+        if len(self.scan_channels) != len(self.scan_kernels):
+            raise ValueError(
+                f"NetConfig.scan_channels {self.scan_channels} and scan_kernels "
+                f"{self.scan_kernels} must have one entry per layer"
+            )
+
+
+def env_options(net: NetConfig) -> dict[str, Any]:
+    """The core options (:data:`envs.core.CORE_OPTIONS`, keyword arguments of
+    :class:`envs.MultiRobotNavGymEnv`) an env needs to feed ``net``: ``history`` = ``frames``,
+    and for scan inputs ``num_beams`` and ``max_range``."""
+    options: dict[str, Any] = {"history": net.frames}
+    if net.inputs == "scan":
+        options |= {"num_beams": net.beams, "max_range": net.max_range}
+    return options
 
 
 def pool_costmap(costmap: np.ndarray, pool: int) -> np.ndarray:
@@ -65,11 +108,29 @@ def pool_costmap(costmap: np.ndarray, pool: int) -> np.ndarray:
     return blocks.max(axis=(-3, -1))
 
 
-def network_inputs(obs: dict[str, np.ndarray], net: NetConfig) -> dict[str, np.ndarray]:
-    """The inputs of a team observation ``[N, ...]`` (``docs/conventions.md``): costmaps
-    thresholded at 0.5 and pooled (:func:`pool_costmap`), goal and velocity as float32."""
-    return {
-        "costmap": pool_costmap(np.asarray(obs["costmap"]) > 0.5, net.pool),
+def network_inputs(obs: Mapping[str, np.ndarray], net: NetConfig) -> dict[str, np.ndarray]:
+    """The inputs of a team observation ``[N, ...]`` (``docs/conventions.md``): for costmap
+    inputs ``costmap`` thresholded at 0.5 and pooled (:func:`pool_costmap`, bool), for scan
+    inputs ``scan [N, K, beams]`` float32 divided by ``max_range``; goal and velocity as float32.
+
+    Raises:
+        ValueError: the observation does not stack ``frames`` maps or scans (or has another
+            number of beams): the env was not made with :func:`env_options`.
+    """
+    stack = np.asarray(obs[net.inputs])
+    scan = net.inputs == "scan"
+    expected = (net.frames, net.beams) if scan else (net.frames,)
+    if stack.shape[1 : 1 + len(expected)] != expected:
+        dims = ", ".join(map(str, expected)) + ("" if scan else ", H, W")
+        raise ValueError(
+            f"the network takes {net.inputs} [N, {dims}], got {list(stack.shape)}: make the env "
+            f"with {env_options(net)}"
+        )
+    if scan:
+        features = {"scan": stack.astype(np.float32) / np.float32(net.max_range)}
+    else:
+        features = {"costmap": pool_costmap(stack > 0.5, net.pool)}
+    return features | {
         "goal": np.asarray(obs["goal"], dtype=np.float32),
         "velocity": np.asarray(obs["velocity"], dtype=np.float32),
     }
@@ -106,6 +167,38 @@ class CostmapTrunk(nn.Module):
         return torch.cat([maps, goal, velocity], dim=-1)
 
 
+class ScanTrunk(nn.Module):
+    """``[B, K, beams]`` normalised scans -> ``[B, features]``: stride-2 1-D convolutions over
+    the beams (the K scans are the input channels), a fully connected layer of
+    ``scan_hidden``, then the scaled goal and velocity appended as they are (Long et al.)."""
+
+    def __init__(self, config: NetConfig) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        channels, length = config.frames, config.beams
+        for c_out, kernel in zip(config.scan_channels, config.scan_kernels, strict=True):
+            layers += [nn.Conv1d(channels, c_out, kernel, stride=2), nn.ReLU()]
+            channels, length = c_out, (length - kernel) // 2 + 1
+        if length < 1:
+            raise ValueError(f"{config.beams} beams are too few for kernels {config.scan_kernels}")
+        layers += [nn.Flatten(), nn.Linear(channels * length, config.scan_hidden), nn.ReLU()]
+        self.scans = nn.Sequential(*layers)
+        self.features = config.scan_hidden + 4
+        self.register_buffer("goal_scale", torch.tensor(config.goal_scale))
+        self.register_buffer("velocity_scale", torch.tensor(config.velocity_scale))
+
+    def forward(self, obs: Obs) -> torch.Tensor:
+        scans = self.scans(obs["scan"])
+        goal = obs["goal"] / self.goal_scale
+        velocity = obs["velocity"] / self.velocity_scale
+        return torch.cat([scans, goal, velocity], dim=-1)
+
+
+def make_trunk(config: NetConfig) -> CostmapTrunk | ScanTrunk:
+    """The observation trunk of ``config.inputs``."""
+    return ScanTrunk(config) if config.inputs == "scan" else CostmapTrunk(config)
+
+
 def _head(inputs: int, hidden: tuple[int, ...], outputs: int) -> nn.Sequential:
     layers: list[nn.Module] = []
     for width in hidden:
@@ -120,7 +213,7 @@ class Actor(nn.Module):
 
     def __init__(self, config: NetConfig) -> None:
         super().__init__()
-        self.trunk = CostmapTrunk(config)
+        self.trunk = make_trunk(config)
         self.head = _head(self.trunk.features, config.hidden, 2)
 
     def forward(self, obs: Obs) -> torch.Tensor:
@@ -132,7 +225,7 @@ class TwinCritic(nn.Module):
 
     def __init__(self, config: NetConfig) -> None:
         super().__init__()
-        self.trunk = CostmapTrunk(config)
+        self.trunk = make_trunk(config)
         self.action1 = nn.Sequential(nn.Linear(2, config.embed), nn.ReLU())
         self.action2 = nn.Sequential(nn.Linear(2, config.embed), nn.ReLU())
         self.q1 = _head(self.trunk.features + config.embed, config.hidden, 1)

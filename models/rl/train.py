@@ -12,6 +12,17 @@ Methods (``--method``):
 * ``rl_cbf_joint``: the filter in the loop and the reward ``r = r_g + r_c`` with ``r_g`` the
   goal terms alone (no collision or proximity penalty, as in the paper) and ``r_c <= 0`` the
   filter's CBF reward of that robot (``FilterResult.r_c``).
+* ``fdmca``: the learned baseline after Long et al. (ICRA 2018): no filter, the env's reward
+  as ``rl``; the network sees the last 3 raw lidar scans (1-D conv trunk, ``NetConfig.inputs =
+  "scan"``, ``frames = 3``, one hidden layer of 128 after the trunk as in that paper).
+* ``mnds``: the learned baseline on the last 10 ego-motion-compensated scans as a 2-D image: no
+  filter, the env's reward as ``rl``; the costmap trunk over a stack of ``frames = 10`` maps.
+
+Each method fixes some fields of the networks' :class:`NetConfig` (:data:`METHOD_NETS`); a field
+left at its ``NetConfig`` default takes the method's value, and one set to another value raises
+(:func:`method_net`). The env stacks as many observations as the network takes
+(:func:`models.rl.networks.env_options`: ``history = frames``, and for scans the beams and
+range).
 
 Every robot of the team acts with the one policy; the transitions of every robot that was
 active before the step go into one replay memory: ``(s, a, a*, r, s', done)`` with ``a`` the
@@ -36,6 +47,7 @@ checkpoint resumes from it and gives the same result as an uninterrupted run.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import shutil
@@ -55,12 +67,27 @@ from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
 from envs.files import atomic_path, write_text_atomic
 from models.policies.td3 import TD3Policy
-from models.rl.networks import Actor, NetConfig, TwinCritic, network_inputs, to_tensors
+from models.rl.networks import (
+    Actor,
+    NetConfig,
+    TwinCritic,
+    env_options,
+    network_inputs,
+    to_tensors,
+)
 from models.rl.replay import Field, ReplayBuffer
 from models.rl.td3 import TD3, TD3Config, normalise_action, scale_action
 
-METHODS = ("rl", "rl_cbf_refine", "rl_cbf_joint")
+METHODS = ("rl", "rl_cbf_refine", "rl_cbf_joint", "fdmca", "mnds")
 FILTERED = ("rl_cbf_refine", "rl_cbf_joint")
+METHOD_NETS: dict[str, dict[str, Any]] = {
+    "rl": {"inputs": "costmap"},
+    "rl_cbf_refine": {"inputs": "costmap"},
+    "rl_cbf_joint": {"inputs": "costmap"},
+    "fdmca": {"inputs": "scan", "frames": 3, "hidden": (128,)},
+    "mnds": {"inputs": "costmap", "frames": 10},
+}
+"""Method -> the :class:`NetConfig` fields it fixes (the other fields are the user's)."""
 EPISODE_COLUMNS = (
     "episode", "steps", "global_step", "success", "collision", "timeout", "mean_return",
     "mean_r_c", "interventions", "noise", "env_s", "filter_s", "policy_s", "update_s",
@@ -69,8 +96,10 @@ EPISODE_COLUMNS = (
 
 @dataclass
 class TrainConfig:
-    method: Literal["rl", "rl_cbf_refine", "rl_cbf_joint"] = "rl_cbf_joint"
-    """rl: no filter; rl_cbf_refine: filter, env reward; rl_cbf_joint: filter, r_g + r_c"""
+    method: Literal["rl", "rl_cbf_refine", "rl_cbf_joint", "fdmca", "mnds"] = "rl_cbf_joint"
+    """rl: no filter; rl_cbf_refine: filter, env reward; rl_cbf_joint: filter, r_g + r_c;
+    fdmca: no filter, env reward, 3 raw scans (1-D conv); mnds: no filter, env reward, 10
+    stacked costmaps"""
     scenario: str = "train_4"
     """training scenario (built-in name or TOML path; not an evaluation scene)"""
     seed: int = 0
@@ -98,7 +127,8 @@ class TrainConfig:
     td3: TD3Config = field(default_factory=TD3Config)
     """TD3 hyper-parameters"""
     net: NetConfig = field(default_factory=NetConfig)
-    """actor / critic shapes"""
+    """actor / critic shapes; the fields the method fixes (METHOD_NETS) follow the method when
+    left at their defaults, and raise when set to something else"""
     layer: Literal["cascade", "single"] = "cascade"
     """the filtered methods' safety layer (quasi-static world model): cascade = the paper's
     formulation with the crowd-safe backstop (what goal+cbf evaluates), single = one
@@ -114,6 +144,31 @@ class TrainConfig:
     progress: bool = True
     """show a progress bar"""
 
+    def __post_init__(self) -> None:
+        self.net = method_net(self.method, self.net)
+
+
+def method_net(method: str, net: NetConfig | None = None) -> NetConfig:
+    """``net`` (default :class:`NetConfig`) with the fields ``method`` fixes
+    (:data:`METHOD_NETS`): a field at its ``NetConfig`` default takes the method's value.
+
+    Raises:
+        ValueError: ``method`` is unknown, or ``net`` sets a field the method fixes to another
+            value.
+    """
+    if method not in METHOD_NETS:
+        raise ValueError(f"unknown method {method!r}; known methods: {', '.join(METHODS)}")
+    net = NetConfig() if net is None else net
+    default = NetConfig()
+    for name, value in METHOD_NETS[method].items():
+        given = getattr(net, name)
+        if given != value and given != getattr(default, name):
+            raise ValueError(
+                f"method {method!r} takes net.{name} = {value!r}, got {given!r} "
+                f"(leave --net.{name.replace('_', '-')} out)"
+            )
+    return dataclasses.replace(net, **METHOD_NETS[method])
+
 
 def run_dir(config: TrainConfig) -> Path:
     """The run's output directory."""
@@ -123,13 +178,15 @@ def run_dir(config: TrainConfig) -> Path:
 
 
 def make_env(config: TrainConfig) -> Any:
-    """The team env of the training scenario, with the filter for the filtered methods."""
+    """The team env of the training scenario (stacking what the network takes), with the
+    filter for the filtered methods."""
     reward = None
     if config.method == "rl_cbf_joint":  # r_g: the goal terms alone
         reward = {"collision_penalty": 0.0, "proximity_weight": 0.0}
     env = MultiRobotNavGymEnv(
-        config.scenario, time_limit_s=config.max_episode_steps * config.filter.dt, reward=reward
-    )
+        config.scenario, time_limit_s=config.max_episode_steps * config.filter.dt, reward=reward,
+        **env_options(config.net),
+    )  # fmt: skip
     if config.method in FILTERED:
         env = SafetyFilterWrapper(env, layer=make_layer(config.layer, config.filter))
     return env
@@ -142,6 +199,21 @@ def make_layer(kind: str, filter_config: FilterConfig | None = None) -> Any:
     if kind == "single":
         return SafetyFilter(filter_config)
     raise ValueError(f"unknown safety layer kind {kind!r}: cascade or single")
+
+
+def replay_obs_fields(net: NetConfig) -> dict[str, Field]:
+    """The replay memory's observation fields: the network inputs of :func:`network_inputs`.
+
+    Costmaps are binary and bit-packed. Scans are stored as float16: the normalised ranges lie
+    in [0, 1], where float16 keeps 11 significant bits (a rounding error under 1 mm at 4 m, far
+    below the 0.1 m costmap cell), and a 3 x 360 scan stack takes half the bytes of float32.
+    """
+    if net.inputs == "scan":
+        stack = Field((net.frames, net.beams), dtype="float16")
+    else:
+        pooled = net.grid // net.pool
+        stack = Field((net.frames, pooled, pooled), binary=True)
+    return {net.inputs: stack, "goal": Field((2,)), "velocity": Field((2,))}
 
 
 def save_checkpoint(out: Path, agent: TD3, buffer: ReplayBuffer, progress: dict[str, Any]) -> None:
@@ -207,12 +279,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
     bounds = ActionBounds()
     low, high = bounds.low, bounds.high
     agent = TD3(Actor(config.net), TwinCritic(config.net), config.td3, seed=config.seed)
-    pooled = config.net.grid // config.net.pool
-    obs_fields = {
-        "costmap": Field((config.net.frames, pooled, pooled), binary=True),
-        "goal": Field((2,)),
-        "velocity": Field((2,)),
-    }
+    obs_fields = replay_obs_fields(config.net)
     transition_fields = {
         "nominal": Field((2,)), "executed": Field((2,)), "reward": Field(()), "done": Field(()),
     }  # fmt: skip
