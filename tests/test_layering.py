@@ -26,6 +26,8 @@ PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
 FIRST_PARTY = {"cbfqp", "envs", "models", "tests"}
 #: Import names whose distribution on PyPI is called otherwise.
 DISTRIBUTION_OF = {"PIL": "pillow", "irsim": "ir-sim"}
+#: submodules of a declared package that need another distribution (imported as the key)
+NEEDS = {"torch.utils.tensorboard": "tensorboard"}
 
 
 def _name(requirement: str) -> str:
@@ -54,6 +56,8 @@ def _imported_top_level_names(paths: list[Path]) -> dict[str, str]:
                 continue
             for name in names:
                 found.setdefault(name.split(".")[0], str(path.relative_to(ROOT)))
+                if name in NEEDS:
+                    found.setdefault(NEEDS[name], str(path.relative_to(ROOT)))
     return found
 
 
