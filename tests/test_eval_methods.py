@@ -51,8 +51,8 @@ def test_the_deep_layer_filters_with_the_shipped_deep_model():
 
     layer = make_safety_layer("cbf-deep")
     assert isinstance(layer, CascadeFilter)
-    models = [stage.world_model for stage in layer.stages]
-    assert all(isinstance(m, DeepWorldModel) for m in models) and models[0] is not models[1]
+    first, backstop = (stage.world_model for stage in layer.stages)
+    assert isinstance(first, DeepWorldModel) and isinstance(backstop, QuasiStaticModel)
     env = make_env("sparse_4", SafetyLayerWrapper("cbf-deep", layer))
     try:
         assert env.layer is layer

@@ -47,11 +47,14 @@ def _cbf_quasi_static() -> Any:
 
 
 def _cbf_deep() -> Any:
-    """The same cascade with the shipped deep world model (one instance per stage)."""
+    """The same cascade with the shipped deep world model in the first stage; the backstop
+    keeps the quasi-static model, under which stopping never brings an obstacle closer (with
+    the deep model in both stages robots crept into each other at N = 24, docs/design.md)."""
     from cbfqp.cascade import CascadeFilter
+    from cbfqp.world_model import QuasiStaticModel
     from models.world_model import DeepWorldModel
 
-    return CascadeFilter.paper_with_backstop((DeepWorldModel.load(), DeepWorldModel.load()))
+    return CascadeFilter.paper_with_backstop((DeepWorldModel.load(), QuasiStaticModel()))
 
 
 @dataclass(frozen=True)
@@ -69,7 +72,9 @@ class SafetyLayerSpec:
 
 SAFETY_LAYERS: dict[str, SafetyLayerSpec] = {
     "cbf": SafetyLayerSpec(_cbf_quasi_static, "the CBF safety filter, quasi-static world model"),
-    "cbf-deep": SafetyLayerSpec(_cbf_deep, "the CBF safety filter, shipped deep world model"),
+    "cbf-deep": SafetyLayerSpec(
+        _cbf_deep, "the CBF safety filter, shipped deep world model (quasi-static backstop)"
+    ),
 }
 """Safety-layer name -> how to build it."""
 
