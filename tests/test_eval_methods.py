@@ -12,6 +12,7 @@ from models.experiments.evaluation import make_env
 from models.experiments.methods import (
     METHODS,
     SAFETY_LAYERS,
+    TRAINED_LAYER,
     SafetyLayerWrapper,
     build_method,
     make_safety_layer,
@@ -23,8 +24,9 @@ from models.policies import POLICIES
 def test_every_method_names_a_registered_policy_and_layer(name):
     spec = METHODS[name]
     assert spec.description
-    if spec.policy_file is not None:  # a shipped trained policy: the file names its layer
-        assert spec.policy is None and spec.safety_layer is None
+    if spec.policy_file is not None:  # a shipped trained policy, its layer or another one
+        assert spec.policy is None
+        assert spec.safety_layer in (None, TRAINED_LAYER, *SAFETY_LAYERS)
         return
     assert spec.policy in POLICIES
     assert spec.safety_layer is None or spec.safety_layer in SAFETY_LAYERS
@@ -47,6 +49,23 @@ def test_the_shipped_joint_policy_is_a_method_filtered_as_it_was_trained():
         assert action.shape == (4, 2) and (abs(action) < 1.6).all()
     finally:
         env.close()
+
+
+@pytest.mark.parametrize(
+    ("name", "layer"),
+    [("td3-joint", None), ("td3-joint+approach", "approach"), ("td3-joint+brake", "brake")],
+)
+def test_the_shipped_joint_policy_runs_behind_another_layer_or_none(name, layer):
+    from models.policies.td3 import TD3Policy
+
+    built = build_method(name)
+    assert built.name == name and isinstance(built.policy, TD3Policy)
+    assert built.policy.method == "rl_cbf_joint"
+    if layer is None:
+        assert built.env_wrapper is None
+    else:
+        assert repr(built.env_wrapper) == f"SafetyLayerWrapper({layer!r})"
+        assert type(built.env_wrapper.layer) is type(make_safety_layer(layer))
 
 
 def test_built_methods_wrap_the_env_with_their_layer():

@@ -108,14 +108,21 @@ class MethodSpec:
     (in :data:`SAFETY_LAYERS`) or None, and one line for the command-line help.
 
     A method of a shipped trained policy names its file instead (``policy_file``, relative to
-    the ``models`` package; ``policy`` and ``safety_layer`` are then None): it is built as
-    :func:`policy_method` builds a policy file, with the safety layer it was trained with."""
+    the ``models`` package; ``policy`` is then None): it is built as :func:`policy_method`
+    builds a policy file. Its ``safety_layer`` is :data:`TRAINED_LAYER` for the filter it was
+    trained with, a name of :data:`SAFETY_LAYERS` to run it behind that layer instead, or None
+    to run it unfiltered."""
 
     policy: str | None
     safety_layer: str | None
     description: str
     policy_file: str | None = None
 
+
+TRAINED_LAYER = "trained"
+"""``MethodSpec.safety_layer`` of a policy-file method: the filter the policy was trained with."""
+
+_JOINT_POLICY = "checkpoints/td3_rl_cbf_joint.pt"
 
 METHODS: dict[str, MethodSpec] = {
     "goal": MethodSpec("goal", None, "go-to-goal"),
@@ -128,10 +135,10 @@ METHODS: dict[str, MethodSpec] = {
     ),
     "td3-joint+cbf": MethodSpec(
         None,
-        None,
+        TRAINED_LAYER,
         "the shipped TD3 policy trained jointly with the filter (rl_cbf_joint, "
         "results/table1), through the filter it was trained with",
-        policy_file="checkpoints/td3_rl_cbf_joint.pt",
+        policy_file=_JOINT_POLICY,
     ),
     "goal+approach": MethodSpec(
         "goal", "approach", "go-to-goal through the Nav2 Collision Monitor's approach zone"
@@ -141,6 +148,27 @@ METHODS: dict[str, MethodSpec] = {
         "orca", "approach", "ORCA through the Nav2 Collision Monitor's approach zone"
     ),
     "orca+brake": MethodSpec("orca", "brake", "ORCA through the safety_limiter-style brake"),
+    "td3-joint": MethodSpec(
+        None, None, "the shipped joint TD3 policy with no safety layer", policy_file=_JOINT_POLICY
+    ),
+    "td3-joint+approach": MethodSpec(
+        None,
+        "approach",
+        "the shipped joint TD3 policy through the Nav2 Collision Monitor's approach zone",
+        policy_file=_JOINT_POLICY,
+    ),
+    "td3-joint+brake": MethodSpec(
+        None,
+        "brake",
+        "the shipped joint TD3 policy through the safety_limiter-style brake",
+        policy_file=_JOINT_POLICY,
+    ),
+    "td3-joint+cbf-deep": MethodSpec(
+        None,
+        "cbf-deep",
+        "the shipped joint TD3 policy through the evaluated deep-model filter (cbf-deep)",
+        policy_file=_JOINT_POLICY,
+    ),
 }
 """Method name -> (policy, safety layer); ``cbfqp evaluate`` runs them in this order."""
 
@@ -211,6 +239,10 @@ def build_method(name: str) -> Method:
         import models
 
         built = policy_method(Path(models.__file__).parent / spec.policy_file)
+        if spec.safety_layer != TRAINED_LAYER:
+            layer = spec.safety_layer
+            wrapper = None if layer is None else SafetyLayerWrapper(layer, make_safety_layer(layer))
+            built = dataclasses.replace(built, env_wrapper=wrapper)
         return dataclasses.replace(built, name=name)
     assert spec.policy is not None
     wrapper = None
