@@ -27,7 +27,12 @@ DT = 0.1
 
 @dataclass(frozen=True)
 class ActionBounds:
-    """Box ``[v_min, v_max] x [w_min, w_max]`` of admissible physical actions (m/s, rad/s)."""
+    """Box ``[v_min, v_max] x [w_min, w_max]`` of admissible physical actions (m/s, rad/s).
+
+    ``v_min``, ``v_max`` (m/s) bound the linear velocity (forward positive); ``w_min``, ``w_max``
+    (rad/s) the angular velocity (counter-clockwise, i.e. turning left, positive). All finite,
+    each ``min <= max`` (``ValueError`` otherwise).
+    """
 
     v_min: float = 0.0
     v_max: float = 1.0
@@ -57,16 +62,18 @@ class ActionBounds:
         return max(abs(self.v_min), abs(self.v_max))
 
     def clip(self, action: np.ndarray) -> np.ndarray:
-        """Project physical actions ``[..., 2]`` onto the box."""
+        """Project physical actions ``[..., 2]`` (m/s, rad/s) onto the box; float64 ``[..., 2]``."""
         return np.clip(np.asarray(action, dtype=np.float64), self.low, self.high)
 
     def contains(self, action: np.ndarray, tol: float = 0.0) -> np.ndarray:
-        """Bool ``[...]``: whether each action ``[..., 2]`` lies in the box (within ``tol``)."""
+        """Bool ``[...]``: whether each action ``[..., 2]`` (m/s, rad/s) lies in the box, widened
+        by ``tol`` (>= 0, in the same units, applied to both components)."""
         a = np.asarray(action, dtype=np.float64)
         return np.all((a >= self.low - tol) & (a <= self.high + tol), axis=-1)
 
     def to_physical(self, u: np.ndarray, *, clip: bool = True) -> np.ndarray:
-        """Map normalised actions ``u [..., 2]`` in ``[-1, 1]^2`` to physical ``(v, w)``.
+        """Map normalised actions ``u [..., 2]`` in ``[-1, 1]^2`` (dimensionless) to physical
+        ``(v, w)``, float64 ``[..., 2]`` in m/s and rad/s.
 
         ``a = low + (u + 1) / 2 * (high - low)``; with ``clip`` (default) ``u`` is first clipped
         to ``[-1, 1]`` so the result always lies in the box.
@@ -77,7 +84,8 @@ class ActionBounds:
         return self.low + 0.5 * (u + 1.0) * (self.high - self.low)
 
     def to_normalized(self, a: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`to_physical` (no clipping); an axis with min == max gives 0."""
+        """Inverse of :meth:`to_physical` (no clipping): physical ``a [..., 2]`` (m/s, rad/s) to
+        dimensionless float64 ``u [..., 2]``; an axis with min == max gives 0."""
         a = np.asarray(a, dtype=np.float64)
         span = self.high - self.low
         safe = np.where(span > 0, span, 1.0)

@@ -51,7 +51,7 @@ alm_lambda0`` (every multiplier), penalty ``sigma_0 = alm_sigma0`` and ``gamma =
 step counts and the tolerances. ``solve_alm(..., settings=None)`` uses ``ALMSettings()``.
 Stopping: the paper's fixed number of outer refinement steps (``tol=None``), or a convergence
 tolerance: a robot is frozen (up to ``outer_steps``) once its worst violation
-``max_ij max(0, -(h_next_ij - (1 - alpha) h_ij))`` is ``<= tol`` (m) AND its last outer iteration
+``max_ij max(0, -(h_next_ij - required_ij))`` is ``<= tol`` (m) AND its last outer iteration
 moved the action by ``<= step_tol`` (so a feasible point reached by an overshooting step is not
 mistaken for the optimum). At a nominal action that is already safe the solver stops at once
 (no iterations, nominal returned).
@@ -104,13 +104,14 @@ class ALMSettings:
     """
 
     config: FilterConfig = field(default_factory=FilterConfig)
-    rho: float = 4.0  # penalty growth per outer step (> 1)
-    sigma_max: float = 1e8  # cap of the penalty
-    outer_steps: int = 20  # most multiplier updates
-    inner_steps: int = 3  # Gauss-Newton steps per outer step
-    max_backtracks: int = 4  # halvings of a step that does not decrease L
+    rho: float = 4.0  # penalty growth factor per outer step (> 1, dimensionless)
+    sigma_max: float = 1e8  # cap of the penalty (dimensionless)
+    outer_steps: int = 20  # most multiplier updates (>= 0)
+    inner_steps: int = 3  # Gauss-Newton steps per outer step (>= 1)
+    max_backtracks: int = 4  # halvings of a step that does not decrease L (>= 0)
     tol: float | None = 1e-4  # m, worst violation to stop at (None: always outer_steps)
-    step_tol: float = 1e-6  # largest action change of the last outer step to stop at
+    # largest |change| of v (m/s) and w (rad/s) over the last outer step to stop at
+    step_tol: float = 1e-6
 
     def __post_init__(self) -> None:
         if not isinstance(self.config, FilterConfig):
@@ -155,11 +156,11 @@ class ALMResult:
     """Output of :func:`solve_alm` for a batch of ``N`` robots."""
 
     action: np.ndarray  # [N, 2] refined action (m/s, rad/s), in the box unless outer_steps == 0
-    iterations: np.ndarray  # [N] outer iterations used
-    violation: np.ndarray  # [N] m, worst nonlinear violation at `action` (0 = all cells safe)
+    iterations: np.ndarray  # [N] int64, outer iterations used
+    violation: np.ndarray  # [N] m, worst nonlinear violation at `action` (>= 0; 0 = all safe)
     converged: np.ndarray  # [N] bool, violation <= tol (always False when tol is None)
-    lagrangian: np.ndarray  # [N] final value of L with the final multipliers
-    time_s: float  # wall time of the whole solve, model calls included
+    lagrangian: np.ndarray  # [N] final value of L with the final multipliers (dimensionless)
+    time_s: float  # s, wall time of the whole solve, model calls included
     model_calls: int  # number of world_model.predict calls
 
 
@@ -275,10 +276,12 @@ def _linearised_line_search(
 def cbf_reward(
     prediction: BarrierPrediction, nominal: np.ndarray, config: FilterConfig
 ) -> np.ndarray:
-    """CBF reward ``r_c = -L(a_nom)`` [N] of paper IV-B (``<= 0``; 0 iff the nominal is safe).
+    """CBF reward ``r_c = -L(a_nom)`` [N] of paper IV-B (dimensionless, ``<= 0``; 0 iff the
+    nominal is safe and inside the box).
 
     ``prediction`` is the world model's prediction at the (box-projected) nominal action;
-    ``nominal`` [N, 2] is the raw nominal action, whose box violation enters the dynamics terms.
+    ``nominal`` [N, 2] (m/s, rad/s) is the raw nominal action, whose box violation enters the
+    dynamics terms.
     :func:`cbf_reward_cells` on the considered cells of ``prediction``.
     """
     flat = np.flatnonzero(prediction.considered)
@@ -291,9 +294,10 @@ def cbf_reward(
 def cbf_reward_cells(
     margin: np.ndarray, robot: np.ndarray, nominal: np.ndarray, config: FilterConfig
 ) -> np.ndarray:
-    """CBF reward ``r_c = -L(a_nom)`` [N] from the condition margins ``h_next - required_next(h)``
-    ``[C]`` (m) of the considered cells of robots ``robot [C]`` (at the projected nominal
-    action) and the raw nominal actions ``[N, 2]`` (module docstring: multipliers
+    """CBF reward ``r_c = -L(a_nom)`` [N] (dimensionless, ``<= 0``, ``>= -1e12``) from the
+    condition margins ``h_next - required_next(h)`` ``[C]`` (m, ``>= 0`` holds) of the considered
+    cells of robots ``robot [C]`` (int, at the projected nominal action) and the raw nominal
+    actions ``[N, 2]`` (m/s, rad/s) (module docstring: multipliers
     ``config.alm_lambda0``, penalty ``config.alm_sigma0``, ``gamma = config.alm_gamma``, caps)::
 
         L(a_nom) = -lam (sum C_ij + D_up + D_low) + sigma / 2 (sum C_ij^2 + D_up^2 + D_low^2)
@@ -346,6 +350,7 @@ def solve_alm(
     ``prepared`` is ``world_model.prepare(costmap, velocity, barrier)`` for the same batch; the
     model must return the Jacobian when asked (``predict(..., jacobian=True)``). ``settings``
     None is ``ALMSettings()``: the problem of the default ``FilterConfig()``, as the filter's.
+    Raises ``ValueError`` when the model returns no Jacobian and an iteration needs one.
     """
     start = time.perf_counter()
     s = settings if settings is not None else ALMSettings()

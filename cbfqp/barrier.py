@@ -8,10 +8,15 @@ points along x; ``w`` does not enter)::
     h_ij = min(r_ij - v_ij * t_h - r_min, r_max)   if the cell is occupied
     h_ij = r_max                                   if it is free
 
+as written in the paper (``config.velocity_term = "signed"``). Under the default ``"closing"``
+the velocity term is ``v * max(x / r_ij, 0) * t_h``: a cell behind the robot gets no bonus
+from its speed.
+
 Units: metres. Sign convention: ``h >= 0`` is safe, ``h < 0`` means the obstacle in that cell
 is (or, keeping the current velocity for ``t_h`` seconds, will be) closer than ``r_min``.
-Moving towards an obstacle lowers ``h``; moving away raises it. The cap at ``r_max`` makes
-far obstacles look like free space.
+Moving towards an obstacle lowers ``h``; moving away raises it, except that under
+``"closing"`` a cell behind a robot driving forward stays at ``min(r_ij - r_min, r_max)``.
+The cap at ``r_max`` makes far obstacles look like free space.
 
 Occupancy: a cell is occupied when its costmap value exceeds ``config.occupancy_threshold``
 (hard mode, the default). ``soft=True`` blends instead, ``h = p * min(f, r_max) + (1 - p) * r_max``
@@ -43,8 +48,12 @@ def barrier_at_points(
     *,
     closing_only: bool = True,
 ) -> np.ndarray:
-    """Uncapped eq. 6, ``r - v * t_h * c - r_min`` with ``c = x / r`` (``max(x / r, 0)`` when
-    ``closing_only``), at robot-frame points (broadcasting)."""
+    """Uncapped eq. 6, ``r - v * t_h * c - r_min`` (m) with ``r = |(x, y)|`` and ``c = x / r``
+    (``max(x / r, 0)`` when ``closing_only``), at robot-frame points.
+
+    ``x``, ``y`` (m, x forward, y left; not at the origin, where ``x / r`` is NaN) and ``v``
+    (m/s, forward positive) broadcast together; ``t_h`` in s, ``r_min`` in m. Returns float
+    ``h`` of the broadcast shape, ``>= 0`` safe (no cap at ``r_max``, no occupancy)."""
     r = np.hypot(x, y)
     c = x / r
     if closing_only:
@@ -54,6 +63,9 @@ def barrier_at_points(
 
 def required_next(h: np.ndarray, config: FilterConfig) -> np.ndarray:
     """Lower bound (m) that the CBF condition puts on ``h_next`` of cells with barrier ``h``.
+
+    ``h`` (m) is any array; the result has its shape. A cell's condition holds iff
+    ``h_next - required_next(h) >= 0`` (the filter's ``margin``).
 
     ``unsafe_cells = "paper"``: ``(1 - alpha) h`` (eq. 8 with ``eps = 0``); for ``h < 0`` this
     asks ``h`` to grow by ``alpha |h|`` in one step. ``"no_worse"``: ``h - alpha max(h, 0)``, the
@@ -66,7 +78,19 @@ def required_next(h: np.ndarray, config: FilterConfig) -> np.ndarray:
 
 
 class CostmapBarrier:
-    """Eq. 6 on a whole grid for a batch of robots; see the module docstring for the math."""
+    """Eq. 6 on a whole grid for a batch of robots; see the module docstring for the math.
+
+    Attributes:
+        config: the :class:`FilterConfig` (default ``FilterConfig()``).
+        x, y: float64 ``[H, W]`` robot-frame cell centres (m; x forward, y left).
+        r: float64 ``[H, W]`` range of each cell centre (m, > 0).
+        cos: float64 ``[H, W]`` ``x / r``, cosine of each cell's bearing (dimensionless).
+        closing_only: bool, ``config.velocity_term == "closing"``.
+        velocity_factor: float64 ``[H, W]``, the factor of ``v t_h`` in eq. 6: ``max(cos, 0)``
+            when ``closing_only``, else ``cos``.
+        cell_table: float64 ``[H * W, 4]`` ``(x, y, r, velocity_factor)`` per flat cell index
+            ``i * W + j``.
+    """
 
     def __init__(self, config: FilterConfig | None = None) -> None:
         self.config = config if config is not None else FilterConfig()
@@ -96,7 +120,10 @@ class CostmapBarrier:
     def values(
         self, occupancy: np.ndarray, velocity: np.ndarray, *, soft: bool = False
     ) -> np.ndarray:
-        """Barrier ``h [..., H, W]`` (m) of occupancy ``[..., H, W]`` and velocity ``[..., 2]``."""
+        """Barrier ``h [..., H, W]`` (m, float64, ``>= 0`` safe, ``<= r_max``) of occupancy
+        ``[..., H, W]`` (costmap values, dimensionless) and velocity ``[..., 2]`` (``v`` m/s,
+        ``w`` rad/s; only ``v`` enters); the leading axes broadcast. ``ValueError`` on
+        other trailing shapes."""
         occupancy = np.asarray(occupancy)
         velocity = np.asarray(velocity, dtype=np.float64)
         self._check_shapes(occupancy.shape, velocity.shape)
@@ -142,8 +169,9 @@ def plot_barrier(
     """The paper's Fig. 3: ``h`` over one obstacle map for several velocities, side by side.
 
     ``costmap`` is ``[H, W]`` or ``[K, H, W]`` (the last frame is used); ``velocities`` a list
-    of ``(v, w)`` pairs (m/s, rad/s). Brighter cells are more dangerous (lower ``h``), as in
-    the paper. Axes are robot-frame metres with forward up and the robot's left on the left.
+    of ``(v, w)`` pairs (m/s, rad/s), one panel each (at least one; ``ValueError`` otherwise).
+    Brighter cells are more dangerous (lower ``h``, m), as in the paper. Axes are robot-frame
+    metres with forward (+x, row 0) up and the robot's left (+y, column 0) on the left.
     Saves to ``path`` when given (a pyplot-free Figure: no display needed, the session's
     backend is left alone) and returns the figure.
     """

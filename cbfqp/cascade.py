@@ -42,7 +42,10 @@ class CascadeFilter:
     """Stages of :class:`SafetyFilter` in series (module docstring).
 
     Args:
-        stages: the filters, applied in this order (at least one).
+        stages: the filters, applied in this order (at least one; ``ValueError`` otherwise).
+
+    Attributes:
+        stages: the filters, as a tuple.
     """
 
     def __init__(self, stages: Sequence[SafetyFilter]) -> None:
@@ -75,7 +78,10 @@ class CascadeFilter:
         return self.filter(obs, action)
 
     def filter(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
-        """Filter nominal action(s) ``[2]`` or ``[N, 2]`` through every stage."""
+        """Filter nominal action(s) ``[2]`` or ``[N, 2]`` (m/s, rad/s) through every stage.
+
+        ``obs`` as for :meth:`SafetyFilter.filter`; returns the merged :class:`FilterResult`
+        (module docstring), unbatched for an unbatched ``obs``."""
         results = []
         for stage in self.stages:
             results.append(stage.filter(obs, action))

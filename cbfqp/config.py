@@ -148,19 +148,25 @@ class FilterConfig:
     ``robot_radius`` (m): the robot is a disc of this radius; an occupied cell whose centre is
     within it (``r_ij <= robot_radius``) is reported as ``FilterResult.contact`` and left out of
     the conditions (no action can move the robot away from its own disc; see
-    ``cbfqp.safety_filter``).
+    ``cbfqp.safety_filter``). Sign convention: ``h >= 0`` is safe (:mod:`cbfqp.barrier`).
+    ``occupancy_threshold`` (dimensionless, in ``[0, 1)``): a costmap value above it is an
+    occupied cell. ``grid`` (:class:`~cbfqp.grid.GridSpec`, cells of metres) is the costmap
+    geometry, ``bounds`` (:class:`~cbfqp.actions.ActionBounds`, m/s and rad/s) the action box.
 
-    Condition (paper eq. 8): ``h_next_ij(a) - h_ij >= -alpha * h_ij - eps`` with ``0 < alpha <= 1``
-    and the control period ``dt`` (s) used by the world model.
+    Condition (paper eq. 8): ``h_next_ij(a) - h_ij >= -alpha * h_ij - eps`` (for ``h_ij >= 0``;
+    ``unsafe_cells`` below for ``h_ij < 0``) with ``0 < alpha <= 1`` (dimensionless), slack
+    ``eps >= 0`` (m) and the control period ``dt`` (s) used by the world model.
 
     QP (``cbfqp.qp``): objective ``||W (a - a_nom)||^2 + rho * eps + mu * eps^2`` with
     ``W = diag(action_weights)`` (see "Tuned defaults" below), ``rho = slack_weight`` (linear
     exact penalty: the slack is zero whenever the linearised conditions are feasible and every
     multiplier is below ``rho``) and
     ``mu = slack_quadratic`` (small, keeps ``P`` positive definite and well conditioned; a stiff
-    quadratic slack weight makes OSQP miss the exact solution). ``rho = 1e3`` is the smallest
+    quadratic slack weight makes OSQP miss the exact solution). The objective is dimensionless,
+    computed on the values in m/s, rad/s and m; ``action_weights``, ``rho`` and ``mu`` (all
+    > 0) carry no unit. ``rho = 1e3`` is the smallest
     weight that was exact on the measured QPs (docs/design.md). ``mu = 1`` gives
-    ``P = 2 diag(w_v^2, w_w^2, 1)``. ``eps`` is bounded by ``[0, slack_max]`` (a finite cap
+    ``P = 2 diag(w_v^2, w_w^2, 1)``. ``eps`` is bounded by ``[0, slack_max]`` (m; a finite cap
     keeps every backend's bound handling simple; any needed slack is below
     ``r_max + r_min + v_max * t_h`` plus linearisation error, far below the cap).
 
@@ -189,7 +195,7 @@ class FilterConfig:
 
     Crowd safety (our departures from the paper; ``FilterConfig.paper()`` restores it):
 
-    - ``velocity_term``: ``"closing"`` (default) uses ``max(v cos, 0)`` in eq. 6, so a cell
+    - ``velocity_term``: ``"closing"`` (default) uses ``v max(cos, 0)`` in eq. 6, so a cell
       behind a moving robot gets no bonus from its speed and braking never lowers any ``h``
       under the quasi-static model; ``"signed"`` is eq. 6 as written.
     - ``unsafe_cells``: ``"no_worse"`` asks a cell with ``h < 0`` only not to get worse
@@ -207,8 +213,8 @@ class FilterConfig:
     (``circle_crossing``) collide; docs/design.md has the figures.
 
     Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, the negated initial value of the
-    augmented Lagrangian (eq. 9) with multipliers ``alm_lambda0``, penalty ``alm_sigma0`` and the
-    dynamics normalisation ``alm_gamma``.
+    augmented Lagrangian (eq. 9) with multipliers ``alm_lambda0`` (>= 0), penalty ``alm_sigma0``
+    (> 0) and the dynamics normalisation ``alm_gamma`` (> 0), all dimensionless; ``r_c <= 0``.
     """
 
     r_min: float = 0.35

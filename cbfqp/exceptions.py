@@ -38,7 +38,12 @@ class SolverError(CBFQPError):
 
 
 class SolverNotFoundError(SolverError, ValueError):
-    """The requested backend is unknown or not installed; the message lists the available ones."""
+    """The requested backend is unknown or not installed; the message lists the available ones.
+
+    Attributes:
+        name: the requested backend name.
+        available: the installed backends (:func:`cbfqp.solvers.available`).
+    """
 
     def __init__(self, name: str, available: list[str]) -> None:
         self.name = name
@@ -49,7 +54,11 @@ class SolverNotFoundError(SolverError, ValueError):
 
 
 class SolverFailedError(SolverError):
-    """A backend raised an exception (kept as ``__cause__``) or returned unusable output."""
+    """A backend raised an exception (kept as ``__cause__``) or returned unusable output.
+
+    Attributes:
+        solver: the name of the backend that failed.
+    """
 
     def __init__(self, solver: str, message: str) -> None:
         self.solver = solver

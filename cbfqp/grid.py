@@ -19,7 +19,12 @@ import numpy as np
 
 @dataclass(frozen=True)
 class GridSpec:
-    """Costmap size ``height x width`` cells of ``resolution`` metres."""
+    """Costmap size ``height x width`` cells of ``resolution`` metres (module docstring).
+
+    ``height`` (cells, >= 1): rows, along the robot's x axis, row 0 front-most (+x);
+    ``width`` (cells, >= 1): columns, along y, column 0 left-most (+y); ``resolution`` (m, > 0):
+    the side of a square cell. ``ValueError`` otherwise.
+    """
 
     height: int = 64
     width: int = 64
@@ -33,6 +38,7 @@ class GridSpec:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """``(height, width)`` in cells: the last two axes of a costmap."""
         return (self.height, self.width)
 
     def cell_x(self) -> np.ndarray:
@@ -51,7 +57,10 @@ class GridSpec:
     def point_to_cell(
         self, x: np.ndarray, y: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Cell indices ``(i, j, inside)`` of robot-frame points; ``inside`` marks valid cells."""
+        """Cell indices of robot-frame points ``x``, ``y`` (m, broadcasting arrays).
+
+        Returns ``(i, j, inside)``: int64 row and column (out of range for points off the grid)
+        and bool ``inside``, which marks the points that fall in a cell of the grid."""
         i = np.floor(self.height / 2 - np.asarray(x) / self.resolution).astype(np.int64)
         j = np.floor(self.width / 2 - np.asarray(y) / self.resolution).astype(np.int64)
         inside = (i >= 0) & (i < self.height) & (j >= 0) & (j < self.width)

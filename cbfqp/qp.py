@@ -3,13 +3,15 @@ r"""Assembly of one robot's CBF quadratic program (pure: no solver is imported h
 Variables ``x = (v, w, eps)`` (m/s, rad/s, m). With ``W = diag(action_weights)``::
 
     min   ||W (a - a_nom)||^2 + rho eps + mu eps^2  =  1/2 x^T P x + q^T x + const
-    s.t.  h_next(a_lin) + J (a - a_lin) - (1 - alpha) h >= -eps        (one row per considered cell)
+    s.t.  h_next(a_lin) + J (a - a_lin) - req(h) >= -eps        (one row per considered cell)
           a_min <= a <= a_max,   0 <= eps <= slack_max
 
-i.e. ``P = 2 diag(w_v^2, w_w^2, mu)``, ``q = (-2 w_v^2 v_nom, -2 w_w^2 w_nom, rho)`` and rows
-``[-J_v, -J_w, -1] x <= h_next(a_lin) - J a_lin - (1 - alpha) h`` (3 non-zeros a row). This is
-the linearisation around ``a_lin`` of the nonlinear condition
-``h_next(a) - h >= -alpha h - eps`` (paper eq. 8).
+with ``req = required_next`` (:func:`cbfqp.barrier.required_next`: ``(1 - alpha) h`` for
+``h >= 0``), i.e. ``P = 2 diag(w_v^2, w_w^2, mu)``, ``q = (-2 w_v^2 v_nom, -2 w_w^2 w_nom, rho)``
+and rows ``[-J_v, -J_w, -1] x <= h_next(a_lin) - J a_lin - req(h)`` (3 non-zeros a row; ``h``,
+``h_next``, the right-hand sides and ``eps`` in metres, ``J = d h_next / d(v, w)`` in s and
+m s/rad). This is the linearisation around ``a_lin`` of the nonlinear condition
+``h_next(a) - h >= -alpha h - eps`` (paper eq. 8, for ``h >= 0``).
 
 Exact pruning: a row ``g . a - eps <= b`` holds for every ``a`` in the box with ``eps = 0``
 iff ``max_box g . a = sum_k max(g_k lo_k, g_k hi_k) <= b``; such rows do not change the
@@ -93,16 +95,17 @@ class CBFQP:
     """One robot's QP; variables ``x = (v, w, eps)`` (module docstring for the matrices)."""
 
     P: sp.csc_matrix  # 3x3, positive definite
-    q: np.ndarray  # [3]
+    q: np.ndarray  # [3] float64
     G: sp.csc_matrix  # [M, 3], rows G x <= h (3 non-zeros a row: v, w, eps)
-    h: np.ndarray  # [M]
-    lb: np.ndarray  # [3] (v_min, w_min, 0)
-    ub: np.ndarray  # [3] (v_max, w_max, slack_max)
-    cells: np.ndarray  # [M] flat cell index (i * W + j) of each row
-    a_lin: np.ndarray  # [2] linearisation point
+    h: np.ndarray  # [M] float64 right-hand sides (m)
+    lb: np.ndarray  # [3] (v_min m/s, w_min rad/s, 0 m)
+    ub: np.ndarray  # [3] (v_max m/s, w_max rad/s, slack_max m)
+    cells: np.ndarray  # [M] int, flat cell index (i * W + j) of each row
+    a_lin: np.ndarray  # [2] linearisation point (v m/s, w rad/s)
 
     @property
     def num_rows(self) -> int:
+        """``M``, the number of rows of ``G x <= h``."""
         return int(self.h.shape[0])
 
     @property
@@ -121,7 +124,7 @@ class CBFQP:
         return float(0.5 * x @ (self.P_dense @ x) + self.q @ x)
 
     def constraint_violation(self, x: np.ndarray) -> float:
-        """``max(G x - h, lb - x, x - ub, 0)``."""
+        """``max(G x - h, lb - x, x - ub, 0)`` (m for the rows; m/s, rad/s, m for the bounds)."""
         x = np.asarray(x, dtype=np.float64)
         worst = max(float(np.max(self.lb - x)), float(np.max(x - self.ub)), 0.0)
         if self.num_rows:
@@ -149,11 +152,12 @@ def _constant_parts(config: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.nd
 def condition_rows(
     h_next: np.ndarray, jacobian: np.ndarray, required: np.ndarray, a_lin: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Rows ``g [M, 2]`` and right-hand sides ``b [M]`` of ``g . a - eps <= b``.
+    """Rows ``g [M, 2]`` and right-hand sides ``b [M]`` (m) of ``g . a - eps <= b``.
 
-    ``required [M]`` is the bound on ``h_next`` of each row
-    (:func:`cbfqp.barrier.required_next`, ``(1 - alpha) h`` in the paper); ``a_lin`` is one
-    action ``[2]`` or one per row ``[M, 2]`` (a batch of robots at once)."""
+    ``h_next [M]`` (m) and ``jacobian [M, 2]`` (``d h_next / d(v, w)``, s and m s/rad) are the
+    prediction at ``a_lin``; ``g = -jacobian``. ``required [M]`` (m) is the bound on ``h_next``
+    of each row (:func:`cbfqp.barrier.required_next`, ``(1 - alpha) h`` in the paper); ``a_lin``
+    (m/s, rad/s) is one action ``[2]`` or one per row ``[M, 2]`` (a batch of robots at once)."""
     g = -jacobian
     if a_lin.ndim == 1:
         a_lin = a_lin[None]
@@ -163,7 +167,8 @@ def condition_rows(
 
 
 def prunable(g: np.ndarray, b: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Bool ``[M]``: rows that hold for every action in ``[low, high]`` with ``eps = 0``."""
+    """Bool ``[M]``: rows ``g [M, 2]``, ``b [M]`` (m) that hold for every action in the box
+    ``[low, high]`` (``[2]`` each, m/s and rad/s) with ``eps = 0``."""
     worst = np.maximum(g * low, g * high).sum(axis=1)
     return worst <= b
 
@@ -177,7 +182,8 @@ def constraint_matrix(g: np.ndarray) -> np.ndarray:
 
 
 def objective_vector(nominal: np.ndarray, config: FilterConfig) -> np.ndarray:
-    """``q = (-2 w_v^2 v_nom, -2 w_w^2 w_nom, rho)``; ``nominal`` ``[2]`` or ``[N, 2]``."""
+    """``q = (-2 w_v^2 v_nom, -2 w_w^2 w_nom, rho)``, float64 ``[3]`` or ``[N, 3]`` for
+    ``nominal`` ``(v m/s, w rad/s)`` ``[2]`` or ``[N, 2]``."""
     wv, ww = config.action_weights
     q = np.empty((*nominal.shape[:-1], 3))
     q[..., 0] = -2.0 * wv * wv * nominal[..., 0]
@@ -196,7 +202,8 @@ def make_qp(
     *,
     trust: np.ndarray | None = None,
 ) -> CBFQP:
-    """A :class:`CBFQP` of ``config`` from ``q [3]``, dense ``G [M, 3]``, ``b [M]`` (no checks).
+    """A :class:`CBFQP` of ``config`` from ``q [3]``, dense ``G [M, 3]``, ``b [M]`` (m), the
+    flat ``cells [M]`` of the rows and ``a_lin [2]`` (m/s, rad/s) (no checks).
 
     ``trust [2]`` (m/s, rad/s), when given, also bounds the action to ``|a - a_lin| <= trust``
     (a trust region around the linearisation point, intersected with the action box)."""
@@ -212,9 +219,9 @@ def make_qp(
 class LinearisedRows:
     """The rows ``G x <= b`` of a batch of robots, sorted by robot, after exact pruning."""
 
-    robot: np.ndarray  # [M] robot index of each row
-    cell: np.ndarray  # [M] flat cell index (i * W + j) of each row
-    G: np.ndarray  # [M, 3] dense, C-contiguous: (g_v, g_w, -1) per row
+    robot: np.ndarray  # [M] int, robot index of each row
+    cell: np.ndarray  # [M] int, flat cell index (i * W + j) of each row
+    G: np.ndarray  # [M, 3] float64, dense, C-contiguous: (g_v, g_w, -1) per row (s, m s/rad, -)
     b: np.ndarray  # [M] right-hand side (m)
 
     def robot_starts(self, n: int) -> list[int]:
@@ -233,11 +240,12 @@ def linearise(
 ) -> LinearisedRows:
     """The QP rows of the cells ``[M]`` (sorted by ``robot``) of a batch, linearised at ``a_lin``.
 
-    ``h`` is the current barrier of each cell, ``h_next`` and ``jacobian [M, 2]`` the prediction
-    at ``a_lin``: one action ``[2]`` or one per row ``[M, 2]``. The bound on ``h_next`` is
-    :func:`cbfqp.barrier.required_next`; with ``config.prune`` the rows that hold for every
-    action in the box (:func:`prunable`) are dropped. The filter builds every round's rows of
-    all its robots with this call; :func:`assemble_qp` is the same for one robot."""
+    ``robot``, ``cell [M]`` are int robot and flat cell indices; ``h [M]`` (m) is the current
+    barrier of each cell, ``h_next [M]`` (m) and ``jacobian [M, 2]`` (s, m s/rad) the prediction
+    at ``a_lin`` (m/s, rad/s): one action ``[2]`` or one per row ``[M, 2]``. The bound on
+    ``h_next`` is :func:`cbfqp.barrier.required_next`; with ``config.prune`` the rows that hold
+    for every action in the box (:func:`prunable`) are dropped. The filter builds every round's
+    rows of all its robots with this call; :func:`assemble_qp` is the same for one robot."""
     g, b = condition_rows(h_next, jacobian, required_next(h, config), a_lin)
     if config.prune:
         keep = ~prunable(g, b, config.bounds.low, config.bounds.high)
@@ -256,8 +264,9 @@ def build_qp(
 ) -> CBFQP:
     """The QP of robot ``robot`` of a batch ``prediction`` made at ``a_lin`` (default ``nominal``).
 
-    ``nominal`` is the (box-projected) nominal action ``[2]``; ``prediction.jacobian`` must be
-    present. Rows come from the considered cells in row-major order.
+    ``nominal`` is the (box-projected) nominal action ``[2]`` (m/s, rad/s);
+    ``prediction.jacobian`` must be present (``ValueError`` otherwise). Rows come from the
+    considered cells in row-major order. ``prune`` (default True) overrides ``config.prune``.
     """
     if prediction.jacobian is None:
         raise ValueError("build_qp needs prediction.jacobian (predict with jacobian=True)")
@@ -285,8 +294,9 @@ def assemble_qp(
     a_lin: np.ndarray | None = None,
     prune: bool = True,
 ) -> CBFQP:
-    """The QP from one robot's considered cells ``[M]``: ``h_next [M]`` and ``jacobian [M, 2]``
-    at ``a_lin`` (default ``nominal``) and the current ``h [M]`` (what :func:`build_qp` gathers).
+    """The QP from one robot's considered cells ``[M]``: ``h_next [M]`` (m) and ``jacobian
+    [M, 2]`` (s, m s/rad) at ``a_lin`` (default ``nominal``, ``[2]`` m/s and rad/s) and the
+    current ``h [M]`` (m) (what :func:`build_qp` gathers).
 
     The filter's own path for one robot: :func:`linearise`, :func:`objective_vector`,
     :func:`make_qp`; ``prune`` overrides ``config.prune``."""

@@ -18,8 +18,8 @@ Per robot, given its observation (the dict of ``docs/conventions.md``) and nomin
    ``<= feasibility_tol``) or ``"relaxed"``. Adaptive re-linearisation, with
    ``config.relinearize_rounds = R > 0``: after each round the nonlinear condition is
    evaluated at every new solution (one model prediction for the batch, which also gives the
-   next linearisation); a robot whose worst violation ``max(0, -(h_next - (1 - alpha) h))``
-   still exceeds ``feasibility_tol`` is re-linearised at
+   next linearisation); a robot whose worst violation ``max(0, -(h_next - required_next(h)))``
+   (m) still exceeds ``feasibility_tol`` is re-linearised at
    its solution and re-solved, up to R extra rounds; the others stop, and so does a robot whose
    round did not lower its violation (e.g. a relaxed QP: no action satisfies every cell).
    Re-linearised round ``r >= 1`` also bounds the action to the trust region
@@ -103,7 +103,7 @@ Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
   without ``predict_cells`` is asked for the dense one there (reused for the outputs), the
   fast path for its considered cells where no earlier call predicted that action (e.g. the
   stop action of a fallback). Such a robot's cells are dropped from
-  every later step and it gets the stop action of step 4 with status ``"fallback"`` (never
+  every later step and it gets the stop action of step 5 with status ``"fallback"`` (never
   ``"unchanged"``), ``slack`` 0, no solver, rows, duals or residuals; its ``r_c`` lacks the
   cell terms when the prediction at the nominal action was the non-finite one (they are
   unknown). The other robots are filtered as usual. Any non-finite entry of the dense ``h`` /
@@ -212,9 +212,12 @@ _DENSE_FIELDS = ("h", "h_next", "margin", "considered", "active", "duals")
 class FilterResult:
     """Output of the filter. Leading axis ``N`` when the input was batched, none otherwise.
 
-    Grids are ``[N, H, W]`` on the current costmap grid, metres unless stated. They are
-    computed when one of them is first read (module docstring); each may also be given as an
-    array. A result pickles with them computed.
+    Grids are ``[N, H, W]`` on the current costmap grid (row 0 front-most, column 0 left-most),
+    metres unless stated; arrays are float64 unless stated (the float grids have the world
+    model's dtype: float64 under :class:`~cbfqp.world_model.QuasiStaticModel`). Signs:
+    ``h >= 0`` safe, ``margin >= 0`` the cell's condition holds, ``slack >= 0``,
+    ``r_c <= 0``. The grids are computed when one of them is first read (module docstring);
+    each may also be given as an array. A result pickles with them computed.
     """
 
     action: np.ndarray  # [N, 2] safe action (v m/s, w rad/s), always inside the box
@@ -223,26 +226,29 @@ class FilterResult:
     velocity_clipped: np.ndarray  # [N] bool: obs["velocity"] was outside the box, clipped into it
     contact: np.ndarray  # [N] bool: an occupied cell's centre is within robot_radius (module doc)
     status: list[str]  # [N] one of STATUSES; "fallback" also for a non-finite prediction
-    slack: np.ndarray  # [N] eps of the QP solution (m), 0 when unchanged or fallback
-    h: np.ndarray  # [N, H, W] current barrier
-    h_next: np.ndarray  # [N, H, W] predicted barrier at the safe action (current grid)
-    margin: np.ndarray  # [N, H, W] h_next - (1 - alpha) h at the safe action (>= 0: holds)
+    slack: np.ndarray  # [N] eps >= 0 of the QP (m); 0 unless status "optimal" or "relaxed"
+    h: np.ndarray  # [N, H, W] current barrier (m, <= r_max; >= 0 safe)
+    h_next: np.ndarray  # [N, H, W] predicted barrier at the safe action (m, current grid)
+    margin: np.ndarray  # [N, H, W] h_next - required_next(h) at the safe action (m, >= 0: holds)
     considered: np.ndarray  # [N, H, W] bool: cells whose condition enters the problem
     active: np.ndarray  # [N, H, W] bool: cells whose QP row is tight at the solution
-    duals: np.ndarray  # [N, H, W] QP multipliers of the rows (0 elsewhere)
-    objective: np.ndarray  # [N] ||W (a - a_nom)||^2 + rho eps + mu eps^2 at the safe action
-    r_c: np.ndarray  # [N] CBF reward, -L_sigma at the nominal action (<= 0)
+    duals: np.ndarray  # [N, H, W] QP multipliers of the rows (>= 0; 0 elsewhere)
+    # [N] dimensionless ||W (a - a_nom)||^2 + rho eps + mu eps^2 at the safe action (a_nom
+    # the projected nominal)
+    objective: np.ndarray
+    r_c: np.ndarray  # [N] CBF reward, -L_sigma at the nominal action (dimensionless, <= 0)
     solver: list[str]  # [N] backend that produced the action ("" when no QP was solved)
-    solve_time_s: np.ndarray  # [N] backend wall time, all rounds and attempts
-    iterations: np.ndarray  # [N] int, backend iterations summed over rounds (-1 unknown)
+    solve_time_s: np.ndarray  # [N] s, backend wall time, all rounds (calls that raised add 0)
+    iterations: np.ndarray  # [N] int64, backend iterations summed over rounds (>= 0)
     primal_residual: np.ndarray  # [N] of the kept QP (m), 0 when no QP was solved
     dual_residual: np.ndarray  # [N] of the kept QP, 0 when no QP was solved (NaN unknown)
-    num_rows: np.ndarray  # [N] int, QP rows after pruning (of the kept round)
-    filter_time_s: float  # wall time of the whole call, all robots
+    num_rows: np.ndarray  # [N] int64, QP rows after pruning (of the kept round)
+    filter_time_s: float  # s, wall time of the whole call, all robots
 
     @property
     def intervened(self) -> np.ndarray | bool:
-        """Whether the filter changed the (projected) nominal action: status != "unchanged"."""
+        """Whether the filter changed the (projected) nominal action: status != "unchanged"
+        (bool ``[N]``, a bool when unbatched)."""
         if isinstance(self.status, str):
             return self.status != "unchanged"
         return np.array([s != "unchanged" for s in self.status], dtype=bool)
@@ -397,6 +403,11 @@ class SafetyFilter:
     Raises:
         SolverNotFoundError: (a ValueError) a solver name is unknown; the message lists the
             available ones.
+
+    Attributes:
+        config: the :class:`FilterConfig` in use (``solver`` applied).
+        world_model: the world model.
+        barrier: the :class:`~cbfqp.barrier.CostmapBarrier` of ``config``.
     """
 
     def __init__(
@@ -543,7 +554,24 @@ class SafetyFilter:
         return None, spent, iterations
 
     def filter(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
-        """Filter nominal action(s) ``[2]`` or ``[N, 2]`` given observation(s) (module doc)."""
+        """Filter nominal action(s) ``[2]`` or ``[N, 2]`` given observation(s) (module doc).
+
+        Args:
+            obs: mapping with ``costmap`` ``[K, H, W]`` or ``[N, K, H, W]`` (numeric, occupied
+                above ``config.occupancy_threshold``; frames oldest first, row 0 front-most,
+                column 0 left-most) and ``velocity`` ``[2]`` / ``[N, 2]`` (measured ``v`` m/s,
+                ``w`` rad/s); a ``goal`` must be ``[2]`` / ``[N, 2]`` (m) if present; other
+                keys are ignored.
+            action: nominal ``(v, w)`` (m/s, rad/s), ``[2]`` / ``[N, 2]``, finite; outside
+                the box it is projected first.
+
+        Returns:
+            A :class:`FilterResult`, unbatched for a ``[K, H, W]`` costmap.
+
+        Raises:
+            InputError: (a ValueError) a missing key, a wrong shape, a non-numeric array or
+                a NaN / inf in ``obs`` or ``action``.
+        """
         start = time.perf_counter()
         cfg = self.config
         costmap, measured, raw, batched = _validate(obs, action, cfg)
@@ -584,7 +612,7 @@ class SafetyFilter:
                 cells, dense = self._cells(prepared, nominal, True)
             self._solve_rounds(prepared, cells, nominal, todo, out)
 
-        # a robot with a non-finite prediction gets the stop action of step 4 (module doc)
+        # a robot with a non-finite prediction gets the stop action of step 5 (module doc)
         bad = self._nonfinite  # updated in place by _cells
         stop_v = self._stop_v
         if bad.any():
@@ -995,7 +1023,9 @@ def filter(
     ``obs`` is the observation dict of ``docs/conventions.md`` (``costmap``, ``velocity``;
     ``goal`` and ``scan`` are optional and not used). A :class:`SafetyFilter` is cached per (config,
     solver, world model). See :class:`SafetyFilter` and the module docstring for the algorithm and
-    :class:`FilterResult` for the output.
+    :class:`FilterResult` for the output. Raises :class:`~cbfqp.exceptions.InputError` on
+    malformed input and :class:`~cbfqp.exceptions.SolverNotFoundError` on an unknown
+    ``solver`` (both ValueErrors).
 
     Example: a wall 0.85 m ahead (costmap row 0 is the front), driving at 1 m/s. The nominal
     ``(v, w) = (1.0, 0.3)`` (m/s, rad/s) would close in too fast; the filter brakes and turns a

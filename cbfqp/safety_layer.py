@@ -38,7 +38,7 @@ class SafetyLayerResult(Protocol):
 
     @property
     def nominal(self) -> np.ndarray:
-        """``[N, 2]`` the nominal actions as given, before any projection."""
+        """``[N, 2]`` the nominal actions as given ``(v m/s, w rad/s)``, before any projection."""
         ...
 
     @property
@@ -53,14 +53,15 @@ class SafetyLayerResult(Protocol):
 
     @property
     def r_c(self) -> np.ndarray:
-        """``[N]`` safety reward (<= 0, 0 for a safe nominal action), added to the policy's
-        reward by the wrappers' ``cbf_reward_weight``; a layer without one returns zeros."""
+        """``[N]`` safety reward (dimensionless, <= 0; 0 for a safe nominal action inside the
+        box), added to the policy's reward by the wrappers' ``cbf_reward_weight``; a layer
+        without one returns zeros."""
         ...
 
     @property
     def slack(self) -> np.ndarray:
-        """``[N]`` how far the layer had to relax its own constraint (m); zeros for a layer
-        without a relaxation."""
+        """``[N]`` how far the layer had to relax its own constraint (m, >= 0); zeros for a
+        layer without a relaxation."""
         ...
 
 
@@ -69,5 +70,5 @@ class SafetyLayer(Protocol):
     """A safety layer: ``filter(obs, action)`` for a batch (module docstring)."""
 
     def filter(self, obs: Mapping[str, Any], action: Any) -> SafetyLayerResult:
-        """The safe actions for nominal ``action [N, 2]`` given the batch ``obs``."""
+        """The safe actions for nominal ``action [N, 2]`` (m/s, rad/s) given the batch ``obs``."""
         ...

@@ -18,13 +18,16 @@ obstacle point ``d_ij`` is then at ``d' = R(-phi) (d_ij - p)`` in the new robot 
 
     f_ij(a) = |d'| - v t_h d'_x / |d'| - r_min,     h_next_ij = min(f_ij, r_max)
 
+(with ``max(d'_x / |d'|, 0)`` in the velocity term under the default ``velocity_term =
+"closing"``). ``R(phi)`` is the counter-clockwise rotation by ``phi``: a positive ``w`` turns
+the robot left (``phi > 0``; ``p_y > 0`` when also ``v > 0``). Units: metres, seconds, radians.
 Because the cell is tracked through ``T^-1``, ``h_next`` lives on the current grid.
 ``jacobian`` is the analytic derivative of the smooth ``f`` (not of the cap): the condition
-``min(f, r_max) >= (1 - alpha) h`` holds iff ``f >= (1 - alpha) h``, because ``h <= r_max``,
-so the cap can be dropped inside the condition exactly. A cell where ``f > r_max`` reports
-``h_next = r_max <= f``, so a row linearised there is conservative. The degenerate point
-``d' ~ 0`` (robot centre on the obstacle point) is handled with a floored norm: finite values,
-``f ~ -r_min``, never NaN.
+``min(f, r_max) >= required_next(h)`` holds iff ``f >= required_next(h)``, because
+``required_next(h) <= max(h, 0) <= r_max``, so the cap can be dropped inside the condition
+exactly. A cell where ``f > r_max`` reports ``h_next = r_max <= f``, so a row linearised there
+is conservative. The degenerate point ``d' ~ 0`` (robot centre on the obstacle point) is
+handled with a floored norm: finite values, ``f ~ -r_min``, never NaN.
 
 Everything is computed on occupied cells only (flat index lists over the whole batch); the
 dense ``[N, H, W]`` arrays of :class:`BarrierPrediction` are filled from them. Beyond the
@@ -55,28 +58,36 @@ _RHO_FLOOR = 1e-9  # m, floor of |d'| in the degenerate cell
 
 @dataclass(frozen=True)
 class BarrierPrediction:
-    """Barrier now and after ``dt`` under one action per robot (metres, on the current grid)."""
+    """Barrier now and after ``dt`` under one action per robot (metres, on the current grid).
+
+    ``h``, ``h_next`` and ``jacobian`` are float (float64 from :class:`QuasiStaticModel`);
+    ``h >= 0`` is safe.
+    """
 
     h: np.ndarray  # [N, H, W] current barrier (capped at r_max), metres
-    h_next: np.ndarray  # [N, H, W] predicted barrier after dt, current grid (T^-1 applied)
-    jacobian: np.ndarray | None  # [N, H, W, 2] d h_next / d(v, w): m per (m/s), m per (rad/s)
+    h_next: np.ndarray  # [N, H, W] m, predicted barrier after dt, current grid (T^-1 applied)
+    # [N, H, W, 2] d h_next / d(v, w): m per (m/s) = s, m per (rad/s) = m s/rad; None when not
+    # asked for (a model may return None when asked: the filter then uses central differences)
+    jacobian: np.ndarray | None
     considered: np.ndarray  # [N, H, W] bool: cells whose CBF condition enters the problem
 
 
 @dataclass(frozen=True)
 class CellPrediction:
-    """A :class:`BarrierPrediction` restricted to its considered cells (flat lists, sorted by
-    robot then cell): what the filter actually uses. Same units and meaning per cell."""
+    """A :class:`BarrierPrediction` restricted to its considered cells (flat lists): what the
+    filter actually uses. Same units and meaning per cell. :func:`cells_from_dense` sorts them
+    by robot then cell; :meth:`QuasiStaticModel.predict_cells` appends the distance-floor rows
+    after the considered cells (a cell may then appear twice), and the filter sorts by robot."""
 
-    robot: np.ndarray  # [C] robot index
-    cell: np.ndarray  # [C] flat cell index i * W + j
+    robot: np.ndarray  # [C] int, robot index
+    cell: np.ndarray  # [C] int, flat cell index i * W + j
     h: np.ndarray  # [C] current barrier, m
     h_next: np.ndarray  # [C] predicted barrier, m
-    jacobian: np.ndarray | None  # [C, 2] d h_next / d(v, w)
+    jacobian: np.ndarray | None  # [C, 2] d h_next / d(v, w) (s, m s/rad), None when not asked
 
 
 def cells_from_dense(prediction: BarrierPrediction) -> CellPrediction:
-    """The considered cells of a dense prediction."""
+    """The considered cells of a dense prediction, in flat (robot, row-major cell) order."""
     flat = np.flatnonzero(prediction.considered)
     robot, cell = np.divmod(flat, prediction.h.shape[1] * prediction.h.shape[2])
     jac = None if prediction.jacobian is None else prediction.jacobian.reshape(-1, 2)[flat]
@@ -92,13 +103,16 @@ class WorldModel(Protocol):
     def prepare(self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier) -> Any:
         """Action-independent work for a batch (costmap [N,K,H,W], velocity [N,2]).
 
-        E.g. one network pass."""
+        ``costmap``: numeric occupancy, frames oldest first (``docs/conventions.md``);
+        ``velocity``: float64 measured ``(v m/s, w rad/s)``, clipped into the action box by the
+        filter; ``barrier``: the filter's :class:`CostmapBarrier`. E.g. one network pass."""
         ...
 
     def predict(
         self, prepared: Any, action: np.ndarray, *, jacobian: bool = True
     ) -> BarrierPrediction:
-        """Barrier prediction for action [N, 2] (physical units)."""
+        """Barrier prediction for action [N, 2] (float64, ``v`` m/s, ``w`` rad/s); with
+        ``jacobian=False`` the result's ``jacobian`` may be None."""
         ...
 
 
@@ -187,11 +201,11 @@ class QuasiStaticPrepared:
     """Occupied cells of the last frame of a batch as flat lists (:class:`QuasiStaticModel`)."""
 
     n: int  # number of robots
-    robot: np.ndarray  # [P] robot index of each occupied cell
-    cell: np.ndarray  # [P] flat cell index i * W + j
-    x: np.ndarray  # [P] robot-frame cell centre, m
-    y: np.ndarray  # [P]
-    h: np.ndarray  # [N, H, W] current barrier (dense)
+    robot: np.ndarray  # [P] int, robot index of each occupied cell
+    cell: np.ndarray  # [P] int, flat cell index i * W + j
+    x: np.ndarray  # [P] robot-frame cell centre, m (forward)
+    y: np.ndarray  # [P] m (left)
+    h: np.ndarray  # [N, H, W] float64 current barrier (dense), m
     considered: np.ndarray  # [N, H, W] bool
     t_h: float  # s, barrier parameters of the config used by `prepare`
     r_min: float  # m
@@ -244,10 +258,10 @@ class ConditionRows:
 class FloorCells:
     """Occupied cells that get a distance-floor row (see :func:`floor_cells`), flat lists."""
 
-    robot: np.ndarray  # [F] robot index
-    cell: np.ndarray  # [F] flat cell index i * W + j
-    x: np.ndarray  # [F] robot-frame cell centre, m
-    y: np.ndarray  # [F]
+    robot: np.ndarray  # [F] int, robot index
+    cell: np.ndarray  # [F] int, flat cell index i * W + j
+    x: np.ndarray  # [F] robot-frame cell centre, m (forward)
+    y: np.ndarray  # [F] m (left)
     h: np.ndarray  # [F] current distance barrier min(r - r_min, r_max), m
 
 
@@ -264,9 +278,10 @@ def floor_cells(costmap: np.ndarray, barrier: CostmapBarrier, dt: float) -> Floo
     0``). ``config.distance_floor``: ``"all"`` occupied cells of the last frame, ``"moving"`` only
     those not occupied in every earlier frame of the stack (static obstacles keep their cells in the
     ego-motion-compensated stack, so they are left to eq. 6 alone), ``"off"``. Cells whose floor
-    holds for every action in the box (``r - v_max dt - r_min >= required``) are left out, and so
-    are cells inside the robot's own disc (``r <= config.robot_radius``, see
-    :class:`QuasiStaticModel`).
+    holds for every action in the box (``r - v_abs_max dt - r_min >= required``) are left out,
+    and so are cells inside the robot's own disc (``r <= config.robot_radius``, see
+    :class:`QuasiStaticModel`). Indices and ``x``, ``y`` (m) of the returned :class:`FloorCells`
+    are flat lists sorted by robot, then cell.
     """
     c = barrier.config
     if c.distance_floor == "off":
@@ -310,7 +325,7 @@ class QuasiStaticModel:
     ``considered`` marks the occupied cells whose condition can fail for SOME action in the
     box, by an exact bound: the robot moves at most ``|v| dt`` and the velocity term is at most
     ``|v| t_h``, so ``f >= r - v_abs_max (dt + t_h) - r_min``; a cell with that lower bound
-    ``>= (1 - alpha) h`` holds for every admissible action and is left out. So is every cell
+    ``>= required_next(h)`` holds for every admissible action and is left out. So is every cell
     inside the robot's own disc (``r <= config.robot_radius``; no distance-floor row either):
     no action moves the robot off it. Such a cell keeps its ``h`` and ``h_next`` in the dense
     arrays (it is still an occupied cell) but enters no condition.
@@ -320,6 +335,7 @@ class QuasiStaticModel:
     analytic_jacobian = True
 
     def __init__(self, dt: float = DT) -> None:
+        """``dt`` (s, > 0; ``ValueError`` otherwise): the prediction horizon, one period."""
         if not dt > 0:
             raise ValueError(f"QuasiStaticModel: dt must be > 0 s, got {dt}")
         self.dt = float(dt)
@@ -329,7 +345,8 @@ class QuasiStaticModel:
     def prepare(
         self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier
     ) -> QuasiStaticPrepared:
-        """Occupied cells of the last frame, current ``h`` and ``considered`` for a batch."""
+        """Occupied cells of the last frame, current ``h`` (m) and ``considered`` for a batch
+        ``costmap [N, K, H, W]``, ``velocity [N, 2]`` (m/s, rad/s; only ``v`` enters ``h``)."""
         c = barrier.config
         n, _, height, width = costmap.shape
         hw = height * width
@@ -380,8 +397,8 @@ class QuasiStaticModel:
     def predict(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
     ) -> BarrierPrediction:
-        """Dense prediction for action [N, 2]; ``jacobian`` (of the uncapped ``f``, module
-        docstring) is filled on occupied cells and zero elsewhere."""
+        """Dense prediction for action [N, 2] (m/s, rad/s); ``jacobian`` (of the uncapped ``f``,
+        module docstring; None unless asked) is filled on occupied cells and zero elsewhere."""
         f, jac = self.barrier_next(prepared, action, jacobian=jacobian)
         r_max = prepared.r_max
         n, height, width = prepared.h.shape
@@ -410,7 +427,8 @@ class QuasiStaticModel:
     def barrier_next(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Uncapped ``f`` [P] on the occupied cells and its Jacobian [P, 2] (or None)."""
+        """Uncapped ``f`` [P] (m) on the occupied cells and its Jacobian [P, 2] (s, m s/rad; or
+        None) under action [N, 2] (m/s, rad/s)."""
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
         return _points_next(
             prepared.robot, prepared.points, a, self.dt, prepared.t_h, prepared.r_min, jacobian,

@@ -5,16 +5,18 @@ costmap CBF filter ``SafetyFilter(config, world_model, solver)``. Both wrappers 
 observation, filter the policy's nominal actions with it before the wrapped env steps (the env
 receives exactly ``info["cbf_action"]``), and report in ``info``:
 
-* ``cbf_interventions``: whether the layer changed the robot's action this step
+* ``cbf_interventions``: bool, whether the layer changed the robot's action this step
   (status != ``"unchanged"``; a mere box projection is not counted),
-* ``cbf_interventions_total``: the running count since the last reset,
-* ``cbf_status``: the layer's status, ``cbf_r_c``: the safety reward ``r_c`` (<= 0),
-* ``cbf_slack`` (m), ``cbf_nominal_action`` and ``cbf_action`` (v m/s, w rad/s).
+* ``cbf_interventions_total``: int, the running count since the last reset,
+* ``cbf_status``: the layer's status, ``cbf_r_c``: the safety reward ``r_c`` (dimensionless,
+  <= 0),
+* ``cbf_slack`` (m, >= 0), ``cbf_nominal_action`` and ``cbf_action`` (v m/s, w rad/s).
 
 :class:`SafetyFilterWrapper` (Gymnasium) gives arrays with a leading robot axis ``N`` (and
 ``cbf_status`` a list); :class:`SafetyFilterParallelWrapper` (PettingZoo) gives the same keys
-as per-agent scalars. ``cbf_reward_weight`` (default 0) adds ``weight * r_c`` to the reward,
-the paper's reward feedback ``r = r_g + r_c`` (IV-B) with weight 1.
+per agent, as Python scalars (the actions as ``[2]`` arrays). ``cbf_reward_weight`` (default
+0) adds ``weight * r_c`` to the reward, the paper's reward feedback ``r = r_g + r_c`` (IV-B)
+with weight 1.
 
 Nothing here imports the simulator: any env whose observations follow ``docs/conventions.md``
 works (Gymnasium: dict ``costmap [N, K, H, W]``, ``velocity [N, 2]``, ...; action ``[N, 2]``).
@@ -76,7 +78,13 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
         layer: the safety layer; by default ``SafetyFilter(config, world_model, solver)``
             (see :class:`cbfqp.SafetyFilter`). Giving both ``layer`` and one of the three
             raises ``ValueError``.
-        cbf_reward_weight: the reward gets ``cbf_reward_weight * sum(r_c)`` added.
+        config, world_model, solver: passed to the default :class:`cbfqp.SafetyFilter`.
+        cbf_reward_weight: the reward gets ``cbf_reward_weight * sum(r_c)`` added
+            (dimensionless weight; ``r_c <= 0``, so a positive weight penalises).
+
+    Attributes:
+        layer: the safety layer in use.
+        last_result: the layer's result of the last step (None before the first step).
     """
 
     def __init__(
@@ -99,6 +107,7 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
+        """Reset the env; ``info["cbf_interventions_total"]`` is int64 zeros ``[N]``."""
         obs, info = self.env.reset(seed=seed, options=options)
         self._obs = obs
         self._totals = np.zeros(np.asarray(obs["velocity"]).shape[0], dtype=np.int64)
@@ -107,6 +116,9 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Filter ``action [N, 2]`` (m/s, rad/s) with the last observation, then step the env
+        with the safe actions (cast to the dtype of a Box action space); ``RuntimeError`` before
+        :meth:`reset`. Adds the ``cbf_*`` keys (module docstring) to ``info``."""
         if self._obs is None:
             raise RuntimeError("SafetyFilterWrapper.step called before reset")
         result = self.layer.filter(self._obs, action)
@@ -151,6 +163,7 @@ class SafetyFilterParallelWrapper(BaseParallelWrapper):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[Any, Any], dict[Any, dict[str, Any]]]:
+        """Reset the env; each agent's ``info["cbf_interventions_total"]`` is 0."""
         obs, infos = self.env.reset(seed=seed, options=options)
         self._obs = dict(obs)
         self._totals = dict.fromkeys(obs, 0)
@@ -160,6 +173,9 @@ class SafetyFilterParallelWrapper(BaseParallelWrapper):
         return obs, infos
 
     def step(self, actions: dict[Any, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Filter the agents' actions ``[2]`` (m/s, rad/s) in one batch, then step the env with
+        the safe ones (float32); ``RuntimeError`` for an agent without an observation. Adds the
+        ``cbf_*`` keys (module docstring; scalars as Python scalars) to each agent's info."""
         agents = [a for a in actions if a in self._obs]
         if len(agents) != len(actions):
             missing = sorted(str(a) for a in actions if a not in self._obs)

@@ -7,8 +7,11 @@ A CBF QP (:class:`cbfqp.qp.CBFQP`, one robot, variables ``x = (v, w, eps)``) is
     \\min_x \\tfrac12 x^T P x + q^T x
     \\quad \\text{s.t.} \\quad G x \\le h, \\quad lb \\le x \\le ub,
 
-the qpsolvers convention (note the factor 1/2: ``P = diag(2, 2, 2 mu)`` and
-``q = (-2 a_nom, rho)`` encode ``||a - a_nom||^2 + rho eps + mu eps^2`` up to a constant).
+the qpsolvers convention (note the factor 1/2: ``P = 2 diag(w_v^2, w_w^2, mu)`` and
+``q = (-2 w_v^2 v_nom, -2 w_w^2 w_nom, rho)`` encode ``||W (a - a_nom)||^2 + rho eps + mu eps^2``
+up to a constant, ``W = diag(action_weights)``; :mod:`cbfqp.qp`). Units: ``v`` m/s, ``w``
+rad/s, ``eps`` m (>= 0); the rows ``G x <= h`` in metres of barrier; the objective
+dimensionless.
 
 Residuals are computed here, uniformly from the returned ``x`` and duals, never taken from a
 backend's own report, so that they compare across backends:
@@ -55,17 +58,17 @@ PRIMAL_TOL = 1e-6
 class Solution:
     """Result of one CBF-QP solve by one backend (see the module docstring for the figures)."""
 
-    solver: str
-    x: np.ndarray | None  # [3] (v, w, eps), or None when not found
+    solver: str  # backend name
+    x: np.ndarray | None  # [3] float64 (v m/s, w rad/s, eps m), or None when not found
     found: bool
     status: str  # the solver's own status word where it has one
     duals_G: np.ndarray | None  # [M] >= 0, multipliers of G x <= h
     duals_box: np.ndarray | None  # [3] (positive: upper active, negative: lower active)
-    objective: float
-    primal_residual: float  # max(G x - h, lb - x, x - ub, 0)
-    dual_residual: float  # ||P x + q + G^T z + z_box||_inf
+    objective: float  # 0.5 x^T P x + q^T x (dimensionless; NaN when not found)
+    primal_residual: float  # max(G x - h, lb - x, x - ub, 0) (>= 0, m; NaN when not found)
+    dual_residual: float  # ||P x + q + G^T z + z_box||_inf (NaN without both duals)
     iterations: int  # -1 where the backend does not report it
-    solve_time_s: float  # wall time of the whole backend call, conversions included
+    solve_time_s: float  # s, wall time of the whole backend call, conversions included
 
     @property
     def action(self) -> np.ndarray | None:
@@ -103,7 +106,11 @@ def _finite(*arrays: np.ndarray) -> bool:
 
 
 def problem_arrays(problem: CBFQP) -> ProblemArrays:
-    """Check shapes and values of a CBF QP; raise :class:`InputError` on anything malformed."""
+    """Check shapes and values of a CBF QP; raise :class:`InputError` on anything malformed.
+
+    Returns writable float64 :class:`ProblemArrays`: ``P [n, n]``, ``G [M, n]`` (the problem's
+    cached dense matrices) and private copies of ``q [n]``, ``h [M]`` (m), ``lb``, ``ub [n]``
+    (``n = 3`` for a CBF QP)."""
     try:
         P = problem.P_dense
         G = problem.G_dense
@@ -141,7 +148,9 @@ def make_solution(
 ) -> Solution:
     """Build a :class:`Solution`, computing objective and residuals from ``x`` and the duals.
 
-    An ``x`` that is None, of the wrong shape or not finite yields ``found=False``.
+    An ``x`` that is None, of the wrong shape or not finite yields ``found=False``. ``x [n]``,
+    ``duals_G [M]`` and ``duals_box [n]`` (sign as in the module docstring) follow ``arrays``;
+    ``solve_time_s`` in seconds.
     """
     n, m = arrays.q.shape[0], arrays.h.shape[0]
     if x is not None:
