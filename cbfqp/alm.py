@@ -119,7 +119,10 @@ class ALMSettings:
         if not self.rho > 1.0:
             raise ValueError(f"ALMSettings: rho must be > 1, got {self.rho}")
         if self.outer_steps < 0 or self.inner_steps < 1 or self.max_backtracks < 0:
-            raise ValueError("ALMSettings: need outer_steps >= 0, inner_steps >= 1")
+            raise ValueError(
+                "ALMSettings: need outer_steps >= 0, inner_steps >= 1 and max_backtracks >= 0, got "
+                f"{self.outer_steps}, {self.inner_steps} and {self.max_backtracks}"
+            )
 
     @classmethod
     def from_config(cls, config: FilterConfig, **overrides: Any) -> ALMSettings:
