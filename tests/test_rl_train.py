@@ -111,6 +111,35 @@ def test_stored_executed_action_is_what_the_env_received_and_joint_reward_is_r_g
     assert all(float(np.asarray(i["reward_terms"]["collision"]).sum()) == 0.0 for i in infos)
 
 
+@pytest.mark.parametrize("critic_action", ["nominal", "executed"])
+def test_the_critic_learns_on_the_configured_action(tmp_path, monkeypatch, critic_action):
+    learned = []
+    update = train_module.TD3.update
+
+    def recording_update(self, obs, action, *args, **kwargs):
+        learned.append(np.array(action, dtype=np.float32))
+        return update(self, obs, action, *args, **kwargs)
+
+    monkeypatch.setattr(train_module.TD3, "update", recording_update)
+    train(_tiny(tmp_path, method="rl_cbf_joint", episodes=1, max_episode_steps=60,
+                random_steps=50, critic_action=critic_action))  # fmt: skip
+    buffer = _buffer(tmp_path)
+    stored = {name: buffer._data[name][: len(buffer)] for name in ("nominal", "executed")}
+    assert not np.allclose(stored["nominal"], stored["executed"])  # the filter acted
+    rows = {name: {tuple(r) for r in stored[name].tolist()} for name in stored}
+    batches = [{tuple(r) for r in batch.tolist()} for batch in learned]
+    assert batches and all(batch <= rows[critic_action] for batch in batches)
+    other = "executed" if critic_action == "nominal" else "nominal"
+    assert any(not batch <= rows[other] for batch in batches)
+
+
+def test_joint_critic_defaults_to_the_nominal_action_the_others_to_the_executed():
+    assert TrainConfig(method="rl_cbf_joint").critic_action == "nominal"
+    for method in ("rl", "rl_cbf_refine", "fdmca", "mnds"):
+        assert TrainConfig(method=method).critic_action == "executed"
+    assert TrainConfig(method="rl_cbf_joint", critic_action="executed").critic_action == "executed"
+
+
 def test_config_is_a_typed_dataclass_with_documented_defaults():
     config = TrainConfig()
     assert config.method == "rl_cbf_joint" and config.episodes == 200

@@ -94,6 +94,11 @@ from models.world_model import save_checkpoint as save_world_model
 
 METHODS = ("rl", "rl_cbf_refine", "rl_cbf_joint", "fdmca", "mnds")
 FILTERED = ("rl_cbf_refine", "rl_cbf_joint")
+CRITIC_ACTIONS: dict[str, Literal["nominal", "executed"]] = {"rl_cbf_joint": "nominal"}
+"""The action the critic learns on by default, per method (absent: ``"executed"``, which is
+the nominal one for an unfiltered method). For ``rl_cbf_joint`` the nominal action won the
+measured comparison (docs/training.md): ``r_c`` judges the nominal action, and a critic of
+the executed one sees the same ``a*`` after differently penalised proposals."""
 METHOD_NETS: dict[str, dict[str, Any]] = {
     "rl": {"inputs": "costmap"},
     "rl_cbf_refine": {"inputs": "costmap"},
@@ -139,8 +144,10 @@ class TrainConfig:
     """robot transitions kept in the replay memory"""
     r_c_weight: float = 1.0
     """rl_cbf_joint: the reward is r_g + r_c_weight * r_c (1: the paper's r = r_g + r_c)"""
-    critic_action: Literal["nominal", "executed"] = "executed"
-    """the action the critic learns on: the policy's (judged by r_c) or the filter's"""
+    critic_action: Literal["nominal", "executed"] | None = None
+    """the action the critic learns on: the policy's nominal a (the action r_c judges) or the
+    filter's executed a*; None: the method's (CRITIC_ACTIONS: nominal for rl_cbf_joint, whose
+    r_c the executed action cannot explain; executed for the others)"""
     td3: TD3Config = field(default_factory=TD3Config)
     """TD3 hyper-parameters"""
     net: NetConfig = field(default_factory=NetConfig)
@@ -174,6 +181,8 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         self.net = method_net(self.method, self.net)
+        if self.critic_action is None:
+            self.critic_action = CRITIC_ACTIONS.get(self.method, "executed")
         if self.world_model == "deep" and self.method not in FILTERED:
             raise ValueError(
                 f"world_model 'deep' is the filter's world model; method {self.method!r} runs "
