@@ -117,7 +117,7 @@ def test_the_critic_learns_on_the_configured_action(tmp_path, monkeypatch, criti
     update = train_module.TD3.update
 
     def recording_update(self, obs, action, *args, **kwargs):
-        learned.append(np.array(action, dtype=np.float32))
+        learned.append(torch.as_tensor(action).detach().cpu().numpy().copy())
         return update(self, obs, action, *args, **kwargs)
 
     monkeypatch.setattr(train_module.TD3, "update", recording_update)

@@ -240,8 +240,12 @@ def test_finished_run_in_results_is_evaluated_without_retraining(tmp_path, monke
 
 
 def test_results_run_of_another_config_is_reported_and_left_alone(tmp_path):
-    # the committed joint run predates --layer (single filter); this sweep asks for the cascade
+    # a run that predates --layer (no "layer" field: the single filter); the sweep asks for the
+    # cascade
     folder = _copy_committed(tmp_path / "results", "rl_cbf_joint")
+    stored = json.loads((folder / "config.json").read_text())
+    del stored["layer"]
+    (folder / "config.json").write_text(json.dumps(stored))
     before = {p.name: p.read_bytes() for p in folder.iterdir()}
     config = _tiny(tmp_path, methods=("rl_cbf_joint",), seeds=(0,), workers=0, layer="cascade")
     report = run_table1(config)
