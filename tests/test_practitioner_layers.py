@@ -401,6 +401,19 @@ def test_report_mean_intervention_counts_driving_steps_only(tmp_path):
     assert mean_intervention([path]) == pytest.approx((1 + 1 + 0.5 * 3) / 5)
 
 
+def test_report_times_each_method_with_the_layer_it_runs():
+    from models.experiments.methods import METHODS
+    from models.safety_layers.bench import layers
+    from models.safety_layers.report import latency_layer
+
+    assert latency_layer("goal+cbf") == "cbf" and latency_layer("orca+brake") == "brake"
+    assert latency_layer("td3-joint+cbf") == "cbf-single"  # the filter it was trained with
+    assert latency_layer("td3-joint+approach") == "approach"
+    assert latency_layer("goal") is None and latency_layer("td3-joint") is None
+    timed = set(layers()) | {"cbf-deep"}
+    assert all(latency_layer(name) in timed for name in METHODS if "+" in name)
+
+
 def test_variants_name_their_policy_and_layer():
     from models.safety_layers.variants import VARIANTS, make_variant
 

@@ -12,6 +12,9 @@ What is timed: one ``layer.filter(obs, action)`` call (validation included), wal
 * ``cbf``: the CBF filter as ``goal+cbf`` evaluates it
   (:meth:`cbfqp.cascade.CascadeFilter.paper_with_backstop`, quasi-static model), on the
   64 x 64 costmap built from the same scans;
+* ``cbf-single``: one default :class:`~cbfqp.safety_filter.SafetyFilter` (what
+  ``cbfqp.filter`` runs, and the filter the joint TD3 policy was trained and is evaluated
+  with), on the same costmap;
 * ``cbf-deep`` (with ``--deep``): the same cascade with the shipped deep world model.
 
 Inputs: robot observations and go-to-goal nominal actions recorded from ``goal+cbf`` rollouts
@@ -81,6 +84,7 @@ def record(samples: int, scenarios: Sequence[str] = ("dense_4", "circle_crossing
 def layers(deep: bool = False) -> dict[str, Any]:
     """The layers timed, by name (module docstring)."""
     from cbfqp.cascade import CascadeFilter
+    from cbfqp.safety_filter import SafetyFilter
     from models.safety_layers import BrakingLimiter, CollisionMonitor, CollisionMonitorConfig
 
     built: dict[str, Any] = {
@@ -88,6 +92,7 @@ def layers(deep: bool = False) -> dict[str, Any]:
         "approach+zones": CollisionMonitor(CollisionMonitorConfig.with_stop_and_slowdown()),
         "brake": BrakingLimiter(),
         "cbf": CascadeFilter.paper_with_backstop(),
+        "cbf-single": SafetyFilter(),
     }
     if deep:
         from cbfqp.world_model import QuasiStaticModel

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LAYER_OF", "collect", "main", "mean_intervention"]
+__all__ = ["LAYER_OF", "TRAINED_LAYER_OF", "collect", "latency_layer", "main", "mean_intervention"]
 
 LAYER_OF = {
     "cbf": "cbf",
@@ -38,7 +38,20 @@ LAYER_OF = {
 """Method suffix (after the first ``+``) -> layer name in the latency benchmark (a layer not
 timed there, e.g. ``brake-noyaw``, gets no latency)."""
 
+TRAINED_LAYER_OF = {"td3-joint+cbf": "cbf-single"}
+"""Methods that run the filter their policy was trained with, not the layer their suffix names
+(the joint TD3 policy: one default filter, not the ``cbf`` cascade)."""
+
 DT = 0.1
+
+
+def latency_layer(method: str) -> str | None:
+    """The layer of the latency benchmark that ``method`` runs (None: no layer, or one not
+    timed): :data:`TRAINED_LAYER_OF`, else :data:`LAYER_OF` of the suffix after the first
+    ``+``."""
+    if method in TRAINED_LAYER_OF:
+        return TRAINED_LAYER_OF[method]
+    return LAYER_OF.get(method.split("+", 1)[1]) if "+" in method else None
 
 
 def mean_intervention(episode_files: Sequence[Path]) -> float:
@@ -108,7 +121,7 @@ def _table(rows: list[dict[str, Any]], order: Sequence[str] | None, latency: dic
     head = "| method | latency ms | " + " | ".join(scenarios) + " |"
     lines = [head, "|---|---|" + "---|" * len(scenarios)]
     for method in methods:
-        layer = LAYER_OF.get(method.split("+", 1)[1]) if "+" in method else None
+        layer = latency_layer(method)
         ms = latency.get(layer, {}).get("median_ms") if layer else None
         parts = [method, "-" if ms is None else f"{ms:.3f}"]
         for scenario in scenarios:
