@@ -4,11 +4,13 @@
 :mod:`models.experiments.figures`) and ``cbfqp demo`` (one GIF).
 
 ``cbfqp evaluate`` with no arguments runs the evaluation protocol of ``docs/conventions.md``
-(20 rounds, seeds 0..19) for every method of :data:`models.experiments.methods.METHODS` (today
-go-to-goal, ORCA and go-to-goal through the CBF safety filter with the quasi-static and with the
-shipped deep world model) on ``sparse_4``, ``dense_4``, ``empty_8`` and circle crossing with 8
-and 16 robots (``circle_crossing``, ``circle_crossing_16``), prints a Table I-style markdown
-table and writes under ``results/``:
+(20 rounds, seeds 0..19) for the methods of :data:`models.experiments.methods.DEFAULT_METHODS`
+(go-to-goal, ORCA, go-to-goal through the CBF safety filter with the quasi-static and with the
+shipped deep world model, and the shipped joint TD3 policy through its filter; ``--methods
+all``: every method of :data:`~models.experiments.methods.METHODS`, the practitioner layers
+included) on ``sparse_4``, ``dense_4``, ``empty_8`` and circle crossing with 8 and 16 robots
+(``circle_crossing``, ``circle_crossing_16``), prints a Table I-style markdown table and writes
+under ``results/``:
 
 * ``<method>/<scenario>/`` per setup, ``<scenario>`` being the built-in name or the file stem of
   a TOML path: ``summary.json``, ``robots.csv`` and ``episodes/`` (one file per finished round,
@@ -71,6 +73,20 @@ def _results_csv(summaries: Sequence[dict[str, Any]]) -> str:
     return buffer.getvalue()
 
 
+def method_names(requested: Sequence[str] | None, with_policy: bool) -> list[str]:
+    """The methods ``cbfqp evaluate`` runs: ``--methods`` as given (``all`` stands for every
+    registered method, in registry order; a name is not repeated), or without it
+    :data:`~models.experiments.methods.DEFAULT_METHODS` (none when ``--policy`` is given)."""
+    from models.experiments.methods import DEFAULT_METHODS, METHODS
+
+    if requested is None:
+        return [] if with_policy else list(DEFAULT_METHODS)
+    names: list[str] = []
+    for name in requested:
+        names.extend(METHODS if name == "all" else [name])
+    return list(dict.fromkeys(names))
+
+
 def parse_seeds(text: str) -> range | list[int]:
     """Seeds of ``--seeds``: ``"20"`` -> 0..19, ``"100:120"`` -> 100..119, ``"1,5,9"``.
 
@@ -123,7 +139,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         format_table,
         scenario_label,
     )
-    from models.experiments.methods import METHODS, build_method, policy_method
+    from models.experiments.methods import build_method, policy_method
 
     out = Path(args.out)
     seeds = args.seeds
@@ -140,10 +156,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     results: dict[str, list[EvaluationResult]] = {}
     skipped: list[str] = []
     builds = []
-    methods = args.methods
-    if methods is None:  # every registered method, unless only trained policies were asked
-        methods = [] if args.policy else list(METHODS)
-    for name in methods:
+    for name in method_names(args.methods, bool(args.policy)):
         try:
             builds.append(build_method(name))
         except ImportError as exc:
@@ -244,7 +257,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from models.experiments.methods import METHODS
+    from models.experiments.methods import DEFAULT_METHODS, METHODS
 
     parser = argparse.ArgumentParser(
         prog="cbfqp", description="CBF-QP safety filter for multi-robot navigation"
@@ -268,9 +281,10 @@ def _parser() -> argparse.ArgumentParser:
         "--methods",
         nargs="+",
         default=None,
-        choices=list(METHODS),
+        choices=[*METHODS, "all"],
         help="; ".join(f"{name}: {spec.description}" for name, spec in METHODS.items())
-        + " (default: all, in this order; none when --policy is given)",
+        + f"; all: every one, in this order (default: {' '.join(DEFAULT_METHODS)}; none when "
+        "--policy is given)",
     )
     ev.add_argument(
         "--policy",

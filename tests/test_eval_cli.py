@@ -10,9 +10,9 @@ from importlib import resources
 
 import pytest
 
-from cbfqp.cli import DEFAULT_SCENARIOS, main, parse_seeds
+from cbfqp.cli import DEFAULT_SCENARIOS, main, method_names, parse_seeds
 from models.experiments import methods
-from models.experiments.methods import METHODS
+from models.experiments.methods import DEFAULT_METHODS, METHODS
 
 
 def test_evaluate_smoke(tmp_path, capsys):
@@ -22,11 +22,21 @@ def test_evaluate_smoke(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "| method | sparse_4 succ / coll / time |" in printed
     data = json.loads((out / "results.json").read_text())
-    assert [r["method"] for r in data["results"]] == list(METHODS)
+    assert [r["method"] for r in data["results"]] == list(DEFAULT_METHODS)
     assert all(r["num_robot_episodes"] == 4 for r in data["results"])
-    assert (out / "results.csv").read_text().count("\n") == 1 + len(METHODS)
+    assert (out / "results.csv").read_text().count("\n") == 1 + len(DEFAULT_METHODS)
     assert (out / "goal" / "sparse_4" / "episodes" / "seed_0000.json").exists()
     assert not list(out.rglob("*.gif"))
+
+
+def test_methods_default_to_the_table_all_means_every_registered_one():
+    assert method_names(None, with_policy=False) == list(DEFAULT_METHODS)
+    assert set(DEFAULT_METHODS) <= set(METHODS)
+    assert method_names(None, with_policy=True) == []
+    assert method_names(["all"], with_policy=False) == list(METHODS)
+    assert method_names(["orca", "all"], with_policy=False)[0] == "orca"
+    assert len(method_names(["orca", "all"], with_policy=False)) == len(METHODS)
+    assert method_names(["goal+brake", "goal"], with_policy=True) == ["goal+brake", "goal"]
 
 
 def test_demo_writes_gif_and_plot(tmp_path):

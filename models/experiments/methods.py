@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from models.policies.base import Policy
 
 __all__ = [
+    "DEFAULT_METHODS",
     "METHODS",
     "SAFETY_LAYERS",
     "Method",
@@ -170,7 +171,13 @@ METHODS: dict[str, MethodSpec] = {
         policy_file=_JOINT_POLICY,
     ),
 }
-"""Method name -> (policy, safety layer); ``cbfqp evaluate`` runs them in this order."""
+"""Method name -> (policy, safety layer); ``cbfqp evaluate --methods all`` runs them in this
+order."""
+
+DEFAULT_METHODS = ("goal", "orca", "goal+cbf", "goal+cbf-deep", "td3-joint+cbf")
+"""What ``cbfqp evaluate`` runs without ``--methods``: the Table I comparison (the baselines,
+the filter with both world models and the shipped joint policy). The practitioner layers and
+the joint policy's other pairings are opt-in (by name, or ``--methods all``)."""
 
 
 def make_safety_layer(name: str) -> Any:
