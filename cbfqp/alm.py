@@ -75,6 +75,7 @@ from typing import Any
 
 import numpy as np
 
+from cbfqp import kernels
 from cbfqp.actions import ActionBounds
 from cbfqp.barrier import required_next
 from cbfqp.config import FilterConfig
@@ -305,14 +306,12 @@ def cbf_reward_cells(
 
         L(a_nom) = -lam (sum C_ij + D_up + D_low) + sigma / 2 (sum C_ij^2 + D_up^2 + D_low^2)
     """
-    lam, sigma = config.alm_lambda0, config.alm_sigma0
-    n = nominal.shape[0]
-    c = np.clip(margin, -_LAGRANGIAN_CAP, 0.0)
-    sum_c = np.bincount(robot, weights=c, minlength=n)
-    sum_c2 = np.bincount(robot, weights=c * c, minlength=n)
-    up, low = _box_excess(nominal, config.bounds, config.alm_gamma)  # -D_up, -D_low
-    value = -lam * (sum_c - up - low) + 0.5 * sigma * (sum_c2 + up**2 + low**2)
-    return 0.0 - np.minimum(value, _LAGRANGIAN_CAP)
+    b = config.bounds
+    return kernels.cbf_reward(
+        np.ascontiguousarray(margin, dtype=np.float64), np.ascontiguousarray(robot, dtype=np.int64),
+        np.ascontiguousarray(nominal, dtype=np.float64).reshape(-1, 2), b.low, b.high,
+        config.alm_gamma, config.alm_lambda0, config.alm_sigma0, _LAGRANGIAN_CAP,
+    )  # fmt: skip
 
 
 class _Cells:

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from cbfqp.barrier import required_next
+from cbfqp import kernels
 from cbfqp.config import FilterConfig
 from cbfqp.world_model import BarrierPrediction
 
@@ -149,36 +149,11 @@ def _constant_parts(config: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.nd
     return P, lb, ub
 
 
-def condition_rows(
-    h_next: np.ndarray, jacobian: np.ndarray, required: np.ndarray, a_lin: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Rows ``g [M, 2]`` and right-hand sides ``b [M]`` (m) of ``g . a - eps <= b``.
-
-    ``h_next [M]`` (m) and ``jacobian [M, 2]`` (``d h_next / d(v, w)``, s and m s/rad) are the
-    prediction at ``a_lin``; ``g = -jacobian``. ``required [M]`` (m) is the bound on ``h_next``
-    of each row (:func:`cbfqp.barrier.required_next`, ``(1 - alpha) h`` in the paper); ``a_lin``
-    (m/s, rad/s) is one action ``[2]`` or one per row ``[M, 2]`` (a batch of robots at once)."""
-    g = -jacobian
-    if a_lin.ndim == 1:
-        a_lin = a_lin[None]
-    b = h_next - (jacobian[:, 0] * a_lin[:, 0] + jacobian[:, 1] * a_lin[:, 1])
-    b -= required
-    return g, b
-
-
 def prunable(g: np.ndarray, b: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """Bool ``[M]``: rows ``g [M, 2]``, ``b [M]`` (m) that hold for every action in the box
     ``[low, high]`` (``[2]`` each, m/s and rad/s) with ``eps = 0``."""
     worst = np.maximum(g * low, g * high).sum(axis=1)
     return worst <= b
-
-
-def constraint_matrix(g: np.ndarray) -> np.ndarray:
-    """Dense ``G = [g, -1]`` ``[M, 3]`` (C-contiguous) of rows ``g [M, 2]``."""
-    G = np.empty((g.shape[0], 3))
-    G[:, :2] = g
-    G[:, 2] = -1.0
-    return G
 
 
 def objective_vector(nominal: np.ndarray, config: FilterConfig) -> np.ndarray:
@@ -237,20 +212,28 @@ def linearise(
     jacobian: np.ndarray,
     a_lin: np.ndarray,
     config: FilterConfig,
+    *,
+    by_robot: bool = False,
 ) -> LinearisedRows:
     """The QP rows of the cells ``[M]`` (sorted by ``robot``) of a batch, linearised at ``a_lin``.
 
     ``robot``, ``cell [M]`` are int robot and flat cell indices; ``h [M]`` (m) is the current
     barrier of each cell, ``h_next [M]`` (m) and ``jacobian [M, 2]`` (s, m s/rad) the prediction
-    at ``a_lin`` (m/s, rad/s): one action ``[2]`` or one per row ``[M, 2]``. The bound on
-    ``h_next`` is :func:`cbfqp.barrier.required_next`; with ``config.prune`` the rows that hold
-    for every action in the box (:func:`prunable`) are dropped. The filter builds every round's
-    rows of all its robots with this call; :func:`assemble_qp` is the same for one robot."""
-    g, b = condition_rows(h_next, jacobian, required_next(h, config), a_lin)
-    if config.prune:
-        keep = ~prunable(g, b, config.bounds.low, config.bounds.high)
-        robot, cell, g, b = robot[keep], cell[keep], g[keep], b[keep]
-    return LinearisedRows(robot, cell, constraint_matrix(g), b)
+    at ``a_lin`` (m/s, rad/s): one action ``[2]``, one per row ``[M, 2]`` or, with
+    ``by_robot``, one per robot ``[N, 2]``. The bound on ``h_next`` is
+    :func:`cbfqp.barrier.required_next`; with ``config.prune`` the rows that hold for every
+    action in the box (:func:`prunable`) are dropped; one compiled pass
+    (:func:`cbfqp.kernels.linear_rows`). The filter builds every round's rows of all its robots
+    with this call; :func:`assemble_qp` is the same for one robot."""
+    a = np.asarray(a_lin, dtype=np.float64).reshape(-1, 2)
+    b = config.bounds
+    index, G, rhs = kernels.linear_rows(
+        np.ascontiguousarray(robot, dtype=np.int64), np.ascontiguousarray(cell, dtype=np.int64),
+        np.asarray(h, dtype=np.float64), np.asarray(h_next, dtype=np.float64),
+        np.asarray(jacobian, dtype=np.float64), a, by_robot, config.alpha,
+        config.unsafe_cells == "no_worse", b.low, b.high, config.prune,
+    )  # fmt: skip
+    return LinearisedRows(index[0], index[1], G, rhs)
 
 
 def build_qp(

@@ -35,8 +35,8 @@ Per robot, given its observation (the dict of ``docs/conventions.md``) and nomin
    ``{w_nom, 0, w_min, w_max}``; the least worst violation wins (then the lower cost). A
    winning stop action is moved back towards the QP solution by bisection (6 steps) as far as
    its violation allows: status ``"stop"`` (no step) or ``"scaled"``. (b) A kept action at the
-   stop speed has its ``w`` moved towards ``w_nom`` as far as the violation allows (status
-   ``"scaled"``): linearised at a nominal ``v > 0`` the QP sees turning as moving the
+   stop speed (to 1e-9 m/s) has its ``w`` moved towards ``w_nom`` as far as the violation
+   allows (status ``"scaled"``): linearised at a nominal ``v > 0`` the QP sees turning as moving the
    obstacles, although turning in place moves nothing for a round robot, and robots sat still
    (or flipped between turning left and right) in front of an obstacle. Only relaxed solutions
    enter (a): an optimal one's small linearisation error is left to the re-linearisation rounds
@@ -130,6 +130,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cbfqp import kernels
 from cbfqp.alm import cbf_reward_cells
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
@@ -157,11 +158,14 @@ def _solvers() -> ModuleType:
     return importlib.import_module("cbfqp.solvers")
 
 
+_NO_JACOBIAN = np.zeros((0, 2))  # what _cells passes to the finite check without a Jacobian
 _FD_STEP = 1e-5  # (m/s, rad/s) central-difference step for models that return no Jacobian
 _ACTIVE_TOL = 1e-7  # m, a row within this of equality (scaled by 1 + |b|) counts as active
 #: (m/s, rad/s) trust region of re-linearised round 1, doubled each further round (module doc)
 _TRUST_REGION = np.array([0.05, 0.1])
 _W_TOL = 1e-6  # rad/s: a kept w this close to w_nom is not moved towards it
+# m/s: a kept v this close above the stop speed is stopped (a QP's v = 0 may come out as 1e-28)
+_V_TOL = 1e-9
 _LINE_SEARCH_STEPS = 6  # bisection steps from the stop action towards a QP solution (1/64)
 
 
@@ -268,9 +272,16 @@ def _as_numeric(name: str, value: Any) -> np.ndarray:
         raise InputError(f"{name} is not an array of numbers: {exc}") from exc
     if array.dtype.kind not in "biuf":
         raise InputError(f"{name} must be numeric (bool, int or float), got dtype {array.dtype}")
-    if array.dtype.kind == "f" and not np.isfinite(array).all():  # ints are always finite
+    if array.dtype.kind == "f" and not _all_finite(array):  # ints are always finite
         raise InputError(f"{name} contains NaN or inf")
     return array
+
+
+def _all_finite(array: np.ndarray) -> bool:
+    """Whether every entry of a float array is finite (one compiled pass; no temporary)."""
+    if array.dtype.itemsize < 4:  # float16: no compiled kernel
+        return bool(np.isfinite(array).all())
+    return kernels.all_finite(array.reshape(-1))
 
 
 def _check_shape(name: str, array: np.ndarray, expected: tuple[int, ...], what: str) -> None:
@@ -330,12 +341,11 @@ class _RobotOutputs:
     dual: list[float]  # dual residual of the kept QP
     iterations: list[int]  # backend iterations summed over rounds and attempts
     num_rows: list[int]  # QP rows after pruning, of the kept round
-    duals: np.ndarray  # [N, H * W] QP multipliers of the kept round's rows (0 elsewhere)
-    active: np.ndarray  # [N, H * W] bool: rows of the kept round tight at the solution
+    rows: dict[int, _RoundSolution]  # robot -> its kept QP solution (duals and tight rows)
 
     @classmethod
-    def unchanged(cls, nominal: np.ndarray, cells: int) -> _RobotOutputs:
-        """Every robot keeps its projected nominal action ``[N, 2]``; ``cells = H * W``."""
+    def unchanged(cls, nominal: np.ndarray) -> _RobotOutputs:
+        """Every robot keeps its projected nominal action ``[N, 2]``."""
         n = nominal.shape[0]
         return cls(
             action=nominal.copy(),
@@ -347,8 +357,7 @@ class _RobotOutputs:
             dual=[0.0] * n,
             iterations=[0] * n,
             num_rows=[0] * n,
-            duals=np.zeros((n, cells)),
-            active=np.zeros((n, cells), dtype=bool),
+            rows={},
         )
 
     def keep(self, k: int, solution: _RoundSolution, feasibility_tol: float) -> None:
@@ -363,10 +372,22 @@ class _RobotOutputs:
         self.num_rows[k] = solution.num_rows
 
     def write_rows(self, k: int, solution: _RoundSolution) -> None:
-        """The duals and activity of the rows of robot ``k``'s kept ``solution``."""
-        if solution.duals is not None:
-            self.duals[k, solution.cells] = solution.duals
-        self.active[k, solution.cells] = solution.tight
+        """Robot ``k``'s kept ``solution``, whose rows' duals and activity the dense outputs
+        show."""
+        self.rows[k] = solution
+
+    def dense_rows(self, cells: int, bad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``duals [N, cells]`` and bool ``active [N, cells]`` of the kept rows (0 / False
+        elsewhere and for the robots ``bad [N]``, which have no rows)."""
+        n = len(self.status)
+        duals, active = np.zeros((n, cells)), np.zeros((n, cells), dtype=bool)
+        for k, solution in self.rows.items():
+            if bad[k]:
+                continue
+            if solution.duals is not None:
+                duals[k, solution.cells] = solution.duals
+            active[k, solution.cells] = solution.tight
+        return duals, active
 
     def stop(self, k: int, action: np.ndarray, status: str) -> None:
         """Robot ``k`` takes an ``action`` of the stop check (status ``"stop"`` or
@@ -499,18 +520,11 @@ class SafetyFilter:
         key = (cells.robot, cells.cell, cells.h)
         if layout is None or any(a is not b for a, b in zip(layout[:3], key, strict=True)):
             layout = self._layout = self._arrange(cells, action.shape[0])
-        index, robot, cell, h, h_finite = layout[3:]
+        index, robot, cell, h = layout[3:]
         # a robot with a non-finite value on a considered cell is flagged for the fallback and
         # loses its cells; cells inside the robot's own disc enter no condition (module doc)
-        total = cells.h_next.sum()
-        if cells.jacobian is not None:
-            total += cells.jacobian.sum()
-        if not (h_finite and np.isfinite(total)):  # a NaN or inf somewhere (or the sum overflowed)
-            finite = np.isfinite(cells.h) & np.isfinite(cells.h_next)
-            if cells.jacobian is not None:
-                finite &= np.isfinite(cells.jacobian).all(axis=1)
-            if not finite.all():
-                self._nonfinite[cells.robot[~finite]] = True
+        jac = _NO_JACOBIAN if cells.jacobian is None else cells.jacobian
+        kernels.flag_nonfinite(cells.robot, cells.h, cells.h_next, jac, self._nonfinite)
         if self._nonfinite.any():
             keep = ~self._nonfinite[cells.robot]
             index = np.flatnonzero(keep) if index is None else index[keep[index]]
@@ -522,8 +536,8 @@ class SafetyFilter:
 
     def _arrange(self, cells: CellPrediction, n: int) -> tuple[Any, ...]:
         """``_layout`` of ``cells`` for a batch of ``n``: the positions, in robot order, of the
-        cells outside the robot's disc (None: all, in their order), the robot, cell and ``h`` at
-        those positions and whether every ``h`` is finite."""
+        cells outside the robot's disc (None: all, in their order) and the robot, cell and ``h``
+        at those positions."""
         index = None
         if n > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
             index = np.argsort(cells.robot, kind="stable")
@@ -532,7 +546,14 @@ class SafetyFilter:
             index = np.flatnonzero(~inner) if index is None else index[~inner[index]]
         key = (cells.robot, cells.cell, cells.h)
         picked = key if index is None else tuple(a[index] for a in key)
-        return (*key, index, *picked, bool(np.isfinite(cells.h).all()))
+        return (*key, index, *picked)
+
+    def _margins(self, cells: CellPrediction, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``margin = h_next - required_next(h)`` ``[C]`` (m) of ``cells`` (sorted by robot) and
+        each robot's worst margin ``[n]`` (``inf`` without cells)."""
+        cfg = self.config
+        return kernels.cell_margins(cells.robot, cells.h, cells.h_next, n, cfg.alpha,
+                                    cfg.unsafe_cells == "no_worse")  # fmt: skip
 
     def _predicted(self, action: np.ndarray) -> np.ndarray:
         """``[N]`` bool: robots whose row of ``action`` a fast-path prediction of this call had."""
@@ -600,11 +621,11 @@ class SafetyFilter:
                     floor.robot * hw + floor.cell,
                 )
         cells, dense = self._cells(prepared, nominal, self._cheap_jacobian)
-        margin_cells = cells.h_next - required_next(cells.h, cfg)
-        violated = np.bincount(cells.robot, weights=margin_cells < 0.0, minlength=n) > 0
+        margin_cells, worst = self._margins(cells, n)
+        violated = worst < 0.0
         r_c = cbf_reward_cells(margin_cells, cells.robot, raw, cfg)
 
-        out = _RobotOutputs.unchanged(nominal, hw)
+        out = _RobotOutputs.unchanged(nominal)
         safe = out.action
         todo = np.flatnonzero(violated).tolist()
         if todo:
@@ -641,7 +662,7 @@ class SafetyFilter:
         objective = (d * d).sum(axis=1) + (cfg.slack_weight + cfg.slack_quadratic * slack) * slack
         grids = _DenseOutputs(
             functools.partial(
-                self._dense_outputs, prepared, safe.copy(), dense, out.duals, out.active, bad
+                self._dense_outputs, prepared, safe.copy(), dense, out, bad
             )
         )
         fields = dict(
@@ -675,15 +696,14 @@ class SafetyFilter:
         prepared: Any,
         safe: np.ndarray,
         dense: BarrierPrediction | None,
-        duals: np.ndarray,
-        active: np.ndarray,
+        out: _RobotOutputs,
         bad: np.ndarray,
     ) -> dict[str, np.ndarray]:
         """The dense fields of a :class:`FilterResult` at the safe actions ``safe [N, 2]``.
 
         ``dense`` is the model's prediction there when the call has it (else one is made);
-        ``duals`` and ``active [N, H * W]`` are the kept QP's, ``bad [N]`` the robots with a
-        non-finite prediction (no rows). Non-finite ``h`` / ``h_next`` read ``r_max`` (m)."""
+        ``out`` holds the kept QPs, ``bad [N]`` the robots with a non-finite prediction (no
+        rows). Non-finite ``h`` / ``h_next`` read ``r_max`` (m)."""
         cfg = self.config
         if dense is None:
             dense = self.world_model.predict(prepared, safe, jacobian=False)
@@ -692,8 +712,7 @@ class SafetyFilter:
         if not (np.isfinite(h).all() and np.isfinite(h_next).all()):
             h = np.where(np.isfinite(h), h, cfg.r_max)  # no NaN in the result: r_max (doc)
             h_next = np.where(np.isfinite(h_next), h_next, cfg.r_max)
-        duals[bad] = 0.0
-        active[bad] = False
+        duals, active = out.dense_rows(shape[1] * shape[2], bad)
         return {
             "h": h,
             "h_next": h_next,
@@ -730,7 +749,7 @@ class SafetyFilter:
         kept: dict[int, _RoundSolution] = {}
         for round_ in range(rounds + 1):
             rows = linearise(cells.robot, cells.cell, cells.h, cells.h_next, cells.jacobian,
-                             a_lin[cells.robot], cfg)  # fmt: skip
+                             a_lin, cfg, by_robot=True)  # fmt: skip
             starts = rows.robot_starts(n)
             trust = _TRUST_REGION * 2.0 ** (round_ - 1) if round_ else None
             trial = safe.copy()
@@ -748,7 +767,7 @@ class SafetyFilter:
                 found[k] = solution
             if rounds:  # the nonlinear condition at this round's solutions
                 cells, _ = self._cells(prepared, trial, round_ < rounds)
-                worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
+                worst = self._margins(cells, n)[1]
                 violation = np.maximum(-worst, 0.0).tolist()
             else:
                 violation = [0.0] * n
@@ -766,7 +785,7 @@ class SafetyFilter:
         if cfg.stop_check and kept:
             if rounds == 0:  # the nonlinear condition at the solutions
                 cells, _ = self._cells(prepared, safe, False)
-                worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
+                worst = self._margins(cells, n)[1]
                 for k in kept:
                     best[k] = max(-float(worst[k]), 0.0)
             # a relaxed QP solution that violates the nonlinear condition vs the stop actions
@@ -778,7 +797,7 @@ class SafetyFilter:
             turning = [
                 k
                 for k in kept
-                if safe[k, 0] <= self._stop_v and abs(safe[k, 1] - nominal[k, 1]) > _W_TOL
+                if safe[k, 0] <= self._stop_v + _V_TOL and abs(safe[k, 1] - nominal[k, 1]) > _W_TOL
             ]
             if turning:
                 self._turn_towards_nominal(prepared, nominal, turning, best, out)
@@ -815,8 +834,7 @@ class SafetyFilter:
         (v_lo, w_lo), (v_hi, w_hi) = self._box
         v, w, eps = sol.x.tolist()
         v, w, eps = min(max(v, v_lo), v_hi), min(max(w, w_lo), w_hi), max(eps, 0.0)
-        resid = b - G @ np.array([v, w, eps])
-        tight = resid <= _ACTIVE_TOL * (1.0 + np.abs(b))
+        tight = kernels.tight_rows(G, b, np.array([v, w, eps]), _ACTIVE_TOL)
         duals = None if sol.duals_G is None else np.maximum(sol.duals_G, 0.0)
         return _RoundSolution(v, w, eps, sol.solver, sol.primal_residual, sol.dual_residual, m,
                               cell, duals, tight)  # fmt: skip
@@ -848,7 +866,7 @@ class SafetyFilter:
             trial[rows, 0] = stop_v
             trial[rows, 1] = nominal[rows, 1] if w is None else w
             cells, _ = self._cells(prepared, trial, False)
-            worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
+            worst = self._margins(cells, n)[1]
             for i, k in enumerate(unsafe):
                 violation = max(-float(worst[k]), 0.0)
                 kept, kept_violation = choices[i]
@@ -915,14 +933,13 @@ class SafetyFilter:
         (``_LINE_SEARCH_STEPS`` halvings; ``try_full``: ``t = 1`` is tried first) such that
         the action ``start + t (end - start)`` keeps its worst nonlinear violation (m) within
         ``limit``; the other robots stay at ``safe``."""
-        cfg = self.config
         n = safe.shape[0]
 
         def holds(t: np.ndarray) -> np.ndarray:
             trial = safe.copy()
             trial[idx] = start + t[:, None] * (end - start)
             cells, _ = self._cells(prepared, trial, False)
-            worst = _worst_margin(cells.robot, cells.h_next - required_next(cells.h, cfg), n)
+            worst = self._margins(cells, n)[1]
             return np.maximum(-worst[idx], 0.0) <= limit
 
         lo_t, hi_t = np.zeros(idx.size), np.ones(idx.size)
@@ -939,16 +956,6 @@ class SafetyFilter:
             lo_t = np.where(open_ & ok, mid, lo_t)
             hi_t = np.where(open_ & ~ok, mid, hi_t)
         return lo_t
-
-
-def _worst_margin(robot: np.ndarray, margin: np.ndarray, n: int) -> np.ndarray:
-    """Per-robot minimum ``[n]`` of ``margin [C]`` over cells sorted by ``robot`` (inf if none)."""
-    worst = np.full(n, np.inf)
-    starts = np.searchsorted(robot, np.arange(n + 1))
-    nonempty = starts[:-1] < starts[1:]
-    if nonempty.any():
-        worst[nonempty] = np.minimum.reduceat(margin, starts[:-1][nonempty])
-    return worst
 
 
 def _take(cells: CellPrediction, index: np.ndarray) -> CellPrediction:

@@ -47,6 +47,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from cbfqp import kernels
 from cbfqp.actions import DT
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
@@ -229,17 +230,15 @@ class QuasiStaticPrepared:
             sel = np.flatnonzero(self.considered.ravel()[self.robot * hw + self.cell])
         robot, cell, x, y = self.robot[sel], self.cell[sel], self.x[sel], self.y[sel]
         h = self.h.reshape(self.n, -1)[robot, cell]
-        weight = None
+        weight = np.ones(sel.size)
         fl = self.floor
         if fl is not None and fl.robot.size:
             weight = np.concatenate([np.ones(sel.size), np.zeros(fl.robot.size)])
             robot, cell = np.concatenate([robot, fl.robot]), np.concatenate([cell, fl.cell])
             x, y = np.concatenate([x, fl.x]), np.concatenate([y, fl.y])
             h = np.concatenate([h, fl.h])
-        rows = ConditionRows(robot, cell, np.stack([x, y, np.ones(x.size)]), h, weight)
-        for array in (robot, cell, rows.points, h, weight):
-            if array is not None:
-                array.setflags(write=False)  # shared by every prediction of this batch
+        rows = ConditionRows(robot, cell, x, y, h, weight)
+        rows.freeze()
         return rows
 
 
@@ -249,9 +248,15 @@ class ConditionRows:
 
     robot: np.ndarray  # [M] robot index
     cell: np.ndarray  # [M] flat cell index i * W + j
-    points: np.ndarray  # [3, M] robot-frame (x, y, 1) of the cell centre, m (homogeneous)
+    x: np.ndarray  # [M] robot-frame cell centre, m (forward)
+    y: np.ndarray  # [M] m (left)
     h: np.ndarray  # [M] current barrier of the row, m
-    weight: np.ndarray | None  # [M] factor of t_h: 1 barrier row, 0 distance floor (None: all 1)
+    weight: np.ndarray  # [M] factor of t_h: 1 barrier row, 0 distance floor
+
+    def freeze(self) -> None:
+        """Make the arrays read-only: they are shared by every prediction of a batch."""
+        for array in (self.robot, self.cell, self.x, self.y, self.h, self.weight):
+            array.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -348,30 +353,34 @@ class QuasiStaticModel:
         """Occupied cells of the last frame, current ``h`` (m) and ``considered`` for a batch
         ``costmap [N, K, H, W]``, ``velocity [N, 2]`` (m/s, rad/s; only ``v`` enters ``h``)."""
         c = barrier.config
-        n, _, height, width = costmap.shape
+        n, frames, height, width = costmap.shape
         hw = height * width
-        flat = np.flatnonzero(costmap[:, -1].reshape(n, hw) > c.occupancy_threshold)
-        if n == 1:
-            robot, cell = np.zeros(flat.size, dtype=flat.dtype), flat
-        else:
-            robot, cell = np.divmod(flat, hw)
         table, floor_candidate = self._cell_table(barrier)
-        x, y, r, factor, lower = np.take(table, cell, axis=1)
-        v0 = np.asarray(velocity, dtype=np.float64)[:, 0]
-        v0 = float(v0[0]) if n == 1 else v0[robot]
-        h_cells = np.minimum(r - v0 * c.t_h * factor - c.r_min, c.r_max)
-        h = np.full((n, height, width), c.r_max)
-        h.ravel()[flat] = h_cells
-        selected = np.flatnonzero(lower < required_next(h_cells, c))
-        considered = np.zeros((n, height, width), dtype=bool)
-        considered.ravel()[flat[selected]] = True
+        v0 = np.ascontiguousarray(np.asarray(velocity, dtype=np.float64).reshape(n, 2)[:, 0])
+        maps = costmap.reshape(n, frames, hw)
+        if maps.dtype == np.bool_:  # the kernel compares numbers with the threshold
+            maps = maps.view(np.uint8)
+        elif maps.dtype == np.float16:  # no float16 in numba
+            maps = maps.astype(np.float32)
+        occupied, occupied_xyh, h, considered, row_index, rows, n_sel = kernels.prepare_cells(
+            maps, float(c.occupancy_threshold), table, floor_candidate, v0, c.t_h, c.r_min,
+            c.r_max, c.alpha, c.unsafe_cells == "no_worse", kernels.FLOOR_MODES[c.distance_floor],
+        )  # fmt: skip
+        row_index.setflags(write=False)  # the rows are shared by every prediction of the batch
+        rows.setflags(write=False)
+        row_robot, row_cell, positions = row_index
         floor = None
         if c.distance_floor != "off":
-            floor = _floor_rows(costmap, robot, cell, x, y, r, floor_candidate[cell], c)
-        return QuasiStaticPrepared(
-            n, robot, cell, x, y, h, considered, c.t_h, c.r_min, c.r_max, selected,
-            barrier.closing_only, floor,
+            floor = FloorCells(row_robot[n_sel:], row_cell[n_sel:], rows[0, n_sel:],
+                               rows[1, n_sel:], rows[2, n_sel:])  # fmt: skip
+        prepared = QuasiStaticPrepared(
+            n, occupied[0], occupied[1], occupied_xyh[0], occupied_xyh[1],
+            h.reshape(n, height, width), considered.reshape(n, height, width), c.t_h, c.r_min,
+            c.r_max, positions[:n_sel], barrier.closing_only, floor,
         )  # fmt: skip
+        # the cached property, from the same pass
+        prepared.__dict__["rows"] = ConditionRows(row_robot, row_cell, *rows)
+        return prepared
 
     def _cell_table(self, barrier: CostmapBarrier) -> tuple[np.ndarray, np.ndarray]:
         """Action- and velocity-independent constants per flat cell, cached per barrier.
@@ -418,11 +427,11 @@ class QuasiStaticModel:
         then the distance-floor rows (:attr:`QuasiStaticPrepared.rows`)."""
         rows = prepared.rows
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
-        f, jac = _points_next(
-            rows.robot, rows.points, a, self.dt, prepared.t_h, prepared.r_min, jacobian,
-            prepared.closing_only, rows.weight,
+        h_next, jac = _points_next(
+            rows.robot, rows.x, rows.y, rows.weight, a, self.dt, prepared.t_h, prepared.r_min,
+            jacobian, prepared.closing_only, prepared.r_max,
         )  # fmt: skip
-        return CellPrediction(rows.robot, rows.cell, rows.h, np.minimum(f, prepared.r_max), jac)
+        return CellPrediction(rows.robot, rows.cell, rows.h, h_next, jac)
 
     def barrier_next(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True
@@ -431,78 +440,46 @@ class QuasiStaticModel:
         None) under action [N, 2] (m/s, rad/s)."""
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
         return _points_next(
-            prepared.robot, prepared.points, a, self.dt, prepared.t_h, prepared.r_min, jacobian,
-            prepared.closing_only,
+            prepared.robot, prepared.x, prepared.y, np.ones(prepared.robot.size), a, self.dt,
+            prepared.t_h, prepared.r_min, jacobian, prepared.closing_only, math.inf,
         )  # fmt: skip
 
 
 def _points_next(
     robot: np.ndarray,
-    points: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    weight: np.ndarray,
     action: np.ndarray,
     dt: float,
     t_h: float,
     r_min: float,
     jacobian: bool,
-    closing_only: bool = True,
-    weight: np.ndarray | None = None,
+    closing_only: bool,
+    cap: float,
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Uncapped ``f`` [P] and ``df / d(v, w)`` [P, 2] of obstacle points ``points = (x, y, 1)``
-    ``[3, P]`` (m, robot frame, homogeneous) of robots ``robot`` [P].
+    """``min(f, cap)`` [P] (m) and ``df / d(v, w)`` [P, 2] of the uncapped ``f`` (None unless
+    ``jacobian``) of obstacle points ``(x, y)`` ``[P]`` (m, robot frame) of robots ``robot`` [P]
+    under ``action [N, 2]`` (m/s, rad/s).
 
     ``closing_only``: the velocity term uses ``max(d'_x / |d'|, 0)`` (points behind the robot
     get no bonus from its speed), else the signed bearing of eq. 6. ``weight`` [P] multiplies
     ``t_h`` per point (0: a distance-floor row, eq. 6 without its velocity term).
 
-    With ``u = d' / |d'|``, ``g_v = d d'/dv`` and ``r_w = R(-phi) dp/dw`` (both the same for
-    every point of a robot), ``d d'/dw = dt (d'_y, -d'_x) - r_w`` and ``u . (d'_y, -d'_x) = 0``::
+    With ``d' = R(-phi) (d - p)``, ``u = d' / |d'|``, ``g_v = d d'/dv`` and ``r_w = R(-phi)
+    dp/dw`` (both the same for every point of a robot), ``d d'/dw = dt (d'_y, -d'_x) - r_w``
+    and ``u . (d'_y, -d'_x) = 0``::
 
+        f = |d'| - v t_h' u_x' - r_min
         df/dv = u . g_v - t_h ahead - k (u_y g_vx - u_x g_vy),    k = v t_h' u_y / |d'|
         df/dw = -u . r_w - k (dt d' . u + u_x r_wy - u_y r_wx)
 
-    where ``ahead`` is ``max(u_x, 0)`` (``u_x`` when signed) and ``t_h'`` is ``t_h`` where the
-    velocity term applies, else 0.
+    where ``u_x'`` and ``ahead`` are ``max(u_x, 0)`` (``u_x`` when signed) and ``t_h'`` is
+    ``t_h`` times the weight where the velocity term applies, else 0; ``|d'|`` is floored at
+    ``_RHO_FLOOR``. The loop is :func:`cbfqp.kernels.points_next`.
     """
-    if robot.size == 0:
-        return np.zeros(0), (np.zeros((0, 2)) if jacobian else None)
-    one = action.shape[0] == 1
-    if one:  # one robot: Python floats broadcast, no per-point gather
-        v, w = action[0].tolist()
-        c, s, qx, qy, vth, gxv, gyv, rwx, rwy = _constants_scalar(v, w, dt, t_h)
-        # d' = R(-phi) (d - p) = R(-phi) d - (qx, qy), [2, P]
-        d = np.array([[c, s, -qx], [-s, c, -qy]]) @ points
-    else:  # [9, P], one contiguous row per constant
-        consts = _robot_constants(action, dt, t_h)
-        c, s, qx, qy, vth, gxv, gyv, rwx, rwy = consts.T[:, robot]
-        x, y = points[0], points[1]
-        d = np.empty((2, x.size))
-        np.subtract(c * x + s * y, qx, out=d[0])
-        np.subtract(c * y - s * x, qy, out=d[1])
-    dist = np.hypot(d[0], d[1])
-    rho = np.maximum(dist, _RHO_FLOOR)
-    inv = 1.0 / rho
-    u = d * inv
-    ux, uy = u
-    if weight is not None:
-        vth = vth * weight
-    if closing_only:
-        vth = vth * (ux > 0.0)  # the velocity term and its derivative vanish behind the robot
-    f = rho - vth * ux - r_min
-    if not jacobian:
-        return f, None
-    k = vth * uy * inv
-    ahead = np.maximum(ux, 0.0) if closing_only else ux
-    t_eff = t_h if weight is None else t_h * weight
-    # u . g_v, u_y g_vx - u_x g_vy, -u . r_w and u_x r_wy - u_y r_wx
-    if one:
-        dot_v, cross_v, dot_w, cross_w = (
-            np.array([[gxv, gyv], [-gyv, gxv], [-rwx, -rwy], [rwy, -rwx]]) @ u
-        )
-    else:
-        dot_v, cross_v = ux * gxv + uy * gyv, uy * gxv - ux * gyv
-        dot_w, cross_w = -(ux * rwx + uy * rwy), ux * rwy - uy * rwx
-    jac = np.empty((f.shape[0], 2))
-    np.subtract(dot_v - t_eff * ahead, k * cross_v, out=jac[:, 0])
-    # d' . u = |d'|^2 / rho (not rho: rho is floored)
-    np.subtract(dot_w, k * (dt * (dist * dist * inv) + cross_w), out=jac[:, 1])
-    return f, jac
+    consts = _robot_constants(action, dt, t_h)
+    f, jac = kernels.points_next(
+        robot, x, y, weight, consts, dt, t_h, r_min, cap, _RHO_FLOOR, closing_only, jacobian
+    )
+    return f, (jac if jacobian else None)

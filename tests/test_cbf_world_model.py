@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -102,7 +104,7 @@ def test_degenerate_cell_has_no_nan() -> None:
     costmap = np.zeros((1, 1, 64, 64), np.float32)
     costmap[0, 0, 31, 31] = 1  # centre (0.05, 0.05)
     prepared = MODEL.prepare(costmap, np.zeros((1, 2)), CostmapBarrier(FilterConfig()))
-    prepared = type(prepared)(**{**prepared.__dict__, "y": np.zeros(1), "x": np.full(1, 0.05)})
+    prepared = dataclasses.replace(prepared, y=np.zeros(1), x=np.full(1, 0.05))
     model = QuasiStaticModel(dt=0.1)
     f, jac = model.barrier_next(prepared, np.array([[0.5, 0.0]]))
     assert np.all(np.isfinite(f)) and np.all(np.isfinite(jac))

@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any
 import daqp
 import numpy as np
 
+from cbfqp import kernels
 from cbfqp.exceptions import SolverFailedError
 from cbfqp.solvers.solution import Solution, make_solution, problem_arrays
 
@@ -78,9 +79,7 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
     start = time.perf_counter()
     arrays = problem_arrays(problem)
     n, m = arrays.q.shape[0], arrays.h.shape[0]
-    upper = np.concatenate([arrays.ub, arrays.h])
-    lower = np.full(n + m, _NO_LOWER)
-    lower[:n] = arrays.lb
+    upper, lower = kernels.daqp_bounds(arrays.lb, arrays.ub, arrays.h, _NO_LOWER)
     sense = np.zeros(n + m, dtype=np.intc)
     start_x = None if warm_start is None else np.asarray(warm_start, dtype=np.float64)
     try:

@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from cbfqp import kernels
 from cbfqp.exceptions import InputError
 
 if TYPE_CHECKING:
@@ -98,12 +99,7 @@ class ProblemArrays(NamedTuple):
     ub: np.ndarray
 
 
-def _finite(*arrays: np.ndarray) -> bool:
-    """Whether every entry is finite: one sum per array (a NaN or inf makes the sum non-finite),
-    the exact check only when a sum is not finite (an overflowing sum of finite values)."""
-    if math.isfinite(sum(float(a.sum()) for a in arrays)):
-        return True
-    return all(bool(np.isfinite(a).all()) for a in arrays)
+_NO_DUALS = np.zeros(0)  # what make_solution passes for unknown duals
 
 
 def problem_arrays(problem: CBFQP) -> ProblemArrays:
@@ -127,11 +123,12 @@ def problem_arrays(problem: CBFQP) -> ProblemArrays:
         raise InputError(f"inconsistent shapes: P {P.shape}, q {q.shape}, lb {lb.shape}")
     if G.ndim != 2 or G.shape[1] != n or G.shape[0] != h.shape[0]:
         raise InputError(f"inconsistent shapes: G {G.shape}, h {h.shape}, n = {n}")
-    if not _finite(P, q):
+    error = kernels.qp_data_error(P, q, G, h, lb, ub)
+    if error == 1:
         raise InputError("P and q must be finite")
-    if not _finite(G, h):
+    if error == 2:
         raise InputError("G and h must be finite")
-    if not all(lo <= hi for lo, hi in zip(lb.tolist(), ub.tolist(), strict=True)):  # NaN: False
+    if error == 3:  # lb > ub, or NaN
         raise InputError(f"invalid bounds lb={lb}, ub={ub}")
     return ProblemArrays(P, q, G, h, lb, ub)
 
@@ -164,17 +161,10 @@ def make_solution(
                         solve_time_s)  # fmt: skip
     z = None if duals_G is None else np.asarray(duals_G, dtype=np.float64).reshape(m)
     zb = None if duals_box is None else np.asarray(duals_box, dtype=np.float64).reshape(n)
-    # the n = 3 vectors as Python floats (a numpy call per 3-vector costs more than the sums)
-    xs, px, q = x.tolist(), (arrays.P @ x).tolist(), arrays.q.tolist()
-    violation = max(0.0, *(lo - v for lo, v in zip(arrays.lb.tolist(), xs, strict=True)),
-                    *(v - hi for v, hi in zip(xs, arrays.ub.tolist(), strict=True)))  # fmt: skip
-    if m:
-        violation = max(violation, float((arrays.G @ x - arrays.h).max()))
-    if z is not None and zb is not None:
-        terms = zip(px, q, (z @ arrays.G).tolist(), zb.tolist(), strict=True)
-        dual_residual = max(abs(a + b + c + d) for a, b, c, d in terms)
-    else:
-        dual_residual = float("nan")
-    objective = sum((0.5 * p + c) * v for p, c, v in zip(px, q, xs, strict=True))
+    unknown = _NO_DUALS if z is None or zb is None else None
+    objective, violation, dual_residual = kernels.qp_residuals(
+        arrays.P, arrays.q, arrays.G, arrays.h, arrays.lb, arrays.ub, x,
+        z if unknown is None else unknown, zb if unknown is None else unknown,
+    )  # fmt: skip
     return Solution(solver, x, True, status, z, zb, objective, violation, dual_residual,
                     int(iterations), float(solve_time_s))  # fmt: skip

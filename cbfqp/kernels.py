@@ -1,0 +1,400 @@
+r"""Compiled loops of the quasi-static fast path (numba, ``cache=True``).
+
+A filter call on one robot runs a few dozen numpy operations on arrays of a few hundred cells,
+so its cost is the per-call overhead of numpy, not the arithmetic. These kernels fuse those
+operations into one pass each; the formulas are those of :mod:`cbfqp.world_model` and
+:mod:`cbfqp.qp`, where they are documented (units, signs, the derivation of the Jacobian), and the
+tests compare the kernels with the numpy expressions they replace.
+
+Compiled on first use and cached on disk next to this file (numba's ``cache=True``), so a fresh
+checkout pays the compilation once per input dtype.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: ``floor_mode`` codes of :func:`prepare_cells` (``FilterConfig.distance_floor``).
+FLOOR_MODES = {"off": 0, "all": 1, "moving": 2}
+
+
+@njit(cache=True)
+def _required(h: float, alpha: float, no_worse: bool) -> float:
+    """:func:`cbfqp.barrier.required_next` of one cell (m)."""
+    if no_worse:
+        return h - alpha * max(h, 0.0)
+    return (1.0 - alpha) * h
+
+
+@njit(cache=True)
+def prepare_cells(
+    maps: np.ndarray,
+    threshold: float,
+    table: np.ndarray,
+    floor_candidate: np.ndarray,
+    v0: np.ndarray,
+    t_h: float,
+    r_min: float,
+    r_max: float,
+    alpha: float,
+    no_worse: bool,
+    floor_mode: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The occupied cells of the last frame and the rows of their conditions, for a batch.
+
+    ``maps [N, K, HW]`` (any numeric dtype; occupied above ``threshold``; frames oldest first),
+    ``table [5, HW]`` the per-cell ``x, y, r`` (m), velocity factor and lower bound of
+    :meth:`cbfqp.world_model.QuasiStaticModel._cell_table`, ``floor_candidate [HW]`` bool,
+    ``v0 [N]`` the measured speeds (m/s).
+
+    Returns (few arrays: each one returned costs a microsecond):
+
+    * ``occupied [3, P]`` int64: robot, cell and flat index ``robot * HW + cell`` of the ``P``
+      occupied cells, in robot then cell order;
+    * ``occupied_xyh [3, P]``: their ``x``, ``y`` (m) and ``h = min(r - v0 t_h factor - r_min,
+      r_max)`` (m);
+    * ``h [N, HW]``: the dense current barrier (``r_max`` on free cells);
+    * ``considered [N, HW]`` bool;
+    * ``row_index [3, C + F]`` int64: robot, cell and position among the occupied cells of the
+      ``C`` considered cells, then of the ``F`` cells with a distance-floor row;
+    * ``rows [4, C + F]``: ``x``, ``y``, ``h`` (the floor rows' ``h0 = min(r - r_min, r_max)``)
+      and the ``t_h`` factor (1 barrier row, 0 floor row) of the rows in that order, the order
+      of :attr:`cbfqp.world_model.QuasiStaticPrepared.rows`;
+    * ``C``.
+    """
+    n, frames, hw = maps.shape
+    last = frames - 1
+    count = 0
+    for k in range(n):
+        for c in range(hw):
+            if maps[k, last, c] > threshold:
+                count += 1
+    occupied = np.empty((3, count), np.int64)
+    occupied_xyh = np.empty((3, count))
+    h_dense = np.full((n, hw), r_max)
+    considered = np.zeros((n, hw), np.bool_)
+    positions = np.empty(2 * count, np.int64)
+    floor_h = np.empty(count)
+    n_sel = 0
+    n_floor = 0
+    p = 0
+    for k in range(n):
+        vt = v0[k] * t_h
+        for c in range(hw):
+            if not maps[k, last, c] > threshold:
+                continue
+            r = table[2, c]
+            h = min(r - vt * table[3, c] - r_min, r_max)
+            occupied[0, p] = k
+            occupied[1, p] = c
+            occupied[2, p] = k * hw + c
+            occupied_xyh[0, p] = table[0, c]
+            occupied_xyh[1, p] = table[1, c]
+            occupied_xyh[2, p] = h
+            h_dense[k, c] = h
+            if table[4, c] < _required(h, alpha, no_worse):
+                positions[n_sel] = p
+                n_sel += 1
+                considered[k, c] = True
+            if floor_mode != 0 and floor_candidate[c]:
+                moving = floor_mode == 1
+                for f in range(last):  # "moving": not occupied in every earlier frame
+                    if not maps[k, f, c] > threshold:
+                        moving = True
+                        break
+                if moving:
+                    positions[count + n_floor] = p
+                    floor_h[n_floor] = min(r - r_min, r_max)
+                    n_floor += 1
+            p += 1
+    m = n_sel + n_floor
+    positions[n_sel:m] = positions[count : count + n_floor]
+    row_index = np.empty((3, m), np.int64)
+    rows = np.empty((4, m))
+    for i in range(m):
+        q = positions[i]
+        row_index[0, i] = occupied[0, q]
+        row_index[1, i] = occupied[1, q]
+        row_index[2, i] = q
+        rows[0, i] = occupied_xyh[0, q]
+        rows[1, i] = occupied_xyh[1, q]
+        if i < n_sel:
+            rows[2, i] = occupied_xyh[2, q]
+            rows[3, i] = 1.0
+        else:
+            rows[2, i] = floor_h[i - n_sel]
+            rows[3, i] = 0.0
+    return occupied, occupied_xyh, h_dense, considered, row_index, rows, n_sel
+
+
+@njit(cache=True)
+def points_next(
+    robot: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    weight: np.ndarray,
+    consts: np.ndarray,
+    dt: float,
+    t_h: float,
+    r_min: float,
+    cap: float,
+    rho_floor: float,
+    closing_only: bool,
+    jacobian: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``min(f, cap)`` ``[P]`` (m) and the Jacobian of the uncapped ``f`` ``[P, 2]`` (zeros
+    ``[0, 2]`` unless ``jacobian``) of the points ``(x, y)`` (m, robot frame) of robots
+    ``robot [P]``, each row of ``consts [N, 9]`` being
+    :func:`cbfqp.world_model._robot_constants` of its robot; ``weight [P]`` multiplies ``t_h``
+    (0: a distance-floor row). The formulas of :func:`cbfqp.world_model._points_next`."""
+    p = robot.shape[0]
+    f = np.empty(p)
+    jac = np.empty((p if jacobian else 0, 2))
+    for i in range(p):
+        k = robot[i]
+        c, s, qx, qy = consts[k, 0], consts[k, 1], consts[k, 2], consts[k, 3]
+        dx = c * x[i] + s * y[i] - qx
+        dy = c * y[i] - s * x[i] - qy
+        dist = np.hypot(dx, dy)
+        rho = max(dist, rho_floor)
+        inv = 1.0 / rho
+        ux = dx * inv
+        uy = dy * inv
+        vth = consts[k, 4] * weight[i]
+        if closing_only and not ux > 0.0:
+            vth = 0.0
+        f[i] = min(rho - vth * ux - r_min, cap)
+        if jacobian:
+            gxv, gyv, rwx, rwy = consts[k, 5], consts[k, 6], consts[k, 7], consts[k, 8]
+            kk = vth * uy * inv
+            ahead = max(ux, 0.0) if closing_only else ux
+            t_eff = t_h * weight[i]
+            dot_v = ux * gxv + uy * gyv
+            cross_v = uy * gxv - ux * gyv
+            dot_w = -(ux * rwx + uy * rwy)
+            cross_w = ux * rwy - uy * rwx
+            jac[i, 0] = (dot_v - t_eff * ahead) - kk * cross_v
+            jac[i, 1] = dot_w - kk * (dt * (dist * dist * inv) + cross_w)
+    return f, jac
+
+
+@njit(cache=True)
+def qp_data_error(
+    P: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray, lb: np.ndarray, ub: np.ndarray
+) -> int:
+    """What is wrong with QP data of consistent shapes: 0 nothing, 1 a non-finite ``P`` or
+    ``q``, 2 a non-finite ``G`` or ``h``, 3 a bound pair with ``lb > ub`` or NaN
+    (:func:`cbfqp.solvers.solution.problem_arrays`)."""
+    for i in range(P.shape[0]):
+        if not np.isfinite(q[i]):
+            return 1
+        for j in range(P.shape[1]):
+            if not np.isfinite(P[i, j]):
+                return 1
+    for i in range(G.shape[0]):
+        if not np.isfinite(h[i]):
+            return 2
+        for j in range(G.shape[1]):
+            if not np.isfinite(G[i, j]):
+                return 2
+    for i in range(lb.shape[0]):
+        if not lb[i] <= ub[i]:
+            return 3
+    return 0
+
+
+@njit(cache=True)
+def qp_residuals(
+    P: np.ndarray,
+    q: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    x: np.ndarray,
+    z: np.ndarray,
+    zb: np.ndarray,
+) -> tuple[float, float, float]:
+    """``(objective, primal residual, dual residual)`` of ``x`` for ``min 1/2 x'Px + q'x`` s.t.
+    ``G x <= h``, ``lb <= x <= ub``: ``1/2 x'Px + q'x``, ``max(0, lb - x, x - ub, G x - h)`` and
+    ``max |P x + q + G' z + zb|`` (NaN when ``z`` or ``zb`` is empty: duals unknown)
+    (:func:`cbfqp.solvers.solution.make_solution`)."""
+    n = x.shape[0]
+    m = G.shape[0]
+    px = P @ x
+    objective = 0.0
+    violation = 0.0
+    for i in range(n):
+        objective += (0.5 * px[i] + q[i]) * x[i]
+        violation = max(violation, lb[i] - x[i], x[i] - ub[i])
+    for r in range(m):
+        gx = 0.0
+        for j in range(n):
+            gx += G[r, j] * x[j]
+        violation = max(violation, gx - h[r])
+    if z.shape[0] != m or zb.shape[0] != n:
+        return objective, violation, np.nan
+    dual = 0.0
+    for j in range(n):
+        s = px[j] + q[j] + zb[j]
+        for r in range(m):
+            s += G[r, j] * z[r]
+        dual = max(dual, abs(s))
+    return objective, violation, dual
+
+
+@njit(cache=True)
+def all_finite(values: np.ndarray) -> bool:
+    """Whether every entry of a 1-D float array is finite."""
+    for i in range(values.shape[0]):  # noqa: SIM110 (a generator in all() does not compile)
+        if not np.isfinite(values[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def cell_margins(
+    robot: np.ndarray, h: np.ndarray, h_next: np.ndarray, n: int, alpha: float, no_worse: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """``margin = h_next - required_next(h)`` ``[C]`` (m) of cells of robots ``robot [C]``
+    (sorted), and its minimum per robot ``[n]`` (``inf`` for a robot without cells)."""
+    margin = np.empty(robot.shape[0])
+    worst = np.full(n, np.inf)
+    for i in range(robot.shape[0]):
+        m = h_next[i] - _required(h[i], alpha, no_worse)
+        margin[i] = m
+        if m < worst[robot[i]]:
+            worst[robot[i]] = m
+    return margin, worst
+
+
+@njit(cache=True)
+def flag_nonfinite(
+    robot: np.ndarray, h: np.ndarray, h_next: np.ndarray, jacobian: np.ndarray, flags: np.ndarray
+) -> bool:
+    """Set ``flags[robot[i]]`` for every cell ``i`` with a non-finite ``h``, ``h_next`` or (when
+    ``jacobian`` has a row per cell) Jacobian entry; True when any was set."""
+    found = False
+    rows = jacobian.shape[0] == robot.shape[0]
+    for i in range(robot.shape[0]):
+        bad = not (np.isfinite(h[i]) and np.isfinite(h_next[i]))
+        if rows and not bad:
+            bad = not (np.isfinite(jacobian[i, 0]) and np.isfinite(jacobian[i, 1]))
+        if bad:
+            flags[robot[i]] = True
+            found = True
+    return found
+
+
+@njit(cache=True)
+def cbf_reward(
+    margin: np.ndarray,
+    robot: np.ndarray,
+    nominal: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    gamma: float,
+    lam: float,
+    sigma: float,
+    cap: float,
+) -> np.ndarray:
+    """``r_c`` ``[N]`` of :func:`cbfqp.alm.cbf_reward_cells` (its docstring has the formula)."""
+    n = nominal.shape[0]
+    sum_c = np.zeros(n)
+    sum_c2 = np.zeros(n)
+    for i in range(margin.shape[0]):
+        c = min(max(margin[i], -cap), 0.0)
+        sum_c[robot[i]] += c
+        sum_c2[robot[i]] += c * c
+    out = np.empty(n)
+    for k in range(n):
+        up = min(gamma * np.hypot(min(high[0] - nominal[k, 0], 0.0),
+                                  min(high[1] - nominal[k, 1], 0.0)), cap)  # fmt: skip
+        down = min(gamma * np.hypot(min(nominal[k, 0] - low[0], 0.0),
+                                    min(nominal[k, 1] - low[1], 0.0)), cap)  # fmt: skip
+        value = -lam * (sum_c[k] - up - down) + 0.5 * sigma * (sum_c2[k] + up**2 + down**2)
+        out[k] = 0.0 - min(value, cap)
+    return out
+
+
+@njit(cache=True)
+def linear_rows(
+    robot: np.ndarray,
+    cell: np.ndarray,
+    h: np.ndarray,
+    h_next: np.ndarray,
+    jacobian: np.ndarray,
+    a_lin: np.ndarray,
+    by_robot: bool,
+    alpha: float,
+    no_worse: bool,
+    low: np.ndarray,
+    high: np.ndarray,
+    prune: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows of :func:`cbfqp.qp.linearise` in one pass: ``index [2, M']`` int64 (robot and
+    cell of the kept rows), ``G [M', 3]`` = ``(-J_v, -J_w, -1)`` and ``b [M']`` =
+    ``h_next - J a_lin - required_next(h)`` (m). ``a_lin`` is ``[1, 2]`` (one action), ``[M, 2]``
+    (one per row) or, with ``by_robot``, ``[N, 2]`` (one per robot). With ``prune`` a row is
+    dropped when ``sum_k max(g_k low_k, g_k high_k) <= b`` (it holds over the whole box)."""
+    m = robot.shape[0]
+    keep = np.empty(m, np.int64)
+    b_all = np.empty(m)
+    kept = 0
+    for i in range(m):
+        if by_robot:
+            a = robot[i]
+        elif a_lin.shape[0] == 1:
+            a = 0
+        else:
+            a = i
+        jv, jw = jacobian[i, 0], jacobian[i, 1]
+        b = h_next[i] - (jv * a_lin[a, 0] + jw * a_lin[a, 1])
+        b -= _required(h[i], alpha, no_worse)
+        if prune:
+            gv, gw = -jv, -jw
+            worst = max(gv * low[0], gv * high[0]) + max(gw * low[1], gw * high[1])
+            if worst <= b:
+                continue
+        keep[kept] = i
+        b_all[kept] = b
+        kept += 1
+    index = np.empty((2, kept), np.int64)
+    G = np.empty((kept, 3))
+    for r in range(kept):
+        i = keep[r]
+        index[0, r] = robot[i]
+        index[1, r] = cell[i]
+        G[r, 0] = -jacobian[i, 0]
+        G[r, 1] = -jacobian[i, 1]
+        G[r, 2] = -1.0
+    return index, G, b_all[:kept].copy()
+
+
+@njit(cache=True)
+def tight_rows(G: np.ndarray, b: np.ndarray, x: np.ndarray, tol: float) -> np.ndarray:
+    """Bool ``[M]``: rows of ``G x <= b`` within ``tol (1 + |b|)`` of equality at ``x``."""
+    m = b.shape[0]
+    tight = np.empty(m, np.bool_)
+    for r in range(m):
+        gx = 0.0
+        for j in range(G.shape[1]):
+            gx += G[r, j] * x[j]
+        tight[r] = b[r] - gx <= tol * (1.0 + abs(b[r]))
+    return tight
+
+
+@njit(cache=True)
+def daqp_bounds(
+    lb: np.ndarray, ub: np.ndarray, h: np.ndarray, no_lower: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """DAQP's ``(bupper, blower)`` ``[n + M]``: the simple bounds ``ub``, ``lb [n]``, then the
+    rows ``G x <= h`` with lower side ``no_lower``."""
+    n, m = lb.shape[0], h.shape[0]
+    upper = np.empty(n + m)
+    lower = np.full(n + m, no_lower)
+    upper[:n] = ub
+    upper[n:] = h
+    lower[:n] = lb
+    return upper, lower
