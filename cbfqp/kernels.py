@@ -19,6 +19,19 @@ from numba import njit
 FLOOR_MODES = {"off": 0, "all": 1, "moving": 2}
 
 
+def compilable(array: np.ndarray) -> np.ndarray:
+    """``array`` (numeric) as the kernels take it, the same values: bool viewed as uint8,
+    float16 as float32, a non-native byte order swapped to the native one (numba has none of
+    these three)."""
+    if array.dtype == np.bool_:
+        return array.view(np.uint8)
+    if array.dtype == np.float16:
+        return array.astype(np.float32)
+    if not array.dtype.isnative:
+        return array.astype(array.dtype.newbyteorder("="))
+    return array
+
+
 @njit(cache=True)
 def _required(h: float, alpha: float, no_worse: bool) -> float:
     """:func:`cbfqp.barrier.required_next` of one cell (m)."""

@@ -279,9 +279,7 @@ def _as_numeric(name: str, value: Any) -> np.ndarray:
 
 def _all_finite(array: np.ndarray) -> bool:
     """Whether every entry of a float array is finite (one compiled pass; no temporary)."""
-    if array.dtype.itemsize < 4:  # float16: no compiled kernel
-        return bool(np.isfinite(array).all())
-    return kernels.all_finite(array.reshape(-1))
+    return kernels.all_finite(kernels.compilable(array).reshape(-1))
 
 
 def _check_shape(name: str, array: np.ndarray, expected: tuple[int, ...], what: str) -> None:
@@ -309,6 +307,8 @@ def _validate(
             f"obs['costmap'] has the wrong shape: expected (K, {grid[0]}, {grid[1]}) or "
             f"(N, K, {grid[0]}, {grid[1]}), got {costmap.shape}"
         )
+    if not costmap.dtype.isnative:  # every world model gets native numbers (torch, numba)
+        costmap = costmap.astype(costmap.dtype.newbyteorder("="))
     batched = costmap.ndim == 4
     if not batched:
         costmap = costmap[None]
@@ -661,9 +661,7 @@ class SafetyFilter:
         d = (safe - nominal) * self._weights
         objective = (d * d).sum(axis=1) + (cfg.slack_weight + cfg.slack_quadratic * slack) * slack
         grids = _DenseOutputs(
-            functools.partial(
-                self._dense_outputs, prepared, safe.copy(), dense, out, bad
-            )
+            functools.partial(self._dense_outputs, prepared, safe.copy(), dense, out, bad)
         )
         fields = dict(
             action=safe,

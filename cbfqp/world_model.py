@@ -357,11 +357,7 @@ class QuasiStaticModel:
         hw = height * width
         table, floor_candidate = self._cell_table(barrier)
         v0 = np.ascontiguousarray(np.asarray(velocity, dtype=np.float64).reshape(n, 2)[:, 0])
-        maps = costmap.reshape(n, frames, hw)
-        if maps.dtype == np.bool_:  # the kernel compares numbers with the threshold
-            maps = maps.view(np.uint8)
-        elif maps.dtype == np.float16:  # no float16 in numba
-            maps = maps.astype(np.float32)
+        maps = kernels.compilable(costmap.reshape(n, frames, hw))
         occupied, occupied_xyh, h, considered, row_index, rows, n_sel = kernels.prepare_cells(
             maps, float(c.occupancy_threshold), table, floor_candidate, v0, c.t_h, c.r_min,
             c.r_max, c.alpha, c.unsafe_cells == "no_worse", kernels.FLOOR_MODES[c.distance_floor],

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import cbfqp
 from cbfqp import CostmapBarrier, FilterConfig, QuasiStaticModel, kernels
 from cbfqp.alm import _LAGRANGIAN_CAP, _box_excess
 from cbfqp.barrier import required_next
+from cbfqp.exceptions import InputError
 from cbfqp.qp import linearise, prunable
 from cbfqp.world_model import _robot_constants, floor_cells
 
@@ -58,7 +60,9 @@ def test_prepare_matches_numpy(distance_floor: str, unsafe_cells: str, n: int, f
     np.testing.assert_array_equal(rows.weight[c:], 0.0)
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint8, np.bool_, np.float16])
+@pytest.mark.parametrize(
+    "dtype", [np.float32, np.float64, np.uint8, np.bool_, np.float16, ">f4", np.int16]
+)
 def test_prepare_takes_every_numeric_dtype(dtype: type) -> None:
     costmap, velocity, _ = _batch(3, 2)
     barrier = CostmapBarrier()
@@ -201,6 +205,22 @@ def test_qp_residuals_and_checks_match_numpy() -> None:
     upper, lower = kernels.daqp_bounds(lb, ub, h, -1e30)
     np.testing.assert_array_equal(upper, np.concatenate([ub, h]))
     np.testing.assert_array_equal(lower, np.concatenate([lb, np.full(7, -1e30)]))
+
+
+def test_filter_takes_a_big_endian_observation() -> None:
+    costmap = np.zeros((4, 64, 64), ">f4")
+    costmap[-1, 23, 20:44] = 1.0
+    native = {"costmap": costmap.astype(np.float32), "velocity": np.array([1.0, 0.0])}
+    swapped = {"costmap": costmap, "velocity": np.array([1.0, 0.0], ">f8")}
+    action = np.array([1.0, 0.3])
+    want = cbfqp.filter(native, action)
+    got = cbfqp.filter(swapped, action.astype(">f8"))
+    assert got.status == want.status == "optimal"
+    np.testing.assert_array_equal(got.action, want.action)
+    bad = costmap.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        cbfqp.filter({"costmap": bad, "velocity": np.zeros(2)}, action)
 
 
 def test_all_finite() -> None:
