@@ -1,10 +1,11 @@
 """Rendering of the multi-robot simulator: fast RGB frames, episode videos and trajectory plots.
 
-Frames are drawn with PIL's ``ImageDraw`` (a few milliseconds for a handful of robots, 0.13 to
-0.2 s of CPU for 256 robots with their lidar rays; ``docs/scale.md``), never with matplotlib: the
-coordinates are computed for all robots at once in numpy and every robot costs a fixed number
-of drawing calls (one polyline for all its lidar rays, one point list for all the return dots of
-the frame), so the time grows with the pixels drawn rather than with Python loops over beams.
+Frames are drawn with PIL's ``ImageDraw`` (a few milliseconds for a handful of robots; the
+figures for 256 robots are in ``docs/scale.md``), never with matplotlib: the coordinates are
+computed for all robots at once in numpy and every robot costs a fixed number of drawing calls
+(one polyline for all its lidar rays, or for the outline of its scan in a swarm, one point list
+for all the return dots of the frame), so the time grows with the pixels drawn rather than with
+Python loops over beams.
 matplotlib (headless ``Agg`` canvas, no pyplot state) is used only for the publication-style
 trajectory figure of :func:`plot_trajectories` (the paper's Fig. 4).
 
@@ -48,6 +49,8 @@ _WALL = (40, 40, 40)
 _OBSTACLE = (110, 110, 110)
 _LIDAR_RAY = (255, 190, 190)
 _LIDAR_HIT = (220, 30, 30)
+#: Beams in a frame up to which ``lidar_style="auto"`` draws rays (16 robots of 360 beams).
+RAYS_MAX_BEAMS = 16 * 360
 _COLLISION = (0, 0, 0)
 
 
@@ -90,6 +93,7 @@ def render_frame(
     show_lidar: bool = False,
     show_trajectories: bool = True,
     pixels_per_metre: float = 50.0,
+    lidar_style: str = "auto",
 ) -> np.ndarray:
     """Draw the current state of a ``NavCore`` as an RGB image.
 
@@ -110,6 +114,12 @@ def render_frame(
         show_lidar: draw the lidar rays of the current scan.
         show_trajectories: draw each robot's path so far.
         pixels_per_metre: image scale, pixels per metre.
+        lidar_style: ``"rays"``, every beam as a line from the robot to its end point;
+            ``"outline"``, each robot's scan as the closed line through the end points of its
+            beams, in the ray colour (the edge of what the lidar sees); ``"auto"`` (default),
+            rays up to :data:`RAYS_MAX_BEAMS` beams in the frame, outlines above (the rays of a
+            swarm are millions of pixels, and overlap into one pink sheet). ``ValueError``
+            otherwise. The return dots are drawn in both styles.
 
     Returns:
         ``uint8`` array ``[H, W, 3]``; H and W are even.
@@ -141,8 +151,13 @@ def render_frame(
     collided = np.asarray(core.collided, dtype=bool)
     line_width = max(1, int(ppm / 25))
 
+    if lidar_style not in ("auto", "rays", "outline"):
+        raise ValueError(f"lidar_style must be 'auto', 'rays' or 'outline', got {lidar_style!r}")
     if show_lidar:
-        _draw_lidar(draw, canvas, core, positions)
+        if lidar_style == "auto":
+            beams = np.shape(core.last_scan_ranges)
+            lidar_style = "rays" if beams[0] * beams[1] <= RAYS_MAX_BEAMS else "outline"
+        _draw_lidar(draw, canvas, core, positions, outline=lidar_style == "outline")
 
     if show_trajectories:
         history = np.asarray(core.position_history, dtype=float)
@@ -182,9 +197,10 @@ def render_frame(
 
 
 def _draw_lidar(
-    draw: ImageDraw.ImageDraw, canvas: _Canvas, core: Any, positions: np.ndarray
+    draw: ImageDraw.ImageDraw, canvas: _Canvas, core: Any, positions: np.ndarray, *, outline: bool
 ) -> None:
-    """The lidar rays of the current scan, light, and a dot at every return (range below
+    """The lidar rays of the current scan (or, with ``outline``, the closed line through their
+    end points, one polygon outline per robot), light, and a dot at every return (range below
     ``core.max_range``; a miss reads exactly that, :mod:`envs.lidar`).
 
     One polyline per robot draws all its rays in one call, each ray once: origin, end of beam
@@ -198,16 +214,21 @@ def _draw_lidar(
     num_robots, num_beams = ranges.shape
     origins = canvas.px(positions)
     ends = canvas.px(points)  # [N, B, 2]
-    pairs = -(-num_beams // 2)  # beams taken two by two, the last one alone when B is odd
-    fan = np.empty((num_robots, pairs, 3, 2))
-    fan[:, :, 0] = origins[:, None]
-    fan[:, :, 1] = ends[:, 0::2]
-    fan[:, : num_beams // 2, 2] = ends[:, 1::2]
-    if num_beams % 2:
-        fan[:, -1, 2] = origins
-    fan = np.concatenate([fan.reshape(num_robots, -1, 2), origins[:, None]], axis=1)
-    for n in range(num_robots):
-        draw.line(fan[n].ravel().tolist(), fill=_LIDAR_RAY, width=1)
+    if outline:
+        outlines = ends.reshape(num_robots, -1).tolist()
+        for n in range(num_robots):
+            draw.polygon(outlines[n], outline=_LIDAR_RAY)
+    else:
+        pairs = -(-num_beams // 2)  # beams taken two by two, the last one alone when B is odd
+        rays = np.empty((num_robots, pairs, 3, 2))
+        rays[:, :, 0] = origins[:, None]
+        rays[:, :, 1] = ends[:, 0::2]
+        rays[:, : num_beams // 2, 2] = ends[:, 1::2]
+        if num_beams % 2:
+            rays[:, -1, 2] = origins
+        rays = np.concatenate([rays.reshape(num_robots, -1, 2), origins[:, None]], axis=1)
+        for n in range(num_robots):
+            draw.line(rays[n].ravel().tolist(), fill=_LIDAR_RAY, width=1)
     hits = ends[ranges < float(core.max_range)]  # [P, 2]
     if len(hits):
         dot = max(1.0, canvas.ppm / 30)

@@ -143,6 +143,32 @@ def test_every_ray_drawn_with_odd_and_even_beam_counts(beams):
         assert _hit_dot(frame, x + 2.0 * np.cos(a), y + 2.0 * np.sin(a)), a
 
 
+def test_lidar_styles():
+    """``outline`` draws the closed line through the beam ends (not the rays), with the same
+    return dots; ``auto`` draws rays for a small frame; an unknown style is a ValueError."""
+    angles = np.linspace(0.0, 2.0 * np.pi, 36, endpoint=False)
+    core = fake_core()
+    core.last_scan_ranges = np.full((2, 36), 2.0)
+    core.last_scan_points = core.positions[:, None] + 2.0 * np.stack(
+        [np.cos(angles), np.sin(angles)], -1
+    )
+    kwargs = dict(show_lidar=True, show_trajectories=False, pixels_per_metre=PPM)
+    rays = render_frame(core, lidar_style="rays", **kwargs)
+    outline = render_frame(core, lidar_style="outline", **kwargs)
+    assert np.array_equal(render_frame(core, **kwargs), rays)
+    x, y = core.positions[0]
+    halfway = pixel(outline, x + 1.0, y)
+    assert halfway != (255, 190, 190) and pixel(rays, x + 1.0, y) == (255, 190, 190)
+    for a in angles:
+        assert _hit_dot(outline, x + 2.0 * np.cos(a), y + 2.0 * np.sin(a)), a
+    between = angles[0] + np.pi / 36  # the outline between the ends of beams 0 and 1
+    col = int((x + 1.99 * np.cos(between) + MARGIN_M) * PPM)
+    row = int((10.0 + MARGIN_M - y - 1.99 * np.sin(between)) * PPM)
+    assert [255, 190, 190] in outline[row - 2 : row + 3, col - 2 : col + 3].reshape(-1, 3).tolist()
+    with pytest.raises(ValueError, match="lidar_style"):
+        render_frame(core, lidar_style="dots", **kwargs)
+
+
 def test_swarm_frame_with_lidar():
     """A 256-robot frame of the simulator: the usual size, rays and return dots drawn."""
     from envs.core import NavCore

@@ -24,8 +24,9 @@ robot (``total_us_per_robot``, also for the env and the filter alone, and in CPU
 at most 1.5 at 256 against 8) and ``per_robot_ratio_cpu`` (the same in CPU time), the fraction
 of robot-steps the filter changed, the median ``reset_ms`` of the resets, and ``render_ms`` /
 ``render_cpu_ms``, the median wall and CPU time of ``--render-frames`` frames of
-:func:`envs.render.render_frame` with the lidar rays and the trajectories (default scale, 50
-pixels per metre) at the end of the run. Timings are wall clock on whatever else the machine
+:func:`envs.render.render_frame` with the lidar (its default ``lidar_style="auto"``: rays at
+N = 8, scan outlines at 64 and 256) and the trajectories (default scale, 50 pixels per metre)
+at the end of the run. Timings are wall clock on whatever else the machine
 runs: compare figures of one run, and on a loaded machine read the CPU times too.
 
 ``--quick`` runs 3 steps after 1 warm-up step and renders 1 frame: a smoke test.
