@@ -257,13 +257,15 @@ def qp_residuals(
     return objective, violation, dual
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"reassoc"})
 def all_finite(values: np.ndarray) -> bool:
-    """Whether every entry of a 1-D float array is finite."""
-    for i in range(values.shape[0]):  # noqa: SIM110 (a generator in all() does not compile)
-        if not np.isfinite(values[i]):
-            return False
-    return True
+    """Whether every entry of a 1-D float array is finite: ``x - x`` is 0 for a finite ``x`` and
+    NaN for a NaN or an infinity, and a sum with a NaN term is NaN. Only reassociation is
+    allowed (so the sum vectorises); NaN and infinity keep their IEEE meaning."""
+    acc = 0.0
+    for i in range(values.shape[0]):
+        acc += values[i] - values[i]
+    return acc == 0.0
 
 
 @njit(cache=True)
