@@ -216,11 +216,6 @@ class QuasiStaticPrepared:
     floor: FloorCells | None = None  # the distance-floor rows (None: no floor)
 
     @cached_property
-    def points(self) -> np.ndarray:
-        """``[3, P]`` homogeneous (x, y, 1) of the occupied cells, m (built on first use)."""
-        return np.stack([self.x, self.y, np.ones(self.x.size)])
-
-    @cached_property
     def rows(self) -> ConditionRows:
         """The rows :meth:`QuasiStaticModel.predict_cells` evaluates, built on first use: the
         considered cells, then the distance-floor cells (action-independent, read-only)."""
