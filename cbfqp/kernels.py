@@ -2,9 +2,10 @@ r"""Compiled loops of the quasi-static fast path (numba, ``cache=True``).
 
 A filter call on one robot runs a few dozen numpy operations on arrays of a few hundred cells,
 so its cost is the per-call overhead of numpy, not the arithmetic. These kernels fuse those
-operations into one pass each; the formulas are those of :mod:`cbfqp.world_model` and
-:mod:`cbfqp.qp`, where they are documented (units, signs, the derivation of the Jacobian), and the
-tests compare the kernels with the numpy expressions they replace.
+operations into one pass each. The formulas are those of :mod:`cbfqp.world_model`,
+:mod:`cbfqp.qp`, :mod:`cbfqp.alm` and :mod:`cbfqp.solvers.solution`, whose functions call these
+kernels and document them (units, signs, the derivation of the Jacobian);
+``tests/test_cbf_kernels.py`` compares each kernel with the numpy expression it replaced.
 
 Compiled on first use and cached on disk next to this file (numba's ``cache=True``), so a fresh
 checkout pays the compilation once per input dtype.
