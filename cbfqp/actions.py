@@ -17,6 +17,7 @@ which the tests check against these.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,15 +47,15 @@ class ActionBounds:
         if self.v_min > self.v_max or self.w_min > self.w_max:
             raise ValueError(f"ActionBounds need min <= max, got {values}")
 
-    @property
+    @functools.cached_property
     def low(self) -> np.ndarray:
-        """``[v_min, w_min]`` as float64 [2]."""
-        return np.array([self.v_min, self.w_min], dtype=np.float64)
+        """``[v_min, w_min]`` as float64 [2] (read-only, built once)."""
+        return _read_only([self.v_min, self.w_min])
 
-    @property
+    @functools.cached_property
     def high(self) -> np.ndarray:
-        """``[v_max, w_max]`` as float64 [2]."""
-        return np.array([self.v_max, self.w_max], dtype=np.float64)
+        """``[v_max, w_max]`` as float64 [2] (read-only, built once)."""
+        return _read_only([self.v_max, self.w_max])
 
     @property
     def v_abs_max(self) -> float:
@@ -90,3 +91,9 @@ class ActionBounds:
         span = self.high - self.low
         safe = np.where(span > 0, span, 1.0)
         return np.where(span > 0, 2.0 * (a - self.low) / safe - 1.0, 0.0)
+
+
+def _read_only(values: list[float]) -> np.ndarray:
+    array = np.array(values, dtype=np.float64)
+    array.setflags(write=False)
+    return array

@@ -7,6 +7,7 @@ range; ints given for float fields are stored as float, lists as tuples); a bad 
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from collections.abc import Mapping
@@ -265,7 +266,20 @@ class FilterConfig:
                 f"FilterConfig.r_max must be >= r_min = {self.r_min} m, got {self.r_max}"
             )
 
-    @property
+    def __hash__(self) -> int:
+        """The hash of the field values, computed once (a config is hashed on every cached
+        lookup of the filter's hot path, and its fields never change)."""
+        cached = self.__dict__.get("_hash")
+        if cached is None:
+            values = tuple(getattr(self, f.name) for f in fields(self))
+            cached = self.__dict__["_hash"] = hash(values)
+        return cached
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the fields only: a str hash differs between processes (PYTHONHASHSEED)
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @functools.cached_property
     def solver_chain(self) -> tuple[str, ...]:
         """``solver`` followed by the fallbacks, without duplicates."""
         return tuple(dict.fromkeys((self.solver, *self.fallback_solvers)))

@@ -42,6 +42,66 @@ def _required(h: float, alpha: float, no_worse: bool) -> float:
 
 
 @njit(cache=True)
+def box_inputs(
+    raw: np.ndarray,
+    measured: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    maps: np.ndarray,
+    inner: np.ndarray,
+    threshold: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The inputs of a filter call on a batch of ``N``, as :meth:`cbfqp.SafetyFilter.filter`
+    documents them: the nominal actions ``raw [N, 2]`` and the measured velocities ``measured
+    [N, 2]`` clipped into the box ``[low, high]`` (``[2]`` each; m/s, rad/s), whether each
+    changed (bool ``[N]`` each), and ``contact`` (bool ``[N]``): a flat cell ``inner [I]`` of the
+    last frame of ``maps [N, K, HW]`` occupied (above ``threshold``).
+
+    Returns ``(nominal, projected, velocity, velocity_clipped, contact)``."""
+    n = raw.shape[0]
+    nominal = np.empty((n, 2))
+    velocity = np.empty((n, 2))
+    projected = np.zeros(n, np.bool_)
+    clipped = np.zeros(n, np.bool_)
+    contact = np.zeros(n, np.bool_)
+    last = maps.shape[1] - 1
+    for k in range(n):
+        for j in range(2):
+            a = min(max(raw[k, j], low[j]), high[j])
+            nominal[k, j] = a
+            projected[k] |= a != raw[k, j]
+            u = min(max(measured[k, j], low[j]), high[j])
+            velocity[k, j] = u
+            clipped[k] |= u != measured[k, j]
+        for i in range(inner.shape[0]):
+            if maps[k, last, inner[i]] > threshold:
+                contact[k] = True
+                break
+    return nominal, projected, velocity, clipped, contact
+
+
+@njit(cache=True)
+def weighted_objective(
+    safe: np.ndarray,
+    nominal: np.ndarray,
+    weights: np.ndarray,
+    slack: np.ndarray,
+    slack_weight: float,
+    slack_quadratic: float,
+) -> np.ndarray:
+    """``||W (a - a_nom)||^2 + rho eps + mu eps^2`` ``[N]`` of the actions ``safe [N, 2]``
+    against ``nominal [N, 2]`` (m/s, rad/s), ``W = diag(weights)`` and slacks ``slack [N]`` (m)
+    (:class:`cbfqp.FilterResult`'s ``objective``)."""
+    n = safe.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        dv = (safe[k, 0] - nominal[k, 0]) * weights[0]
+        dw = (safe[k, 1] - nominal[k, 1]) * weights[1]
+        out[k] = (dv * dv + dw * dw) + (slack_weight + slack_quadratic * slack[k]) * slack[k]
+    return out
+
+
+@njit(cache=True)
 def prepare_cells(
     maps: np.ndarray,
     threshold: float,
@@ -267,6 +327,12 @@ def all_finite(values: np.ndarray) -> bool:
     for i in range(values.shape[0]):
         acc += values[i] - values[i]
     return acc == 0.0
+
+
+@njit(cache=True)
+def any_true(flags: np.ndarray) -> bool:
+    """``flags.any()`` of a 1-D bool array, without numpy's per-call overhead."""
+    return np.any(flags)
 
 
 @njit(cache=True)

@@ -201,6 +201,8 @@ class LinearisedRows:
 
     def robot_starts(self, n: int) -> list[int]:
         """``[n + 1]`` offsets: the rows of robot ``k`` are ``starts[k]:starts[k + 1]``."""
+        if n == 1:
+            return [0, self.robot.shape[0]]
         return np.searchsorted(self.robot, np.arange(n + 1)).tolist()
 
 

@@ -102,13 +102,15 @@ Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
   that robot alone. The filter always has a prediction at the safe action it returns: a model
   without ``predict_cells`` is asked for the dense one there (reused for the outputs), the
   fast path for its considered cells where no earlier call predicted that action (e.g. the
-  stop action of a fallback). Such a robot's cells are dropped from
-  every later step and it gets the stop action of step 5 with status ``"fallback"`` (never
-  ``"unchanged"``), ``slack`` 0, no solver, rows, duals or residuals; its ``r_c`` lacks the
-  cell terms when the prediction at the nominal action was the non-finite one (they are
-  unknown). The other robots are filtered as usual. Any non-finite entry of the dense ``h`` /
-  ``h_next`` is reported as ``r_max`` (the value that carries no obstacle information, as for
-  free space) and ``margin`` is computed from those.
+  stop action of a fallback). Such a robot's cells are dropped from every later step and it
+  gets the stop action of step 5 with status ``"fallback"`` (never ``"unchanged"``), ``slack``
+  0, no solver, rows, duals or residuals; its ``r_c`` lacks the cell terms when the prediction
+  at the nominal action was the non-finite one (they are unknown). The other robots are
+  filtered as usual. Any non-finite entry of the dense ``h`` / ``h_next`` is reported as
+  ``r_max`` (the value that carries no obstacle information, as for free space) and ``margin``
+  is computed from those. A model whose class attribute ``finite_predictions`` is True
+  (:class:`~cbfqp.world_model.QuasiStaticModel`, not its subclasses unless they set it)
+  promises finite predictions for finite inputs in the box, and none of these checks runs.
 * An empty batch (``costmap [0, K, H, W]``, ``velocity`` and ``action`` ``[0, 2]``) gives a
   batched result whose arrays all have leading axis 0 (lists empty).
 
@@ -465,8 +467,12 @@ class SafetyFilter:
         # [H * W] bool: cells whose centre is inside the robot's own disc (module doc, Contact)
         self._inner = self.barrier.r.ravel() <= self.config.robot_radius
         self._inner_cells = np.flatnonzero(self._inner)
+        # optional: finite_predictions = True promises finite predictions for finite inputs in
+        # the box, and the non-finite checks are skipped
+        self._finite = bool(getattr(self.world_model, "finite_predictions", False))
         # per call [N] bool: robots with a non-finite considered-cell prediction (set by _cells)
         self._nonfinite = np.zeros(0, dtype=bool)
+        self._any_nonfinite = False
         # per call: the actions the fast path predicted (rows of [N, 2], see _predicted), and
         # the _arrange of the last cell lists, kept while the model returns the same arrays
         self._seen: list[list[list[float]]] = []
@@ -523,9 +529,11 @@ class SafetyFilter:
         index, robot, cell, h = layout[3:]
         # a robot with a non-finite value on a considered cell is flagged for the fallback and
         # loses its cells; cells inside the robot's own disc enter no condition (module doc)
-        jac = _NO_JACOBIAN if cells.jacobian is None else cells.jacobian
-        kernels.flag_nonfinite(cells.robot, cells.h, cells.h_next, jac, self._nonfinite)
-        if self._nonfinite.any():
+        if not self._finite:
+            jac = _NO_JACOBIAN if cells.jacobian is None else cells.jacobian
+            if kernels.flag_nonfinite(cells.robot, cells.h, cells.h_next, jac, self._nonfinite):
+                self._any_nonfinite = True
+        if self._any_nonfinite:
             keep = ~self._nonfinite[cells.robot]
             index = np.flatnonzero(keep) if index is None else index[keep[index]]
             return _take(cells, index), dense
@@ -542,7 +550,7 @@ class SafetyFilter:
         if n > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
             index = np.argsort(cells.robot, kind="stable")
         inner = self._inner[cells.cell]
-        if inner.any():
+        if kernels.any_true(inner):
             index = np.flatnonzero(~inner) if index is None else index[~inner[index]]
         key = (cells.robot, cells.cell, cells.h)
         picked = key if index is None else tuple(a[index] for a in key)
@@ -599,16 +607,16 @@ class SafetyFilter:
         n = raw.shape[0]
         if n == 0:
             return _empty_result(cfg.grid.shape, start)
-        low, high = self._low, self._high
-        nominal = np.minimum(np.maximum(raw, low), high)
-        projected = (nominal != raw).any(axis=1)
-        # the measured velocity clipped into the box (module doc: never loosens for v0 > v_max)
-        velocity = np.minimum(np.maximum(measured, low), high)
-        velocity_clipped = (velocity != measured).any(axis=1)
         hw = costmap.shape[2] * costmap.shape[3]
-        last = costmap[:, -1].reshape(n, hw)[:, self._inner_cells]
-        contact = (last > cfg.occupancy_threshold).any(axis=1)
+        # the nominal action projected and the measured velocity clipped into the box (module
+        # doc: the clip never loosens for v0 > v_max), and the contact flags, in one pass
+        nominal, projected, velocity, velocity_clipped, contact = kernels.box_inputs(
+            raw, measured, self._low, self._high,
+            kernels.compilable(costmap.reshape(n, costmap.shape[1], hw)), self._inner_cells,
+            float(cfg.occupancy_threshold),
+        )  # fmt: skip
         self._nonfinite = np.zeros(n, dtype=bool)
+        self._any_nonfinite = False
         self._seen, self._layout = [], None
 
         prepared = self.world_model.prepare(costmap, velocity, self.barrier)
@@ -622,12 +630,11 @@ class SafetyFilter:
                 )
         cells, dense = self._cells(prepared, nominal, self._cheap_jacobian)
         margin_cells, worst = self._margins(cells, n)
-        violated = worst < 0.0
         r_c = cbf_reward_cells(margin_cells, cells.robot, raw, cfg)
 
         out = _RobotOutputs.unchanged(nominal)
         safe = out.action
-        todo = np.flatnonzero(violated).tolist()
+        todo = [k for k, m in enumerate(worst.tolist()) if m < 0.0]  # robots to solve for
         if todo:
             if cells.jacobian is None:
                 cells, dense = self._cells(prepared, nominal, True)
@@ -636,30 +643,37 @@ class SafetyFilter:
         # a robot with a non-finite prediction gets the stop action of step 5 (module doc)
         bad = self._nonfinite  # updated in place by _cells
         stop_v = self._stop_v
-        if bad.any():
+        any_bad = self._any_nonfinite
+        if any_bad:
             safe[bad, 0], safe[bad, 1] = stop_v, nominal[bad, 1]
         # a prediction at every safe action (module doc, non-finite predictions)
         known = bad.copy()
         if self._sparse:
             dense = None
-            if not (bad | self._predicted(safe)).all():  # e.g. the stop action of a fallback
+            # without a solve or a non-finite robot every safe action is the nominal one,
+            # predicted first; otherwise e.g. the stop action of a fallback may be new
+            if not self._finite and (todo or any_bad) and not (bad | self._predicted(safe)).all():
                 self._cells(prepared, safe, False)
+                any_bad = self._any_nonfinite
         else:  # the dense one, reused when nothing changed and for the outputs
-            if dense is None or violated.any() or bad.any():
+            if dense is None or todo or any_bad:
                 dense = self.world_model.predict(prepared, safe, jacobian=False)
             considered = dense.considered & ~self._inner.reshape(dense.considered.shape[1:])
             broken = ~(np.isfinite(dense.h) & np.isfinite(dense.h_next))
             bad |= np.any(broken & considered, axis=(1, 2))
-        late = bad & ~known
-        if late.any():  # non-finite at a safe action no earlier prediction had
-            safe[late, 0], safe[late, 1] = stop_v, nominal[late, 1]
-            dense = None  # the outputs predict again, at the stop action
-        for k in np.flatnonzero(bad).tolist():
-            out.status[k], out.solver[k], out.num_rows[k] = "fallback", "", 0
-            out.slack[k], out.primal[k], out.dual[k] = 0.0, 0.0, 0.0
+            any_bad = bool(bad.any())
+        if any_bad:
+            late = bad & ~known
+            if late.any():  # non-finite at a safe action no earlier prediction had
+                safe[late, 0], safe[late, 1] = stop_v, nominal[late, 1]
+                dense = None  # the outputs predict again, at the stop action
+            for k in np.flatnonzero(bad).tolist():
+                out.status[k], out.solver[k], out.num_rows[k] = "fallback", "", 0
+                out.slack[k], out.primal[k], out.dual[k] = 0.0, 0.0, 0.0
         slack = np.array(out.slack)
-        d = (safe - nominal) * self._weights
-        objective = (d * d).sum(axis=1) + (cfg.slack_weight + cfg.slack_quadratic * slack) * slack
+        objective = kernels.weighted_objective(
+            safe, nominal, self._weights, slack, cfg.slack_weight, cfg.slack_quadratic
+        )
         grids = _DenseOutputs(
             functools.partial(self._dense_outputs, prepared, safe.copy(), dense, out, bad)
         )
@@ -671,12 +685,6 @@ class SafetyFilter:
             contact=contact,
             status=out.status,
             slack=slack,
-            h=grids,
-            h_next=grids,
-            margin=grids,
-            considered=grids,
-            active=grids,
-            duals=grids,
             objective=objective,
             r_c=r_c,
             solver=out.solver,
@@ -687,7 +695,9 @@ class SafetyFilter:
             num_rows=np.array(out.num_rows, dtype=np.int64),
             filter_time_s=time.perf_counter() - start,
         )
-        return FilterResult(**(fields if batched else _unbatch(fields)))
+        if not batched:
+            return FilterResult(**_unbatch(fields, grids))
+        return FilterResult(**fields, **dict.fromkeys(_DENSE_FIELDS, grids))
 
     def _dense_outputs(
         self,
@@ -781,26 +791,31 @@ class SafetyFilter:
                 break
             a_lin[todo] = trial[todo]
         if cfg.stop_check and kept:
-            if rounds == 0:  # the nonlinear condition at the solutions
+            # the stop check reads the nonlinear violation of relaxed solutions and of stopped
+            # robots that turn less than asked (after 0 rounds: predicted here, else known)
+            relaxed = [k for k in kept if out.status[k] == "relaxed"]
+            if rounds == 0 and (relaxed or self._turning(kept, nominal, safe)):
                 cells, _ = self._cells(prepared, safe, False)
                 worst = self._margins(cells, n)[1]
                 for k in kept:
                     best[k] = max(-float(worst[k]), 0.0)
             # a relaxed QP solution that violates the nonlinear condition vs the stop actions
-            candidates = [
-                k for k in kept if out.status[k] == "relaxed" and best[k] > cfg.feasibility_tol
-            ]
+            candidates = [k for k in relaxed if best[k] > cfg.feasibility_tol]
             if candidates:
                 self._compare_stop(prepared, nominal, candidates, best, out)
-            turning = [
-                k
-                for k in kept
-                if safe[k, 0] <= self._stop_v + _V_TOL and abs(safe[k, 1] - nominal[k, 1]) > _W_TOL
-            ]
+            turning = self._turning(kept, nominal, safe)
             if turning:
                 self._turn_towards_nominal(prepared, nominal, turning, best, out)
         for k, solution in kept.items():
             out.write_rows(k, solution)
+
+    def _turning(self, robots: Any, nominal: np.ndarray, safe: np.ndarray) -> list[int]:
+        """The ``robots`` whose safe action stops (``v`` at the stop speed) and turns otherwise
+        than the nominal ``w`` (:meth:`_turn_towards_nominal`)."""
+        stop_v = self._stop_v + _V_TOL
+        return [
+            k for k in robots if safe[k, 0] <= stop_v and abs(safe[k, 1] - nominal[k, 1]) > _W_TOL
+        ]
 
     def _solve_robot(
         self,
@@ -996,20 +1011,13 @@ def _empty_result(grid: tuple[int, int], start: float) -> FilterResult:
     )
 
 
-def _unbatch(fields: dict[str, Any]) -> dict[str, Any]:
-    """The fields of a :class:`FilterResult` for a batch of one without the leading axis (the
-    dense ones still deferred)."""
-    out: dict[str, Any] = {}
-    first: dict[int, _DenseOutputs] = {}  # one per set of deferred dense fields
-    for name, value in fields.items():
-        if isinstance(value, _DenseOutputs):
-            if id(value) not in first:
-                first[id(value)] = value.first()
-            value = first[id(value)]
-        elif name != "filter_time_s":
-            value = value[0]
-        out[name] = value
-    return out
+def _unbatch(fields: dict[str, Any], dense: _DenseOutputs) -> dict[str, Any]:
+    """The fields of a :class:`FilterResult` for a batch of one without the leading axis, from
+    the batched ``fields`` but the dense ones; those (``_DENSE_FIELDS``) from ``dense``, still
+    deferred."""
+    out = {name: value[0] for name, value in fields.items() if name != "filter_time_s"}
+    out["filter_time_s"] = fields["filter_time_s"]
+    return out | dict.fromkeys(_DENSE_FIELDS, dense.first())
 
 
 _DEFAULT_FILTERS: dict[tuple[FilterConfig, str | None, int], SafetyFilter] = {}

@@ -333,6 +333,15 @@ class QuasiStaticModel:
 
     #: The Jacobian is a few multiplications next to the values (see :mod:`cbfqp.safety_filter`).
     analytic_jacobian = True
+    #: Finite inputs in the action box give finite predictions (the floored norm of the module
+    #: docstring), so the filter skips its checks for non-finite ones. A subclass gets False
+    #: unless it sets the attribute itself: it may predict otherwise.
+    finite_predictions = True
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "finite_predictions" not in cls.__dict__:
+            cls.finite_predictions = False
 
     def __init__(self, dt: float = DT) -> None:
         """``dt`` (s, > 0; ``ValueError`` otherwise): the prediction horizon, one period."""

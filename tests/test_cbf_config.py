@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import pickle
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -100,3 +104,23 @@ def test_str_choice_spec() -> None:
         ValueError, match=r"FilterConfig\.mode must be one of \('closing', 'full'\)"
     ):
         spec.check("mode", "open")
+
+
+def test_hash_is_cached_but_never_pickled() -> None:
+    """The cached hash stays in its process: str hashes differ between processes."""
+    cfg = FilterConfig(solver="piqp")
+    assert hash(cfg) == hash(FilterConfig(solver="piqp")) and cfg.solver_chain[0] == "piqp"
+    state = cfg.__getstate__()
+    assert "_hash" not in state and "solver_chain" not in state
+    assert set(state) == {f.name for f in dataclasses.fields(FilterConfig)}
+    script = (
+        "import pickle, sys; from cbfqp import FilterConfig; "
+        "c = pickle.loads(sys.stdin.buffer.read()); d = FilterConfig(solver='piqp'); "
+        "print(hash(c) == hash(d), {c: 1}.get(d))"
+    )
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    out = subprocess.run(
+        [sys.executable, "-c", script], input=pickle.dumps(cfg), capture_output=True, env=env,
+        check=True,
+    )  # fmt: skip
+    assert out.stdout.decode().split() == ["True", "1"]

@@ -228,3 +228,40 @@ def test_all_finite() -> None:
     assert kernels.all_finite(values)
     values[999] = np.inf
     assert not kernels.all_finite(values)
+
+
+def test_box_inputs_and_objective_match_numpy() -> None:
+    rng = np.random.default_rng(RNG_SEED)
+    config = FilterConfig()
+    low, high = config.bounds.low, config.bounds.high
+    raw = rng.uniform(-2, 2, (9, 2))
+    measured = rng.uniform(-2, 2, (9, 2))
+    raw[0], measured[0] = (0.5, 0.1), (0.3, -0.2)  # inside the box: unchanged, not flagged
+    maps = (rng.random((9, 3, 64 * 64)) < 0.02).astype(np.float32)
+    inner = np.flatnonzero(CostmapBarrier(config).r.ravel() <= config.robot_radius)
+    maps[:, -1, inner] = 0.0
+    maps[2, -1, inner[3]] = 1.0  # contact in the last frame
+    maps[3, 0, inner[3]] = 1.0  # an earlier frame: no contact
+    nominal, projected, velocity, clipped, contact = kernels.box_inputs(
+        raw, measured, low, high, maps, inner, config.occupancy_threshold
+    )
+    np.testing.assert_array_equal(nominal, np.clip(raw, low, high))
+    np.testing.assert_array_equal(velocity, np.clip(measured, low, high))
+    np.testing.assert_array_equal(projected, (np.clip(raw, low, high) != raw).any(axis=1))
+    np.testing.assert_array_equal(clipped, (np.clip(measured, low, high) != measured).any(axis=1))
+    assert not projected[0] and not clipped[0] and projected[1:].any()
+    np.testing.assert_array_equal(contact, np.arange(9) == 2)
+    slack = rng.uniform(0, 1, 9)
+    weights = np.asarray(config.action_weights)
+    d = (velocity - nominal) * weights
+    expected = (d * d).sum(axis=1) + (config.slack_weight + config.slack_quadratic * slack) * slack
+    objective = kernels.weighted_objective(
+        velocity, nominal, weights, slack, config.slack_weight, config.slack_quadratic
+    )
+    np.testing.assert_array_equal(objective, expected)
+
+
+def test_any_true() -> None:
+    assert not kernels.any_true(np.zeros(0, dtype=bool))
+    assert not kernels.any_true(np.zeros(5, dtype=bool))
+    assert kernels.any_true(np.arange(5) == 4)

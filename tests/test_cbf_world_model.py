@@ -184,3 +184,17 @@ def test_cell_prediction_matches_the_dense_one() -> None:
     np.testing.assert_allclose(
         with_floor.jacobian[m:], dense0.jacobian.reshape(-1, 2)[flat], atol=1e-12
     )
+
+
+def test_only_the_model_itself_promises_finite_predictions() -> None:
+    """The filter skips its non-finite checks for ``finite_predictions``; a subclass may predict
+    NaN, so it must opt in itself."""
+
+    class Subclass(QuasiStaticModel):
+        pass
+
+    class Declared(QuasiStaticModel):
+        finite_predictions = True
+
+    assert QuasiStaticModel.finite_predictions is True
+    assert Subclass.finite_predictions is False and Declared.finite_predictions is True

@@ -82,9 +82,10 @@ def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: A
     upper, lower = kernels.daqp_bounds(arrays.lb, arrays.ub, arrays.h, _NO_LOWER)
     sense = np.zeros(n + m, dtype=np.intc)
     start_x = None if warm_start is None else np.asarray(warm_start, dtype=np.float64)
+    options = DEFAULTS | settings if settings else DEFAULTS
     try:
         x, _, flag, info = daqp.solve(arrays.P, arrays.q, arrays.G, upper, lower, sense,
-                                      primal_start=start_x, **(DEFAULTS | settings))  # fmt: skip
+                                      primal_start=start_x, **options)  # fmt: skip
     except Exception as exc:  # any backend error is wrapped, never leaked
         raise SolverFailedError(NAME, f"{type(exc).__name__}: {exc}") from exc
     elapsed = time.perf_counter() - start
