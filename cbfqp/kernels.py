@@ -323,8 +323,10 @@ def all_finite(values: np.ndarray) -> bool:
     """Whether every entry of a 1-D float array is finite: ``x - x`` is 0 for a finite ``x`` and
     NaN for a NaN or an infinity, and a sum with a NaN term is NaN. Only reassociation is
     allowed (so the sum vectorises); NaN and infinity keep their IEEE meaning."""
-    acc = 0.0
-    for i in range(values.shape[0]):
+    if values.shape[0] == 0:
+        return True
+    acc = values[0] - values[0]  # in the array's own float type (float32 sums vectorise wider)
+    for i in range(1, values.shape[0]):
         acc += values[i] - values[i]
     return acc == 0.0
 

@@ -223,11 +223,18 @@ def test_filter_takes_a_big_endian_observation() -> None:
         cbfqp.filter({"costmap": bad, "velocity": np.zeros(2)}, action)
 
 
-def test_all_finite() -> None:
-    values = np.zeros(1000, dtype=np.float32)
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_all_finite(dtype: type) -> None:
+    assert kernels.all_finite(np.zeros(0, dtype=dtype))
+    info = np.finfo(dtype)
+    values = np.full(1000, info.max, dtype=dtype)  # finite, and their sum would overflow
+    values[::2] = info.min
     assert kernels.all_finite(values)
-    values[999] = np.inf
-    assert not kernels.all_finite(values)
+    for bad in (np.inf, -np.inf, np.nan):
+        for at in (0, 999):
+            broken = values.copy()
+            broken[at] = bad
+            assert not kernels.all_finite(broken)
 
 
 def test_box_inputs_and_objective_match_numpy() -> None:
