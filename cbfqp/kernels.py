@@ -203,6 +203,49 @@ def prepare_cells(
 
 
 @njit(cache=True)
+def arc(v: float, w: float, dt: float, taylor_phi: float) -> tuple[float, ...]:
+    """:func:`cbfqp.world_model.unicycle_arc` of one robot (``v`` m/s, ``w`` rad/s, ``dt`` s;
+    its Taylor series below ``|w dt| < taylor_phi``): ``(px, py, phi, dpx_dv, dpy_dv, dpx_dw,
+    dpy_dw)``, the same formula in scalars."""
+    phi = w * dt
+    q = phi * phi
+    if abs(phi) < taylor_phi:
+        a = 1.0 - q / 6.0 * (1.0 - q / 20.0)
+        b = 0.5 * phi * (1.0 - q / 12.0 * (1.0 - q / 30.0))
+        da = -phi / 3.0 * (1.0 - q / 10.0 * (1.0 - q / 28.0))
+        db = 0.5 * (1.0 - q / 4.0 * (1.0 - q / 18.0))
+    else:
+        s, c = np.sin(phi), np.cos(phi)
+        a = s / phi
+        b = (1.0 - c) / phi
+        da = (c - a) / phi
+        db = a - b / phi
+    vdt = v * dt
+    return vdt * a, vdt * b, phi, dt * a, dt * b, vdt * dt * da, vdt * dt * db
+
+
+@njit(cache=True)
+def robot_constants(action: np.ndarray, dt: float, t_h: float, taylor_phi: float) -> np.ndarray:
+    """:func:`cbfqp.world_model._robot_constants` ``[N, 9]`` of the actions ``[N, 2]``."""
+    n = action.shape[0]
+    out = np.empty((n, 9))
+    for k in range(n):
+        v = action[k, 0]
+        px, py, phi, px_v, py_v, px_w, py_w = arc(v, action[k, 1], dt, taylor_phi)
+        cs, sn = np.cos(phi), np.sin(phi)
+        out[k, 0] = cs
+        out[k, 1] = sn
+        out[k, 2] = cs * px + sn * py
+        out[k, 3] = cs * py - sn * px
+        out[k, 4] = v * t_h
+        out[k, 5] = -(cs * px_v + sn * py_v)
+        out[k, 6] = sn * px_v - cs * py_v
+        out[k, 7] = cs * px_w + sn * py_w
+        out[k, 8] = cs * py_w - sn * px_w
+    return out
+
+
+@njit(cache=True)
 def points_next(
     robot: np.ndarray,
     x: np.ndarray,

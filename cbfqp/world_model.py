@@ -53,7 +53,6 @@ from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 
 _TAYLOR_PHI = 1e-2  # below this |w dt| the arc uses its Taylor series
-_SCALAR_BATCH = 32  # robots; up to this many the arc is computed with math, not numpy
 _RHO_FLOOR = 1e-9  # m, floor of |d'| in the degenerate cell
 
 
@@ -118,23 +117,9 @@ class WorldModel(Protocol):
 
 
 def _arc_scalar(v: float, w: float, dt: float) -> tuple[float, ...]:
-    """:func:`unicycle_arc` for one robot with ``math`` (no numpy call overhead): the same
-    formula and the same small-angle switch, tested to agree to round-off."""
-    phi = w * dt
-    q = phi * phi
-    if abs(phi) < _TAYLOR_PHI:
-        a = 1.0 - q / 6.0 * (1.0 - q / 20.0)
-        b = 0.5 * phi * (1.0 - q / 12.0 * (1.0 - q / 30.0))
-        da = -phi / 3.0 * (1.0 - q / 10.0 * (1.0 - q / 28.0))
-        db = 0.5 * (1.0 - q / 4.0 * (1.0 - q / 18.0))
-    else:
-        s, c = math.sin(phi), math.cos(phi)
-        a = s / phi
-        b = (1.0 - c) / phi
-        da = (c - a) / phi
-        db = a - b / phi
-    vdt = v * dt
-    return vdt * a, vdt * b, phi, dt * a, dt * b, vdt * dt * da, vdt * dt * db
+    """:func:`unicycle_arc` for one robot on floats: the same formula and small-angle switch,
+    compiled (:func:`cbfqp.kernels.arc`), tested to agree to round-off."""
+    return kernels.arc(float(v), float(w), float(dt), _TAYLOR_PHI)
 
 
 def unicycle_arc(v: Any, w: Any, dt: float, xp: ModuleType = np) -> tuple[Any, ...]:
@@ -150,7 +135,7 @@ def unicycle_arc(v: Any, w: Any, dt: float, xp: ModuleType = np) -> tuple[Any, .
 
     ``xp`` is the array module: numpy (float64) or torch (tensors in their dtype, differentiable
     in both autograd modes; ``models.geometry`` uses it for the deep model). The one formula of
-    the arc in the project; :func:`_arc_scalar` is its float twin for small batches.
+    the arc in the project; :func:`_arc_scalar` is its compiled float twin.
     """
     if xp is np:
         v, w = np.asarray(v, dtype=np.float64), np.asarray(w, dtype=np.float64)
@@ -167,34 +152,13 @@ def unicycle_arc(v: Any, w: Any, dt: float, xp: ModuleType = np) -> tuple[Any, .
     return vdt * a, vdt * b, phi, dt * a, dt * b, vdt * dt * da, vdt * dt * db
 
 
-def _constants_scalar(v: float, w: float, dt: float, t_h: float) -> tuple[float, ...]:
-    px, py, phi, px_v, py_v, px_w, py_w = _arc_scalar(v, w, dt)
-    cs, sn = math.cos(phi), math.sin(phi)
-    return (
-        cs, sn, cs * px + sn * py, cs * py - sn * px, v * t_h,
-        -(cs * px_v + sn * py_v), sn * px_v - cs * py_v,
-        cs * px_w + sn * py_w, cs * py_w - sn * px_w,
-    )  # fmt: skip
-
-
 def _robot_constants(action: np.ndarray, dt: float, t_h: float) -> np.ndarray:
     """Per-robot ``[N, 9]``: cos, sin of ``phi``, ``R(-phi) p``, ``v t_h``, ``d d'/dv``
-    (= ``-R(-phi) dp/dv``, the same for every cell) and ``R(-phi) dp/dw``.
-
-    Up to ``_SCALAR_BATCH`` robots this runs on Python floats (a numpy call per scalar costs
-    more than the arithmetic); larger batches use :func:`unicycle_arc`. Both agree to round-off.
-    """
-    if action.shape[0] <= _SCALAR_BATCH:
-        rows = [_constants_scalar(v, w, dt, t_h) for v, w in action.tolist()]
-        return np.array(rows, dtype=np.float64).reshape(action.shape[0], 9)
-    px, py, phi, px_v, py_v, px_w, py_w = unicycle_arc(action[:, 0], action[:, 1], dt)
-    cs, sn = np.cos(phi), np.sin(phi)
-    cols = [
-        cs, sn, cs * px + sn * py, cs * py - sn * px, action[:, 0] * t_h,
-        -(cs * px_v + sn * py_v), sn * px_v - cs * py_v,
-        cs * px_w + sn * py_w, cs * py_w - sn * px_w,
-    ]  # fmt: skip
-    return np.stack(cols, axis=1)
+    (= ``-R(-phi) dp/dv``, the same for every cell) and ``R(-phi) dp/dw``, from the arc of
+    :func:`unicycle_arc` under ``action [N, 2]`` (m/s, rad/s); one compiled loop
+    (:func:`cbfqp.kernels.robot_constants`)."""
+    a = np.ascontiguousarray(action, dtype=np.float64).reshape(-1, 2)
+    return kernels.robot_constants(a, float(dt), float(t_h), _TAYLOR_PHI)
 
 
 @dataclass(frozen=True)

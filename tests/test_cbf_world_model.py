@@ -144,13 +144,20 @@ def test_stopping_moves_no_obstacle_closer() -> None:
     assert np.all((pred0.h_next - 0.7 * pred0.h)[safe_now] >= -1e-12)
 
 
-def test_scalar_and_vectorised_paths_agree() -> None:
+def test_compiled_robot_constants_match_the_numpy_arc() -> None:
     rng = np.random.default_rng(5)
     action = np.column_stack([rng.uniform(0, 1, 40), rng.uniform(-1.5, 1.5, 40)])
-    action[:5, 1] = [0.0, 1e-9, -1e-3, 0.099, 0.101]
-    vectorised = _robot_constants(action, 0.1, 0.3)  # 40 robots: the numpy path
-    scalar = np.vstack([_robot_constants(a[None], 0.1, 0.3) for a in action])
-    np.testing.assert_allclose(scalar, vectorised, rtol=0, atol=1e-15)
+    action[:5, 1] = [0.0, 1e-9, -1e-3, 0.099, 0.101]  # both sides of the Taylor switch
+    px, py, phi, px_v, py_v, px_w, py_w = unicycle_arc(action[:, 0], action[:, 1], 0.1)
+    cs, sn = np.cos(phi), np.sin(phi)
+    expected = np.column_stack([
+        cs, sn, cs * px + sn * py, cs * py - sn * px, action[:, 0] * 0.3,
+        -(cs * px_v + sn * py_v), sn * px_v - cs * py_v,
+        cs * px_w + sn * py_w, cs * py_w - sn * px_w,
+    ])  # fmt: skip
+    np.testing.assert_allclose(_robot_constants(action, 0.1, 0.3), expected, rtol=0, atol=1e-15)
+    one_by_one = np.vstack([_robot_constants(a[None], 0.1, 0.3) for a in action])
+    np.testing.assert_array_equal(one_by_one, _robot_constants(action, 0.1, 0.3))
     arc = np.array(unicycle_arc(action[:, 0], action[:, 1], 0.1)).T
     np.testing.assert_allclose([_arc_scalar(v, w, 0.1) for v, w in action], arc, atol=1e-16)
 
