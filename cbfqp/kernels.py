@@ -81,6 +81,19 @@ def box_inputs(
 
 
 @njit(cache=True)
+def objective_vectors(nominal: np.ndarray, cv: float, cw: float, rho: float) -> np.ndarray:
+    """``q = (cv v_nom, cw w_nom, rho)`` ``[N, 3]`` of ``nominal [N, 2]``
+    (:func:`cbfqp.qp.objective_vector`, ``cv = -2 w_v^2``, ``cw = -2 w_w^2``)."""
+    n = nominal.shape[0]
+    q = np.empty((n, 3))
+    for k in range(n):
+        q[k, 0] = cv * nominal[k, 0]
+        q[k, 1] = cw * nominal[k, 1]
+        q[k, 2] = rho
+    return q
+
+
+@njit(cache=True)
 def weighted_objective(
     safe: np.ndarray,
     nominal: np.ndarray,

@@ -160,11 +160,10 @@ def objective_vector(nominal: np.ndarray, config: FilterConfig) -> np.ndarray:
     """``q = (-2 w_v^2 v_nom, -2 w_w^2 w_nom, rho)``, float64 ``[3]`` or ``[N, 3]`` for
     ``nominal`` ``(v m/s, w rad/s)`` ``[2]`` or ``[N, 2]``."""
     wv, ww = config.action_weights
-    q = np.empty((*nominal.shape[:-1], 3))
-    q[..., 0] = -2.0 * wv * wv * nominal[..., 0]
-    q[..., 1] = -2.0 * ww * ww * nominal[..., 1]
-    q[..., 2] = config.slack_weight
-    return q
+    a = np.asarray(nominal, dtype=np.float64)
+    q = kernels.objective_vectors(a.reshape(-1, 2), -2.0 * wv * wv, -2.0 * ww * ww,
+                                  config.slack_weight)  # fmt: skip
+    return q.reshape(*a.shape[:-1], 3)
 
 
 def make_qp(
@@ -183,10 +182,11 @@ def make_qp(
     ``trust [2]`` (m/s, rad/s), when given, also bounds the action to ``|a - a_lin| <= trust``
     (a trust region around the linearisation point, intersected with the action box)."""
     P, lb, ub = _constant_parts(config)
-    if trust is not None:
-        lb, ub = lb.copy(), ub.copy()
-        lb[:2] = np.maximum(lb[:2], a_lin - trust)
-        ub[:2] = np.minimum(ub[:2], a_lin + trust)
+    if trust is not None:  # on floats: a handful of numpy calls would cost more than the QP
+        (v, w), (dv, dw) = a_lin.tolist(), trust.tolist()
+        (v_lo, w_lo, s_lo), (v_hi, w_hi, s_hi) = lb.tolist(), ub.tolist()
+        lb = np.array([max(v_lo, v - dv), max(w_lo, w - dw), s_lo])
+        ub = np.array([min(v_hi, v + dv), min(w_hi, w + dw), s_hi])
     return CBFQP(P=P, q=q, G=G, h=b, lb=lb, ub=ub, cells=cells, a_lin=a_lin)
 
 

@@ -10,7 +10,7 @@ from cbfqp import CostmapBarrier, FilterConfig, QuasiStaticModel, kernels
 from cbfqp.alm import _LAGRANGIAN_CAP, _box_excess
 from cbfqp.barrier import required_next
 from cbfqp.exceptions import InputError
-from cbfqp.qp import linearise, prunable
+from cbfqp.qp import linearise, objective_vector, prunable
 from cbfqp.world_model import _robot_constants, floor_cells
 
 RNG_SEED = 7
@@ -272,3 +272,14 @@ def test_any_true() -> None:
     assert not kernels.any_true(np.zeros(0, dtype=bool))
     assert not kernels.any_true(np.zeros(5, dtype=bool))
     assert kernels.any_true(np.arange(5) == 4)
+
+
+def test_objective_vector_matches_numpy() -> None:
+    config = FilterConfig(action_weights=(1.0, 0.3), slack_weight=50.0)
+    nominal = np.random.default_rng(RNG_SEED).uniform(-1, 1, (6, 2))
+    expected = np.column_stack(
+        [-2.0 * 1.0 * 1.0 * nominal[:, 0], -2.0 * 0.3 * 0.3 * nominal[:, 1], np.full(6, 50.0)]
+    )
+    np.testing.assert_array_equal(objective_vector(nominal, config), expected)
+    np.testing.assert_array_equal(objective_vector(nominal[2], config), expected[2])
+    assert objective_vector(nominal[2], config).shape == (3,)

@@ -102,6 +102,13 @@ class ProblemArrays(NamedTuple):
 _NO_DUALS = np.zeros(0)  # what make_solution passes for unknown duals
 
 
+def _vector(value: object) -> np.ndarray:
+    """A private, writable float64 copy of ``value`` as a flat vector."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1:
+        return value.copy()
+    return np.array(value, dtype=np.float64).reshape(-1)
+
+
 def problem_arrays(problem: CBFQP) -> ProblemArrays:
     """Check shapes and values of a CBF QP; raise :class:`InputError` on anything malformed.
 
@@ -112,10 +119,8 @@ def problem_arrays(problem: CBFQP) -> ProblemArrays:
         P = problem.P_dense
         G = problem.G_dense
         # copies: writable (backends refuse read-only buffers) and private to the solve
-        q = np.array(problem.q, dtype=np.float64).reshape(-1)
-        h = np.array(problem.h, dtype=np.float64).reshape(-1)
-        lb = np.array(problem.lb, dtype=np.float64).reshape(-1)
-        ub = np.array(problem.ub, dtype=np.float64).reshape(-1)
+        q, h, lb, ub = (_vector(problem.q), _vector(problem.h), _vector(problem.lb),
+                        _vector(problem.ub))  # fmt: skip
     except (AttributeError, TypeError, ValueError) as exc:
         raise InputError(f"not a CBF QP: {exc}") from exc
     n = q.shape[0]
