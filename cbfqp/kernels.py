@@ -144,11 +144,12 @@ def prepare_cells(
     * ``h [N, HW]``: the dense current barrier (``r_max`` on free cells);
     * ``considered [N, HW]`` bool;
     * ``row_index [3, C + F]`` int64: robot, cell and position among the occupied cells of the
-      ``C`` considered cells, then of the ``F`` cells with a distance-floor row;
+      rows: per robot, its considered cells, then its cells with a distance-floor row (``C``
+      and ``F`` in all);
     * ``rows [4, C + F]``: ``x``, ``y``, ``h`` (the floor rows' ``h0 = min(r - r_min, r_max)``)
       and the ``t_h`` factor (1 barrier row, 0 floor row) of the rows in that order, the order
       of :attr:`cbfqp.world_model.QuasiStaticPrepared.rows`;
-    * ``C``.
+    * ``selected [C]`` int64: the positions among the occupied cells of the considered ones.
     """
     n, frames, hw = maps.shape
     last = frames - 1
@@ -196,23 +197,31 @@ def prepare_cells(
                     n_floor += 1
             p += 1
     m = n_sel + n_floor
-    positions[n_sel:m] = positions[count : count + n_floor]
     row_index = np.empty((3, m), np.int64)
     rows = np.empty((4, m))
+    i_sel = 0  # both lists are in robot order: merge them, a robot's barrier rows first
+    i_floor = 0
     for i in range(m):
-        q = positions[i]
+        take_floor = i_sel == n_sel or (
+            i_floor < n_floor
+            and occupied[0, positions[count + i_floor]] < occupied[0, positions[i_sel]]
+        )
+        if take_floor:
+            q = positions[count + i_floor]
+            rows[2, i] = floor_h[i_floor]
+            rows[3, i] = 0.0
+            i_floor += 1
+        else:
+            q = positions[i_sel]
+            rows[2, i] = occupied_xyh[2, q]
+            rows[3, i] = 1.0
+            i_sel += 1
         row_index[0, i] = occupied[0, q]
         row_index[1, i] = occupied[1, q]
         row_index[2, i] = q
         rows[0, i] = occupied_xyh[0, q]
         rows[1, i] = occupied_xyh[1, q]
-        if i < n_sel:
-            rows[2, i] = occupied_xyh[2, q]
-            rows[3, i] = 1.0
-        else:
-            rows[2, i] = floor_h[i - n_sel]
-            rows[3, i] = 0.0
-    return occupied, occupied_xyh, h_dense, considered, row_index, rows, n_sel
+    return occupied, occupied_xyh, h_dense, considered, row_index, rows, positions[:n_sel].copy()
 
 
 @njit(cache=True)

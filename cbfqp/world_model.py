@@ -76,8 +76,9 @@ class BarrierPrediction:
 class CellPrediction:
     """A :class:`BarrierPrediction` restricted to its considered cells (flat lists): what the
     filter actually uses. Same units and meaning per cell. :func:`cells_from_dense` sorts them
-    by robot then cell; :meth:`QuasiStaticModel.predict_cells` appends the distance-floor rows
-    after the considered cells (a cell may then appear twice), and the filter sorts by robot."""
+    by robot then cell; :meth:`QuasiStaticModel.predict_cells` gives per robot its considered
+    cells, then its distance-floor rows (a cell may then appear twice); the filter sorts any
+    other order by robot."""
 
     robot: np.ndarray  # [C] int, robot index
     cell: np.ndarray  # [C] int, flat cell index i * W + j
@@ -181,8 +182,9 @@ class QuasiStaticPrepared:
 
     @cached_property
     def rows(self) -> ConditionRows:
-        """The rows :meth:`QuasiStaticModel.predict_cells` evaluates, built on first use: the
-        considered cells, then the distance-floor cells (action-independent, read-only)."""
+        """The rows :meth:`QuasiStaticModel.predict_cells` evaluates, built on first use: per
+        robot, its considered cells, then its distance-floor cells (in cell order each;
+        action-independent, read-only)."""
         sel = self.selected
         if sel is None:
             hw = self.h.shape[1] * self.h.shape[2]
@@ -196,6 +198,8 @@ class QuasiStaticPrepared:
             robot, cell = np.concatenate([robot, fl.robot]), np.concatenate([cell, fl.cell])
             x, y = np.concatenate([x, fl.x]), np.concatenate([y, fl.y])
             h = np.concatenate([h, fl.h])
+            order = np.argsort(robot, kind="stable")
+            robot, cell, x, y, h, weight = (a[order] for a in (robot, cell, x, y, h, weight))
         rows = ConditionRows(robot, cell, x, y, h, weight)
         rows.freeze()
         return rows
@@ -326,21 +330,23 @@ class QuasiStaticModel:
         table, floor_candidate = self._cell_table(barrier)
         v0 = np.ascontiguousarray(np.asarray(velocity, dtype=np.float64).reshape(n, 2)[:, 0])
         maps = kernels.compilable(costmap.reshape(n, frames, hw))
-        occupied, occupied_xyh, h, considered, row_index, rows, n_sel = kernels.prepare_cells(
+        occupied, occupied_xyh, h, considered, row_index, rows, selected = kernels.prepare_cells(
             maps, float(c.occupancy_threshold), table, floor_candidate, v0, c.t_h, c.r_min,
             c.r_max, c.alpha, c.unsafe_cells == "no_worse", kernels.FLOOR_MODES[c.distance_floor],
         )  # fmt: skip
         row_index.setflags(write=False)  # the rows are shared by every prediction of the batch
         rows.setflags(write=False)
-        row_robot, row_cell, positions = row_index
+        row_robot, row_cell = row_index[0], row_index[1]
         floor = None
         if c.distance_floor != "off":
-            floor = FloorCells(row_robot[n_sel:], row_cell[n_sel:], rows[0, n_sel:],
-                               rows[1, n_sel:], rows[2, n_sel:])  # fmt: skip
+            n_sel = selected.shape[0]  # one robot: its floor rows come last
+            pick = slice(n_sel, None) if n == 1 else np.flatnonzero(rows[3] == 0.0)
+            floor = FloorCells(row_robot[pick], row_cell[pick], rows[0, pick], rows[1, pick],
+                               rows[2, pick])  # fmt: skip
         prepared = QuasiStaticPrepared(
             n, occupied[0], occupied[1], occupied_xyh[0], occupied_xyh[1],
             h.reshape(n, height, width), considered.reshape(n, height, width), c.t_h, c.r_min,
-            c.r_max, positions[:n_sel], barrier.closing_only, floor,
+            c.r_max, selected, barrier.closing_only, floor,
         )  # fmt: skip
         # the cached property, from the same pass
         prepared.__dict__["rows"] = ConditionRows(row_robot, row_cell, *rows)

@@ -47,17 +47,20 @@ def test_prepare_matches_numpy(distance_floor: str, unsafe_cells: str, n: int, f
     assert prepared.considered.sum() == considered.sum()
     floor = floor_cells(costmap, barrier, config.dt)
     rows = prepared.rows
-    c = int(considered.sum())
-    np.testing.assert_array_equal(rows.robot[:c], robot[considered])
-    np.testing.assert_array_equal(rows.weight[:c], 1.0)
+    barrier_rows = rows.weight == 1.0
+    np.testing.assert_array_equal(rows.robot[barrier_rows], robot[considered])
+    np.testing.assert_array_equal(rows.cell[barrier_rows], (i * 64 + j)[considered])
+    # per robot: its barrier rows, then its floor rows (the order the filter solves in)
+    kind = np.where(barrier_rows, 0, 1)
+    assert np.all(np.diff(rows.robot * 2 + kind) >= 0)
     if floor is None:
-        assert prepared.floor is None and rows.robot.size == c
+        assert prepared.floor is None and barrier_rows.all()
         return
     np.testing.assert_array_equal(prepared.floor.robot, floor.robot)
     np.testing.assert_array_equal(prepared.floor.cell, floor.cell)
     np.testing.assert_array_equal(prepared.floor.h, floor.h)
-    np.testing.assert_array_equal(rows.cell[c:], floor.cell)
-    np.testing.assert_array_equal(rows.weight[c:], 0.0)
+    np.testing.assert_array_equal(rows.cell[~barrier_rows], floor.cell)
+    np.testing.assert_array_equal(rows.weight[~barrier_rows], 0.0)
 
 
 @pytest.mark.parametrize(

@@ -175,22 +175,35 @@ def test_cell_prediction_matches_the_dense_one() -> None:
     for name in ("robot", "cell", "h", "h_next", "jacobian"):
         np.testing.assert_array_equal(getattr(cells, name), getattr(dense, name))
     assert not np.any(cells.robot == 2)
-    # with the distance floor, its rows follow: the dense prediction of the t_h = 0 barrier
-    # on the floor cells (costmap frames differ, so every occupied cell counts as moving)
+    # with the distance floor: per robot its barrier rows, then its floor rows, the dense
+    # prediction of the t_h = 0 barrier on the floor cells (costmap frames differ, so every
+    # occupied cell counts as moving)
     with_floor = MODEL.predict_cells(MODEL.prepare(costmap, velocity, BAR), action)
-    m = cells.robot.size
     floor = floor_cells(costmap, BAR, MODEL.dt)
-    assert floor is not None and with_floor.robot.size == m + floor.robot.size > m
+    assert floor is not None and floor.robot.size > 0
+    barrier_rows = rows_of_barrier(cells.robot, floor.robot)
+    np.testing.assert_array_equal(with_floor.robot, np.sort(np.r_[cells.robot, floor.robot]))
     for name in ("robot", "cell", "h", "h_next", "jacobian"):
-        np.testing.assert_array_equal(getattr(with_floor, name)[:m], getattr(cells, name))
+        got = getattr(with_floor, name)[barrier_rows]
+        np.testing.assert_array_equal(got, getattr(cells, name))
+    np.testing.assert_array_equal(with_floor.cell[~barrier_rows], floor.cell)
     bar0 = CostmapBarrier(FilterConfig(t_h=0.0, distance_floor="off"))
     dense0 = MODEL.predict(MODEL.prepare(costmap, velocity, bar0), action)
     flat = floor.robot * 64 * 64 + floor.cell
-    np.testing.assert_allclose(with_floor.h[m:], dense0.h.ravel()[flat], atol=1e-12)
-    np.testing.assert_allclose(with_floor.h_next[m:], dense0.h_next.ravel()[flat], atol=1e-12)
+    rest = ~barrier_rows
+    np.testing.assert_allclose(with_floor.h[rest], dense0.h.ravel()[flat], atol=1e-12)
+    np.testing.assert_allclose(with_floor.h_next[rest], dense0.h_next.ravel()[flat], atol=1e-12)
     np.testing.assert_allclose(
-        with_floor.jacobian[m:], dense0.jacobian.reshape(-1, 2)[flat], atol=1e-12
+        with_floor.jacobian[rest], dense0.jacobian.reshape(-1, 2)[flat], atol=1e-12
     )
+
+
+def rows_of_barrier(barrier_robot: np.ndarray, floor_robot: np.ndarray) -> np.ndarray:
+    """Bool mask of the barrier rows in the documented row order: per robot (both inputs
+    sorted), its barrier rows, then its floor rows."""
+    robot = np.r_[barrier_robot, floor_robot]
+    kind = np.r_[np.zeros(barrier_robot.size), np.ones(floor_robot.size)]
+    return kind[np.argsort(robot, kind="stable")] == 0
 
 
 def test_only_the_model_itself_promises_finite_predictions() -> None:

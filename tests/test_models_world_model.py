@@ -189,16 +189,20 @@ def test_predict_cells_is_predict_on_considered_cells(
     dense = model.predict(prepared, action)
     cells = model.predict_cells(prepared, action)
     robot, i, j = np.nonzero(dense.considered)
-    m = robot.size  # variant b's fast path appends the distance-floor rows (observed cells)
+    m = robot.size  # variant b's fast path adds the distance-floor rows (observed cells)
     floor = floor_cells(costmap, CostmapBarrier(), 0.1)
     extra = floor.robot.size if variant == "b" and reference != "softmin" else 0
     assert cells.robot.size == m + extra
-    np.testing.assert_array_equal(cells.robot[:m], robot)
-    np.testing.assert_array_equal(cells.cell[:m], i * 64 + j)
-    np.testing.assert_allclose(cells.h[:m], dense.h[robot, i, j], atol=1e-12)
-    np.testing.assert_allclose(cells.h_next[:m], dense.h_next[robot, i, j], atol=1e-12)
-    np.testing.assert_allclose(cells.jacobian[:m], dense.jacobian[robot, i, j], atol=1e-12)
-    np.testing.assert_array_equal(cells.cell[m:], floor.cell[: cells.robot.size - m])
+    # per robot: its considered cells, then its floor rows
+    kind = np.r_[np.zeros(m), np.ones(extra)][np.argsort(np.r_[robot, floor.robot[:extra]],
+                                                          kind="stable")]  # fmt: skip
+    main = kind == 0
+    np.testing.assert_array_equal(cells.robot[main], robot)
+    np.testing.assert_array_equal(cells.cell[main], i * 64 + j)
+    np.testing.assert_allclose(cells.h[main], dense.h[robot, i, j], atol=1e-12)
+    np.testing.assert_allclose(cells.h_next[main], dense.h_next[robot, i, j], atol=1e-12)
+    np.testing.assert_allclose(cells.jacobian[main], dense.jacobian[robot, i, j], atol=1e-12)
+    np.testing.assert_array_equal(cells.cell[~main], floor.cell[:extra])
     assert m > 0
 
 
