@@ -53,7 +53,12 @@ def test_the_shipped_joint_policy_is_a_method_filtered_as_it_was_trained():
 
 @pytest.mark.parametrize(
     ("name", "layer"),
-    [("td3-joint", None), ("td3-joint+approach", "approach"), ("td3-joint+brake", "brake")],
+    [
+        ("td3-joint", None),
+        ("td3-joint+approach", "approach"),
+        ("td3-joint+brake", "brake"),
+        ("td3-joint+cbf-cascade", "cbf"),
+    ],
 )
 def test_the_shipped_joint_policy_runs_behind_another_layer_or_none(name, layer):
     from models.policies.td3 import TD3Policy

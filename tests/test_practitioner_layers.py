@@ -409,6 +409,7 @@ def test_report_times_each_method_with_the_layer_it_runs():
     assert latency_layer("goal+cbf") == "cbf" and latency_layer("orca+brake") == "brake"
     assert latency_layer("td3-joint+cbf") == "cbf-single"  # the filter it was trained with
     assert latency_layer("td3-joint+approach") == "approach"
+    assert latency_layer("td3-joint+cbf-cascade") == "cbf"  # the goal+cbf cascade
     assert latency_layer("goal") is None and latency_layer("td3-joint") is None
     timed = set(layers()) | {"cbf-deep"}
     assert all(latency_layer(name) in timed for name in METHODS if "+" in name)

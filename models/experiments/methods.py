@@ -164,6 +164,13 @@ METHODS: dict[str, MethodSpec] = {
         "the shipped joint TD3 policy through the safety_limiter-style brake",
         policy_file=_JOINT_POLICY,
     ),
+    "td3-joint+cbf-cascade": MethodSpec(
+        None,
+        "cbf",
+        "the shipped joint TD3 policy through the quasi-static cascade of goal+cbf (paper stage "
+        "and backstop), not the filter it was trained with",
+        policy_file=_JOINT_POLICY,
+    ),
     "td3-joint+cbf-deep": MethodSpec(
         None,
         "cbf-deep",

@@ -30,6 +30,7 @@ __all__ = ["LAYER_OF", "TRAINED_LAYER_OF", "collect", "latency_layer", "main", "
 
 LAYER_OF = {
     "cbf": "cbf",
+    "cbf-cascade": "cbf",
     "cbf-deep": "cbf-deep",
     "approach": "approach",
     "approach+zones": "approach+zones",
