@@ -47,6 +47,10 @@ class ActionBounds:
         if self.v_min > self.v_max or self.w_min > self.w_max:
             raise ValueError(f"ActionBounds need min <= max, got {values}")
 
+    def __getstate__(self) -> dict[str, float]:
+        # the fields only: ``low`` / ``high`` are rebuilt read-only where they are read
+        return {"v_min": self.v_min, "v_max": self.v_max, "w_min": self.w_min, "w_max": self.w_max}
+
     @functools.cached_property
     def low(self) -> np.ndarray:
         """``[v_min, w_min]`` as float64 [2] (read-only, built once)."""

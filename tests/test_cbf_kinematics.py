@@ -90,3 +90,16 @@ def test_torch_arc_derivatives_are_the_analytic_ones() -> None:
     jac = torch.func.vmap(torch.func.jacfwd(lambda a: ego_motion_torch(a[None], DT)[0]))(actions)
     np.testing.assert_allclose(jac[:, 0].numpy(), analytic[:, [3, 5]], atol=1e-15)  # d px
     np.testing.assert_allclose(jac[:, 1].numpy(), analytic[:, [4, 6]], atol=1e-15)  # d py
+
+
+def test_bounds_arrays_are_read_only_and_rebuilt_after_pickling() -> None:
+    import pickle
+
+    bounds = ActionBounds()
+    np.testing.assert_array_equal(bounds.low, [0.0, -1.5])
+    assert bounds.low is bounds.low and not bounds.low.flags.writeable
+    copy = pickle.loads(pickle.dumps(bounds))
+    assert copy == bounds and "low" not in copy.__dict__
+    assert not copy.high.flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        copy.high[0] = 2.0
