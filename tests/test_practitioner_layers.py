@@ -427,3 +427,21 @@ def test_variants_name_their_policy_and_layer():
     assert not make_variant("goal+brake-noyaw")[2].config.yaw_term
     with pytest.raises(ValueError, match="unknown variant"):
         make_variant("x")
+
+
+def test_report_reads_the_bench_line_or_names_the_bad_file(tmp_path):
+    from models.safety_layers.report import read_bench
+
+    saved = tmp_path / "bench.txt"  # a saved stdout: table, JSON line, then `time` output
+    saved.write_text('| table |\n{"layers": {"cbf": {"median_ms": 0.4}}}\n\nreal 0m11s\n')
+    assert read_bench(saved) == {"cbf": {"median_ms": 0.4}}
+    for text, message in [
+        ("no json here\n", "no JSON line"),
+        ("{not json\n", "not the benchmark's JSON line"),
+        ('{"rows": []}\n', "not the benchmark's JSON line"),
+    ]:
+        saved.write_text(text)
+        with pytest.raises(SystemExit, match=message):
+            read_bench(saved)
+    with pytest.raises(SystemExit, match="cannot read it"):
+        read_bench(tmp_path / "missing.json")

@@ -8,8 +8,9 @@ done time: the mean episode duration) and the per-step logs of
 ``|a* - a_nom|`` (the Euclidean norm over ``(v, w)`` of :mod:`models.experiments.evaluation`,
 m/s and rad/s added as numbers) over the robot-steps of robots still driving (steps before
 the robot arrived or collided; a robot that is done stays in the log but its action is
-ignored by the env). With ``--bench`` (the last JSON line of ``python -m
-models.safety_layers.bench``, saved to a file) each layer's median latency per call is added.
+ignored by the env). With ``--bench`` (a file with the JSON line of ``python -m
+models.safety_layers.bench``, e.g. its saved stdout) each layer's median latency per call is
+added.
 
 Output: a markdown table (rows method, one column group per scenario) on stdout, then, as the
 LAST line, one JSON object with every figure.
@@ -141,6 +142,26 @@ def _table(rows: list[dict[str, Any]], order: Sequence[str] | None, latency: dic
     return "\n".join(lines)
 
 
+def read_bench(path: Path) -> dict[str, Any]:
+    """The ``layers`` of the benchmark's JSON line: the last line of ``path`` that starts with
+    ``{`` (a saved stdout may end with other output). ``SystemExit`` naming the file when
+    there is none, it is not JSON or it has no ``layers``."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise SystemExit(f"--bench {path}: cannot read it ({exc.strerror})") from None
+    lines = [line for line in text.splitlines() if line.lstrip().startswith("{")]
+    if not lines:
+        raise SystemExit(f"--bench {path}: no JSON line (of python -m models.safety_layers.bench)")
+    try:
+        layers = json.loads(lines[-1])["layers"]
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise SystemExit(f"--bench {path}: not the benchmark's JSON line ({exc})") from None
+    if not isinstance(layers, dict):
+        raise SystemExit(f"--bench {path}: 'layers' is not an object")
+    return layers
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line (module docstring)."""
     parser = argparse.ArgumentParser(prog="python -m models.safety_layers.report")
@@ -151,8 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = collect(args.results_dir, args.methods)
     latency = {}
     if args.bench is not None:
-        latency = json.loads(args.bench.read_text(encoding="utf-8").strip().splitlines()[-1])
-        latency = latency["layers"]
+        latency = read_bench(args.bench)
     print("cells: success % / collision % / done time s / mean |a* - a_nom| per driving step\n")
     print(_table(rows, args.methods, latency))
     print(json.dumps(_json_ready({"rows": rows, "latency": latency})))
