@@ -164,7 +164,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             skipped.append(name)
     for path in args.policy:
         try:
-            builds.append(policy_method(path))
+            builds.append(policy_method(path, args.policy_layer))
         except (OSError, ValueError) as exc:
             print(f"cbfqp evaluate: --policy {path}: {exc}", file=sys.stderr)
             return 2
@@ -257,7 +257,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from models.experiments.methods import DEFAULT_METHODS, METHODS
+    from models.experiments.methods import DEFAULT_METHODS, METHODS, POLICY_LAYERS
 
     parser = argparse.ArgumentParser(
         prog="cbfqp", description="CBF-QP safety filter for multi-robot navigation"
@@ -293,6 +293,14 @@ def _parser() -> argparse.ArgumentParser:
         metavar="PATH",
         help="trained policy files (policy.pt of `cbfqp train`), evaluated as methods named "
         "after their training method, with the CBF filter when trained with it",
+    )
+    ev.add_argument(
+        "--policy-layer",
+        default=POLICY_LAYERS[0],
+        choices=POLICY_LAYERS,
+        help="the safety layer of --policy: the one it was trained with (default), the single "
+        "filter or the cascade (paper stage and quasi-static backstop) on the run's world "
+        "model, or none; other than trained, the method is named <training method>+<layer>",
     )
     ev.add_argument(
         "--seeds",

@@ -359,3 +359,32 @@ def test_next_scan_in_frame_is_the_next_observation_when_the_robot_stays():
 def test_deep_world_model_needs_a_filtered_method():
     with pytest.raises(ValueError, match="unfiltered"):
         TrainConfig(method="rl", world_model="deep")
+
+
+def test_policy_method_runs_a_policy_behind_another_layer(tmp_path):
+    from cbfqp.cascade import CascadeFilter
+    from cbfqp.cli import main
+    from cbfqp.safety_filter import SafetyFilter
+
+    train(_deep(tmp_path, episodes=1))
+    path = tmp_path / "policy.pt"
+    trained = policy_method(path)
+    assert trained.name == "rl_cbf_joint" and trained.env_wrapper.name == "cbf-single-deep"
+    cascade = policy_method(path, "cascade")
+    assert cascade.name == "rl_cbf_joint+cascade"
+    assert isinstance(cascade.env_wrapper.layer, CascadeFilter)
+    first, backstop = (stage.world_model for stage in cascade.env_wrapper.layer.stages)
+    assert isinstance(first, DeepWorldModel)  # the run's learned model, then the backstop
+    assert isinstance(backstop, train_module.QuasiStaticModel)
+    single = policy_method(path, "single")
+    assert single.name == "rl_cbf_joint+single"
+    assert isinstance(single.env_wrapper.layer, SafetyFilter)
+    none = policy_method(path, "none")
+    assert none.name == "rl_cbf_joint+none" and none.env_wrapper is None
+    with pytest.raises(ValueError, match="unknown policy layer 'brake'"):
+        policy_method(path, "brake")
+    out = tmp_path / "eval"
+    argv = ["evaluate", "--policy", str(path), "--policy-layer", "cascade", "--scenarios",
+            "empty_8", "--seeds", "1", "--out", str(out), "--no-gif", "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    assert (out / "rl_cbf_joint+cascade" / "empty_8" / "summary.json").exists()

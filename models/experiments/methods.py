@@ -265,7 +265,11 @@ def build_method(name: str) -> Method:
     return Method(name, make_policy(spec.policy), wrapper)
 
 
-def policy_method(path: str | Path) -> Method:
+POLICY_LAYERS = (TRAINED_LAYER, "single", "cascade", "none")
+"""``layer`` choices of :func:`policy_method` (``cbfqp evaluate --policy-layer``)."""
+
+
+def policy_method(path: str | Path, layer: str = TRAINED_LAYER) -> Method:
     """The method of a trained policy file (``policy.pt`` of :mod:`models.rl.train`): the
     policy, and the safety layer it was trained with (``rl_cbf_refine``, ``rl_cbf_joint``:
     the run's ``layer``, quasi-static model; a run without that field used the single
@@ -273,18 +277,26 @@ def policy_method(path: str | Path) -> Method:
     alongside it, ``world_model.pt`` next to the policy file; ``rl`` runs unfiltered). Named
     after the training method.
 
+    ``layer`` (:data:`POLICY_LAYERS`) replaces the trained layer: ``"single"`` or
+    ``"cascade"`` (:func:`models.rl.train.make_layer`, with the run's world model; the cascade
+    keeps the quasi-static backstop) or ``"none"`` (unfiltered). The method is then named
+    ``<training method>+<layer>``, so its results never mix with the trained layer's.
+
     Raises:
-        ValueError: the file is not a TD3 policy, or a deep-world-model run's
-            ``world_model.pt`` is missing.
+        ValueError: the file is not a TD3 policy, ``layer`` is not one of
+            :data:`POLICY_LAYERS`, or a deep-world-model run's ``world_model.pt`` is missing.
     """
     from models.policies.td3 import TD3Policy
     from models.rl.train import FILTERED, make_layer
 
+    if layer not in POLICY_LAYERS:
+        raise ValueError(f"unknown policy layer {layer!r}: one of {', '.join(POLICY_LAYERS)}")
     policy = TD3Policy.load(path)
     wrapper = None
-    if policy.method in FILTERED:
+    filtered = policy.method in FILTERED if layer == TRAINED_LAYER else layer != "none"
+    if filtered:
         config = policy.info.get("config", {})
-        kind = config.get("layer", "single")
+        kind = config.get("layer", "single") if layer == TRAINED_LAYER else layer
         world_model, name = None, f"cbf-{kind}"
         if config.get("world_model") == "deep":
             from models.world_model import DeepWorldModel
@@ -304,4 +316,5 @@ def policy_method(path: str | Path) -> Method:
     # only the settings that differ from the env's defaults (so earlier results still resume)
     defaults = inspect.signature(NavCore).parameters
     env_kwargs = {k: v for k, v in policy.env_options.items() if defaults[k].default != v}
-    return Method(policy.method, policy, wrapper, env_kwargs)
+    name = policy.method if layer == TRAINED_LAYER else f"{policy.method}+{layer}"
+    return Method(name, policy, wrapper, env_kwargs)
