@@ -18,7 +18,7 @@ which the tests check against these.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -49,7 +49,7 @@ class ActionBounds:
 
     def __getstate__(self) -> dict[str, float]:
         # the fields only: ``low`` / ``high`` are rebuilt read-only where they are read
-        return {"v_min": self.v_min, "v_max": self.v_max, "w_min": self.w_min, "w_max": self.w_max}
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @functools.cached_property
     def low(self) -> np.ndarray:
