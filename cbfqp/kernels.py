@@ -153,11 +153,17 @@ def prepare_cells(
     """
     n, frames, hw = maps.shape
     last = frames - 1
+    # the cells c of the occupied cells, robot by robot (robot k's from starts[k]), without a
+    # branch per cell: most cells are free, and a mispredicted branch costs more than the store
+    cells = np.empty(n * hw, np.int32)
+    starts = np.empty(n + 1, np.int64)
     count = 0
     for k in range(n):
+        starts[k] = count
         for c in range(hw):
-            if maps[k, last, c] > threshold:
-                count += 1
+            cells[count] = c
+            count += maps[k, last, c] > threshold
+    starts[n] = count
     occupied = np.empty((3, count), np.int64)
     occupied_xyh = np.empty((3, count))
     h_dense = np.full((n, hw), r_max)
@@ -166,12 +172,10 @@ def prepare_cells(
     floor_h = np.empty(count)
     n_sel = 0
     n_floor = 0
-    p = 0
     for k in range(n):
         vt = v0[k] * t_h
-        for c in range(hw):
-            if not maps[k, last, c] > threshold:
-                continue
+        for p in range(starts[k], starts[k + 1]):
+            c = np.int64(cells[p])
             r = table[2, c]
             h = min(r - vt * table[3, c] - r_min, r_max)
             occupied[0, p] = k
@@ -195,7 +199,6 @@ def prepare_cells(
                     positions[count + n_floor] = p
                     floor_h[n_floor] = min(r - r_min, r_max)
                     n_floor += 1
-            p += 1
     m = n_sel + n_floor
     row_index = np.empty((3, m), np.int64)
     rows = np.empty((4, m))

@@ -40,6 +40,7 @@ import scipy.sparse as sp
 
 from cbfqp import kernels
 from cbfqp.config import FilterConfig
+from cbfqp.records import frozen_record
 from cbfqp.world_model import BarrierPrediction
 
 
@@ -138,7 +139,7 @@ CBFQP.G = _G = _Matrix("G", full_pattern=True)  # type: ignore[misc]
 
 
 @lru_cache(maxsize=32)
-def _constant_parts(config: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def constant_parts(config: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Dense ``P``, ``lb``, ``ub`` of a config (shared by every QP of that config; read-only)."""
     wv, ww = config.action_weights
     P = np.diag([2.0 * wv * wv, 2.0 * ww * ww, 2.0 * config.slack_quadratic])
@@ -181,13 +182,23 @@ def make_qp(
 
     ``trust [2]`` (m/s, rad/s), when given, also bounds the action to ``|a - a_lin| <= trust``
     (a trust region around the linearisation point, intersected with the action box)."""
-    P, lb, ub = _constant_parts(config)
-    if trust is not None:  # on floats: a handful of numpy calls would cost more than the QP
-        (v, w), (dv, dw) = a_lin.tolist(), trust.tolist()
-        (v_lo, w_lo, s_lo), (v_hi, w_hi, s_hi) = lb.tolist(), ub.tolist()
-        lb = np.array([max(v_lo, v - dv), max(w_lo, w - dw), s_lo])
-        ub = np.array([min(v_hi, v + dv), min(w_hi, w + dw), s_hi])
+    P, lb, ub = constant_parts(config)
+    if trust is not None:
+        lb, ub = trust_bounds(lb, ub, a_lin, trust)
     return CBFQP(P=P, q=q, G=G, h=b, lb=lb, ub=ub, cells=cells, a_lin=a_lin)
+
+
+def trust_bounds(
+    lb: np.ndarray, ub: np.ndarray, a_lin: np.ndarray, trust: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """New bounds ``lb``, ``ub [3]`` of ``x = (v, w, eps)`` that also keep the action within
+    ``trust [2]`` (m/s, rad/s) of ``a_lin [2]``: ``max(lb, a_lin - trust)``, ``min(ub, a_lin +
+    trust)`` on ``(v, w)``, the slack's bounds as they are."""
+    # on floats: a handful of numpy calls would cost more than the QP
+    (v, w), (dv, dw) = a_lin.tolist(), trust.tolist()
+    (v_lo, w_lo, s_lo), (v_hi, w_hi, s_hi) = lb.tolist(), ub.tolist()
+    return (np.array([max(v_lo, v - dv), max(w_lo, w - dw), s_lo]),
+            np.array([min(v_hi, v + dv), min(w_hi, w + dw), s_hi]))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -235,7 +246,7 @@ def linearise(
         np.asarray(jacobian, dtype=np.float64), a, by_robot, config.alpha,
         config.unsafe_cells == "no_worse", b.low, b.high, config.prune,
     )  # fmt: skip
-    return LinearisedRows(index[0], index[1], G, rhs)
+    return frozen_record(LinearisedRows, {"robot": index[0], "cell": index[1], "G": G, "b": rhs})
 
 
 def build_qp(

@@ -137,7 +137,16 @@ from cbfqp.alm import cbf_reward_cells
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError, SolverError, SolverNotFoundError
-from cbfqp.qp import CBFQP, LinearisedRows, linearise, make_qp, objective_vector
+from cbfqp.qp import (
+    CBFQP,
+    LinearisedRows,
+    constant_parts,
+    linearise,
+    make_qp,
+    objective_vector,
+    trust_bounds,
+)
+from cbfqp.records import frozen_record
 from cbfqp.world_model import (
     BarrierPrediction,
     CellPrediction,
@@ -148,7 +157,7 @@ from cbfqp.world_model import (
 )
 
 if TYPE_CHECKING:
-    from cbfqp.solvers import Solution
+    from cbfqp.solvers import ProblemArrays, Solution
 
 #: Filter statuses: nominal kept; QP solution without / with slack; no solver succeeded (stop
 #: action); stop action, or QP solution scaled back towards it, chosen by the stop check.
@@ -443,6 +452,9 @@ class SafetyFilter:
         if solver is not None:
             self.config = dataclasses.replace(self.config, solver=solver)
         self._solvers = _solvers()
+        self._array_solvers = self._solvers.ARRAY_SOLVERS
+        self._checked_arrays = self._solvers.checked_arrays
+        self._problem_arrays = self._solvers.ProblemArrays
         for name in self.config.solver_chain:
             if name not in self._solvers.SOLVERS:
                 raise SolverNotFoundError(name, self._solvers.available())
@@ -455,6 +467,9 @@ class SafetyFilter:
         #: v of the documented stop action, clip(0, v_min, v_max) (m/s)
         self._stop_v = min(max(0.0, float(self._low[0])), float(self._high[0]))
         self._weights = np.asarray(self.config.action_weights)
+        # the QP's P and bounds of this config, writable (the array backends take memoryviews
+        # and only read them)
+        self._P, self._lb, self._ub = (a.copy() for a in constant_parts(self.config))
         # optional: analytic_jacobian = True asks for the Jacobian with the first prediction
         self._cheap_jacobian = bool(getattr(self.world_model, "analytic_jacobian", False))
         # optional fast path: predict_cells(prepared, action, *, jacobian) -> CellPrediction,
@@ -540,7 +555,9 @@ class SafetyFilter:
         if index is None:
             return cells, dense
         jac = None if cells.jacobian is None else cells.jacobian[index]
-        return CellPrediction(robot, cell, h, cells.h_next[index], jac), dense
+        return frozen_record(CellPrediction, {
+            "robot": robot, "cell": cell, "h": h, "h_next": cells.h_next[index], "jacobian": jac
+        }), dense  # fmt: skip
 
     def _arrange(self, cells: CellPrediction, n: int) -> tuple[Any, ...]:
         """``_layout`` of ``cells`` for a batch of ``n``: the positions, in robot order, of the
@@ -568,12 +585,22 @@ class SafetyFilter:
         rows = action.tolist()
         return np.array([any(seen[k] == row for seen in self._seen) for k, row in enumerate(rows)])
 
-    def _solve(self, problem: CBFQP) -> tuple[Solution | None, float, int]:
-        """First solution of the chain; also the summed time and iterations of all attempts."""
+    def _solve(
+        self, arrays: ProblemArrays, problem: Callable[[], CBFQP]
+    ) -> tuple[Solution | None, float, int]:
+        """First solution of the chain; also the summed time and iterations of all attempts.
+
+        A backend of ``solvers.ARRAY_SOLVERS`` solves ``arrays``; the others the
+        :class:`CBFQP` that ``problem()`` builds (once) from the same data."""
         spent, iterations = 0.0, 0
+        qp = None
         for name in self.config.solver_chain:
             try:
-                sol = self._solvers.solve(problem, name)
+                if name in self._array_solvers:
+                    sol = self._solvers.solve_arrays(arrays, name)
+                else:
+                    qp = problem() if qp is None else qp
+                    sol = self._solvers.solve(qp, name)
             except SolverError:
                 continue
             spent += sol.solve_time_s
@@ -696,8 +723,8 @@ class SafetyFilter:
             filter_time_s=time.perf_counter() - start,
         )
         if not batched:
-            return FilterResult(**_unbatch(fields, grids))
-        return FilterResult(**fields, **dict.fromkeys(_DENSE_FIELDS, grids))
+            return frozen_record(FilterResult, _unbatch(fields, grids))
+        return frozen_record(FilterResult, fields | dict.fromkeys(_DENSE_FIELDS, grids))
 
     def _dense_outputs(
         self,
@@ -839,7 +866,13 @@ class SafetyFilter:
             return _RoundSolution(v, w, 0.0, "", 0.0, 0.0, 0, rows.cell[lo:hi], None,
                                   np.zeros(0, dtype=bool))  # fmt: skip
         G, b, cell = rows.G[lo:hi], rows.b[lo:hi], rows.cell[lo:hi]
-        sol, spent, its = self._solve(make_qp(self.config, q, G, b, cell, a_lin, trust=trust))
+        lb, ub = self._lb, self._ub
+        if trust is not None:
+            lb, ub = trust_bounds(lb, ub, a_lin, trust)
+        sol, spent, its = self._solve(
+            self._checked_arrays(self._problem_arrays(self._P, q, G, b, lb, ub)),
+            lambda: make_qp(self.config, q, G, b, cell, a_lin, trust=trust),
+        )
         out.solve_time[k] += spent
         out.iterations[k] += its
         if sol is None:

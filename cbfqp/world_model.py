@@ -51,6 +51,7 @@ from cbfqp import kernels
 from cbfqp.actions import DT
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
+from cbfqp.records import frozen_record
 
 _TAYLOR_PHI = 1e-2  # below this |w dt| the arc uses its Taylor series
 _RHO_FLOOR = 1e-9  # m, floor of |d'| in the degenerate cell
@@ -341,16 +342,23 @@ class QuasiStaticModel:
         if c.distance_floor != "off":
             n_sel = selected.shape[0]  # one robot: its floor rows come last
             pick = slice(n_sel, None) if n == 1 else np.flatnonzero(rows[3] == 0.0)
-            floor = FloorCells(row_robot[pick], row_cell[pick], rows[0, pick], rows[1, pick],
-                               rows[2, pick])  # fmt: skip
-        prepared = QuasiStaticPrepared(
-            n, occupied[0], occupied[1], occupied_xyh[0], occupied_xyh[1],
-            h.reshape(n, height, width), considered.reshape(n, height, width), c.t_h, c.r_min,
-            c.r_max, selected, barrier.closing_only, floor,
-        )  # fmt: skip
-        # the cached property, from the same pass
-        prepared.__dict__["rows"] = ConditionRows(row_robot, row_cell, *rows)
-        return prepared
+            floor = frozen_record(FloorCells, {
+                "robot": row_robot[pick], "cell": row_cell[pick], "x": rows[0, pick],
+                "y": rows[1, pick], "h": rows[2, pick],
+            })  # fmt: skip
+        x, y, h_rows, weight = rows
+        return frozen_record(QuasiStaticPrepared, {
+            "n": n, "robot": occupied[0], "cell": occupied[1], "x": occupied_xyh[0],
+            "y": occupied_xyh[1], "h": h.reshape(n, height, width),
+            "considered": considered.reshape(n, height, width), "t_h": c.t_h, "r_min": c.r_min,
+            "r_max": c.r_max, "selected": selected, "closing_only": barrier.closing_only,
+            "floor": floor,
+            # the cached property, from the same pass
+            "rows": frozen_record(ConditionRows, {
+                "robot": row_robot, "cell": row_cell, "x": x, "y": y, "h": h_rows,
+                "weight": weight,
+            }),
+        })  # fmt: skip
 
     def _cell_table(self, barrier: CostmapBarrier) -> tuple[np.ndarray, np.ndarray]:
         """Action- and velocity-independent constants per flat cell, cached per barrier.
@@ -401,7 +409,9 @@ class QuasiStaticModel:
             rows.robot, rows.x, rows.y, rows.weight, a, self.dt, prepared.t_h, prepared.r_min,
             jacobian, prepared.closing_only, prepared.r_max,
         )  # fmt: skip
-        return CellPrediction(rows.robot, rows.cell, rows.h, h_next, jac)
+        return frozen_record(CellPrediction, {
+            "robot": rows.robot, "cell": rows.cell, "h": rows.h, "h_next": h_next, "jacobian": jac
+        })  # fmt: skip
 
     def barrier_next(
         self, prepared: QuasiStaticPrepared, action: np.ndarray, *, jacobian: bool = True

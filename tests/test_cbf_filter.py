@@ -167,27 +167,26 @@ def test_relinearisation_does_not_hurt_the_nonlinear_margin() -> None:
     assert CFG.bounds.contains(relin.action).all()
 
 
-def test_fallback_chain_and_stop_action(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_fallback_chain_and_stop_action(route_solves) -> None:
     obs = obs_for(wall_ahead(0.9), [1.0, 0.0])
     calls: list[str] = []
-    real = cbfqp.solvers.solve
 
-    def first_fails(problem, name, **kw):
+    def first_fails(name, solve):
         calls.append(name)
         if name == "daqp":
             raise SolverFailedError(name, "injected")
-        return real(problem, name, **kw)
+        return solve()
 
-    monkeypatch.setattr(cbfqp.solvers, "solve", first_fails)
+    route_solves(first_fails)
     result = SafetyFilter()(obs, [1.0, 0.4])
     second = CFG.solver_chain[1]
     assert calls[:2] == ["daqp", second] and result.solver == second
     assert result.status == "optimal"
 
-    def all_fail(problem, name, **kw):
+    def all_fail(name, solve):
         raise SolverFailedError(name, "injected")
 
-    monkeypatch.setattr(cbfqp.solvers, "solve", all_fail)
+    route_solves(all_fail)
     result = SafetyFilter()(obs, [1.0, 2.0])
     assert result.status == "fallback" and result.solver == ""
     np.testing.assert_array_equal(result.action, [0.0, 1.5])
@@ -309,39 +308,35 @@ def test_backends_agree_on_the_safe_action(solver: str) -> None:
         assert not used or solver in used
 
 
-def test_failed_relinearisation_round_keeps_the_first_solution(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_failed_relinearisation_round_keeps_the_first_solution(route_solves) -> None:
     # turning fast at a near wall: the round-0 solution violates the nonlinear condition
     # (by ~6e-6 m, above feasibility_tol), so round 1 runs
     obs, nominal = obs_for(wall_ahead(0.6), [1.0, 0.0]), [1.0, 1.5]
     first = SafetyFilter(FilterConfig.paper(relinearize_rounds=0))(obs, nominal)
     assert -first.margin[first.considered].min() > CFG.feasibility_tol
-    real, calls = cbfqp.solvers.solve, []
+    calls: list[str] = []
 
-    def only_first_call_works(problem, name, **kw):
+    def only_first_call_works(name, solve):
         calls.append(name)
         if len(calls) > 1:
             raise SolverFailedError(name, "injected")
-        return real(problem, name, **kw)
+        return solve()
 
-    monkeypatch.setattr(cbfqp.solvers, "solve", only_first_call_works)
+    route_solves(only_first_call_works)
     result = SafetyFilter(FilterConfig.paper(relinearize_rounds=1))(obs, nominal)
     assert result.status == "optimal" and len(calls) == 4  # round 1 tried the whole chain
     np.testing.assert_allclose(result.action, first.action)
 
 
-def test_relinearisation_stops_once_the_nonlinear_condition_holds(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_relinearisation_stops_once_the_nonlinear_condition_holds(route_solves) -> None:
     obs = obs_for(wall_ahead(0.9), [1.0, 0.0])
-    real, calls = cbfqp.solvers.solve, []
+    calls: list[str] = []
 
-    def counting(problem, name, **kw):
+    def counting(name, solve):
         calls.append(name)
-        return real(problem, name, **kw)
+        return solve()
 
-    monkeypatch.setattr(cbfqp.solvers, "solve", counting)
+    route_solves(counting)
     result = SafetyFilter(FilterConfig(relinearize_rounds=3))(obs, [1.0, 0.0])
     assert result.margin[result.considered].min() >= -CFG.feasibility_tol
     assert calls == ["daqp"]  # round 0 already satisfies it: no re-linearisation

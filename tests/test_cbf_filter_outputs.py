@@ -10,7 +10,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-import cbfqp.solvers
 from cbfqp import CostmapBarrier, FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
 from cbfqp.barrier import required_next
 from cbfqp.exceptions import SolverFailedError
@@ -151,11 +150,11 @@ def test_lazy_dense_outputs_equal_eager_ones_on_random_batches(
     assert not now["duals"][unchanged].any() and (now["duals"] >= 0).all()
 
 
-def test_lazy_dense_outputs_of_fallback_robots(monkeypatch: pytest.MonkeyPatch) -> None:
-    def failing(problem: Any, name: str) -> Any:
+def test_lazy_dense_outputs_of_fallback_robots(route_solves: Any) -> None:
+    def failing(name: str, solve: Any) -> Any:
         raise SolverFailedError(name, "forced")
 
-    monkeypatch.setattr(cbfqp.solvers, "solve", failing)
+    route_solves(failing)
     obs, action = random_batch(5, 8)
     result, now, later = read_now_and_later(CFG, QuasiStaticModel(CFG.dt), obs, action)
     fallback = np.array([s == "fallback" for s in result.status])

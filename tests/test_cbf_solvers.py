@@ -21,7 +21,14 @@ from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError, SolverFailedError, SolverNotFoundError
 from cbfqp.qp import CBFQP, build_qp
-from cbfqp.solvers import _qpsolvers, cvxpy_backend, daqp_backend, osqp_backend, proxqp_backend
+from cbfqp.solvers import (
+    _qpsolvers,
+    cvxpy_backend,
+    daqp_backend,
+    osqp_backend,
+    proxqp_backend,
+    solution,
+)
 from cbfqp.world_model import QuasiStaticModel
 
 BACKENDS = solvers.available()
@@ -193,3 +200,33 @@ def test_registry_contents() -> None:
     assert {"osqp", "clarabel", "cvxpy"} <= set(BACKENDS)
     assert set(solvers.SOLVERS) == set(BACKENDS)
     assert set(solvers.EXACT) >= {"daqp", "clarabel"}
+
+
+@pytest.mark.parametrize("name", list(solvers.ARRAY_SOLVERS))
+def test_array_path_equals_problem_path_and_reads_only(name: str) -> None:
+    assert name in BACKENDS and "daqp" in solvers.ARRAY_SOLVERS
+    for problem in PROBLEMS:
+        arrays = solvers.checked_arrays(solution.problem_arrays(problem))
+        before = [a.copy() for a in arrays]
+        direct, via_problem = solvers.solve_arrays(arrays, name), solvers.solve(problem, name)
+        for a, b in zip(arrays, before, strict=True):  # the backend only read its inputs
+            np.testing.assert_array_equal(a, b)
+        assert direct.found == via_problem.found and direct.status == via_problem.status
+        if direct.found:
+            np.testing.assert_array_equal(direct.x, via_problem.x)
+            np.testing.assert_array_equal(direct.duals_G, via_problem.duals_G)
+            assert direct.primal_residual == via_problem.primal_residual
+
+
+def test_array_path_refuses_other_backends_and_bad_arrays() -> None:
+    arrays = solution.problem_arrays(PROBLEMS[3])
+    with pytest.raises(SolverNotFoundError, match="daqp"):
+        solvers.solve_arrays(arrays, "clarabel")  # a sparse backend: through solve() only
+    broken_h = arrays.h.copy()
+    broken_h[0] = np.inf
+    with pytest.raises(InputError, match="G and h must be finite"):
+        solvers.checked_arrays(arrays._replace(h=broken_h))
+    with pytest.raises(InputError, match="inconsistent shapes"):
+        solvers.checked_arrays(arrays._replace(G=arrays.G[:, :2]))
+    with pytest.raises(InputError, match="invalid bounds"):
+        solvers.checked_arrays(arrays._replace(lb=arrays.ub + 1.0))

@@ -40,7 +40,7 @@ import numpy as np
 
 from cbfqp import kernels
 from cbfqp.exceptions import SolverFailedError
-from cbfqp.solvers.solution import Solution, make_solution, problem_arrays
+from cbfqp.solvers.solution import ProblemArrays, Solution, make_solution, problem_arrays
 
 if TYPE_CHECKING:
     from cbfqp.qp import CBFQP
@@ -76,8 +76,16 @@ ACCEPTED_FLAGS = frozenset({1})
 
 def solve(problem: CBFQP, *, warm_start: np.ndarray | None = None, **settings: Any) -> Solution:
     """Solve a CBF QP with DAQP (dense); ``settings`` override DEFAULTS."""
+    return solve_arrays(problem_arrays(problem), warm_start=warm_start, **settings)
+
+
+def solve_arrays(
+    arrays: ProblemArrays, *, warm_start: np.ndarray | None = None, **settings: Any
+) -> Solution:
+    """:func:`solve` on checked arrays (:func:`~cbfqp.solvers.solution.checked_arrays`), without
+    building a :class:`~cbfqp.qp.CBFQP` or copying them: DAQP only reads its inputs (tested).
+    ``P``, ``q`` and ``G`` must be writable (DAQP takes Cython memoryviews)."""
     start = time.perf_counter()
-    arrays = problem_arrays(problem)
     n, m = arrays.q.shape[0], arrays.h.shape[0]
     upper, lower = kernels.daqp_bounds(arrays.lb, arrays.ub, arrays.h, _NO_LOWER)
     sense = np.zeros(n + m, dtype=np.intc)

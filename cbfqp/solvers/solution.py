@@ -45,11 +45,19 @@ import numpy as np
 
 from cbfqp import kernels
 from cbfqp.exceptions import InputError
+from cbfqp.records import frozen_record
 
 if TYPE_CHECKING:
     from cbfqp.qp import CBFQP
 
-__all__ = ["PRIMAL_TOL", "ProblemArrays", "Solution", "make_solution", "problem_arrays"]
+__all__ = [
+    "PRIMAL_TOL",
+    "ProblemArrays",
+    "Solution",
+    "checked_arrays",
+    "make_solution",
+    "problem_arrays",
+]
 
 #: Largest primal residual (m for the barrier rows; m/s, rad/s, m for the bounds) of an
 #: acceptable solution (module docstring).
@@ -70,7 +78,7 @@ class Solution:
     primal_residual: float  # max(G x - h, lb - x, x - ub, 0) (>= 0, m; NaN when not found)
     dual_residual: float  # ||P x + q + G^T z + z_box||_inf (NaN without both duals)
     iterations: int  # -1 where the backend does not report it
-    solve_time_s: float  # s, wall time of the whole backend call, conversions included
+    solve_time_s: float  # s, wall time of the backend call, its data conversions included
 
     @property
     def action(self) -> np.ndarray | None:
@@ -123,6 +131,13 @@ def problem_arrays(problem: CBFQP) -> ProblemArrays:
                         _vector(problem.ub))  # fmt: skip
     except (AttributeError, TypeError, ValueError) as exc:
         raise InputError(f"not a CBF QP: {exc}") from exc
+    return checked_arrays(ProblemArrays(P, q, G, h, lb, ub))
+
+
+def checked_arrays(arrays: ProblemArrays) -> ProblemArrays:
+    """``arrays`` (float64 ndarrays) if their shapes agree, ``P``, ``q``, ``G``, ``h`` are finite
+    and ``lb <= ub``; :class:`InputError` naming the problem otherwise."""
+    P, q, G, h, lb, ub = arrays
     n = q.shape[0]
     if P.shape != (n, n) or lb.shape != (n,) or ub.shape != (n,):
         raise InputError(f"inconsistent shapes: P {P.shape}, q {q.shape}, lb {lb.shape}")
@@ -135,7 +150,7 @@ def problem_arrays(problem: CBFQP) -> ProblemArrays:
         raise InputError("G and h must be finite")
     if error == 3:  # lb > ub, or NaN
         raise InputError(f"invalid bounds lb={lb}, ub={ub}")
-    return ProblemArrays(P, q, G, h, lb, ub)
+    return arrays
 
 
 def make_solution(
@@ -171,5 +186,8 @@ def make_solution(
         arrays.P, arrays.q, arrays.G, arrays.h, arrays.lb, arrays.ub, x,
         z if unknown is None else unknown, zb if unknown is None else unknown,
     )  # fmt: skip
-    return Solution(solver, x, True, status, z, zb, objective, violation, dual_residual,
-                    int(iterations), float(solve_time_s))  # fmt: skip
+    return frozen_record(Solution, {
+        "solver": solver, "x": x, "found": True, "status": status, "duals_G": z, "duals_box": zb,
+        "objective": objective, "primal_residual": violation, "dual_residual": dual_residual,
+        "iterations": int(iterations), "solve_time_s": float(solve_time_s),
+    })  # fmt: skip

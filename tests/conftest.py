@@ -1,0 +1,32 @@
+"""Fixtures shared by the test modules."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from cbfqp import solvers
+
+Wrapper = Callable[[str, Callable[[], Any]], Any]
+
+
+@pytest.fixture
+def route_solves(monkeypatch: pytest.MonkeyPatch) -> Callable[[Wrapper], None]:
+    """``route_solves(wrapper)`` sends every backend call of a filter, through
+    ``solvers.solve`` or ``solvers.solve_arrays``, to ``wrapper(name, solve)``; ``solve()``
+    makes the real call. Routing again replaces the earlier wrapper."""
+    real_solve, real_arrays = solvers.solve, solvers.solve_arrays
+
+    def route(wrapper: Wrapper) -> None:
+        def solve(problem: Any, name: str, **kw: Any) -> Any:
+            return wrapper(name, lambda: real_solve(problem, name, **kw))
+
+        def solve_arrays(arrays: Any, name: str, **kw: Any) -> Any:
+            return wrapper(name, lambda: real_arrays(arrays, name, **kw))
+
+        monkeypatch.setattr(solvers, "solve", solve)
+        monkeypatch.setattr(solvers, "solve_arrays", solve_arrays)
+
+    return route
