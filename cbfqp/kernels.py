@@ -18,6 +18,8 @@ from numba import njit
 
 #: ``floor_mode`` codes of :func:`prepare_cells` (``FilterConfig.distance_floor``).
 FLOOR_MODES = {"off": 0, "all": 1, "moving": 2}
+#: The ``nonfinite`` codes of :func:`box_inputs`: the input with a NaN or an infinity.
+NONFINITE_INPUTS = {1: "obs['costmap']", 2: "obs['velocity']", 3: "action"}
 
 
 def compilable(array: np.ndarray) -> np.ndarray:
@@ -50,14 +52,16 @@ def box_inputs(
     maps: np.ndarray,
     inner: np.ndarray,
     threshold: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The inputs of a filter call on a batch of ``N``, as :meth:`cbfqp.SafetyFilter.filter`
     documents them: the nominal actions ``raw [N, 2]`` and the measured velocities ``measured
     [N, 2]`` clipped into the box ``[low, high]`` (``[2]`` each; m/s, rad/s), whether each
     changed (bool ``[N]`` each), and ``contact`` (bool ``[N]``): a flat cell ``inner [I]`` of the
     last frame of ``maps [N, K, HW]`` occupied (above ``threshold``).
 
-    Returns ``(nominal, projected, velocity, velocity_clipped, contact)``."""
+    Returns ``(nonfinite, nominal, projected, velocity, velocity_clipped, contact)``:
+    ``nonfinite`` is the first input with a NaN or an infinity (``NONFINITE_INPUTS``: 0 none,
+    1 ``maps``, 2 ``measured``, 3 ``raw``; the other outputs are then meaningless)."""
     n = raw.shape[0]
     nominal = np.empty((n, 2))
     velocity = np.empty((n, 2))
@@ -65,6 +69,14 @@ def box_inputs(
     clipped = np.zeros(n, np.bool_)
     contact = np.zeros(n, np.bool_)
     last = maps.shape[1] - 1
+    for k in range(n):
+        for f in range(last + 1):
+            if not all_finite(maps[k, f]):
+                return 1, nominal, projected, velocity, clipped, contact
+    for values, code in ((measured, 2), (raw, 3)):
+        for k in range(n):
+            if not (np.isfinite(values[k, 0]) and np.isfinite(values[k, 1])):
+                return code, nominal, projected, velocity, clipped, contact
     for k in range(n):
         for j in range(2):
             a = min(max(raw[k, j], low[j]), high[j])
@@ -77,7 +89,7 @@ def box_inputs(
             if maps[k, last, inner[i]] > threshold:
                 contact[k] = True
                 break
-    return nominal, projected, velocity, clipped, contact
+    return 0, nominal, projected, velocity, clipped, contact
 
 
 @njit(cache=True)
@@ -131,7 +143,7 @@ def prepare_cells(
     """The occupied cells of the last frame and the rows of their conditions, for a batch.
 
     ``maps [N, K, HW]`` (any numeric dtype; occupied above ``threshold``; frames oldest first),
-    ``table [5, HW]`` the per-cell ``x, y, r`` (m), velocity factor and lower bound of
+    ``table [HW, 5]`` the per-cell ``x, y, r`` (m), velocity factor and lower bound of
     :meth:`cbfqp.world_model.QuasiStaticModel._cell_table`, ``floor_candidate [HW]`` bool,
     ``v0 [N]`` the measured speeds (m/s).
 
@@ -176,16 +188,16 @@ def prepare_cells(
         vt = v0[k] * t_h
         for p in range(starts[k], starts[k + 1]):
             c = np.int64(cells[p])
-            r = table[2, c]
-            h = min(r - vt * table[3, c] - r_min, r_max)
+            r = table[c, 2]
+            h = min(r - vt * table[c, 3] - r_min, r_max)
             occupied[0, p] = k
             occupied[1, p] = c
             occupied[2, p] = k * hw + c
-            occupied_xyh[0, p] = table[0, c]
-            occupied_xyh[1, p] = table[1, c]
+            occupied_xyh[0, p] = table[c, 0]
+            occupied_xyh[1, p] = table[c, 1]
             occupied_xyh[2, p] = h
             h_dense[k, c] = h
-            if table[4, c] < _required(h, alpha, no_worse):
+            if table[c, 4] < _required(h, alpha, no_worse):
                 positions[n_sel] = p
                 n_sel += 1
                 considered[k, c] = True
@@ -251,7 +263,9 @@ def arc(v: float, w: float, dt: float, taylor_phi: float) -> tuple[float, ...]:
 
 @njit(cache=True)
 def robot_constants(action: np.ndarray, dt: float, t_h: float, taylor_phi: float) -> np.ndarray:
-    """:func:`cbfqp.world_model._robot_constants` ``[N, 9]`` of the actions ``[N, 2]``."""
+    """Per-robot ``[N, 9]`` of the actions ``[N, 2]`` (m/s, rad/s): cos, sin of ``phi``,
+    ``R(-phi) p``, ``v t_h``, ``d d'/dv`` (= ``-R(-phi) dp/dv``, the same for every cell) and
+    ``R(-phi) dp/dw``, from the arc of :func:`cbfqp.world_model.unicycle_arc` (:func:`arc`)."""
     n = action.shape[0]
     out = np.empty((n, 9))
     for k in range(n):
@@ -276,7 +290,7 @@ def points_next(
     x: np.ndarray,
     y: np.ndarray,
     weight: np.ndarray,
-    consts: np.ndarray,
+    action: np.ndarray,
     dt: float,
     t_h: float,
     r_min: float,
@@ -284,12 +298,14 @@ def points_next(
     rho_floor: float,
     closing_only: bool,
     jacobian: bool,
+    taylor_phi: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``min(f, cap)`` ``[P]`` (m) and the Jacobian of the uncapped ``f`` ``[P, 2]`` (zeros
     ``[0, 2]`` unless ``jacobian``) of the points ``(x, y)`` (m, robot frame) of robots
-    ``robot [P]``, each row of ``consts [N, 9]`` being
-    :func:`cbfqp.world_model._robot_constants` of its robot; ``weight [P]`` multiplies ``t_h``
-    (0: a distance-floor row). The formulas of :func:`cbfqp.world_model._points_next`."""
+    ``robot [P]`` under ``action [N, 2]`` (m/s, rad/s; the arc's Taylor series below
+    ``|w dt| = taylor_phi``); ``weight [P]`` multiplies ``t_h`` (0: a distance-floor row). The
+    formulas of :func:`cbfqp.world_model._points_next`."""
+    consts = robot_constants(action, dt, t_h, taylor_phi)
     p = robot.shape[0]
     f = np.empty(p)
     jac = np.empty((p if jacobian else 0, 2))
@@ -364,7 +380,10 @@ def qp_residuals(
     (:func:`cbfqp.solvers.solution.make_solution`)."""
     n = x.shape[0]
     m = G.shape[0]
-    px = P @ x
+    px = np.zeros(n)  # P x by hand: numba's ``@`` calls BLAS, which costs more than n * n terms
+    for i in range(n):
+        for j in range(n):
+            px[i] += P[i, j] * x[j]
     objective = 0.0
     violation = 0.0
     for i in range(n):
@@ -525,16 +544,20 @@ def linear_rows(
 
 
 @njit(cache=True)
-def tight_rows(G: np.ndarray, b: np.ndarray, x: np.ndarray, tol: float) -> np.ndarray:
-    """Bool ``[M]``: rows of ``G x <= b`` within ``tol (1 + |b|)`` of equality at ``x``."""
+def kept_rows(
+    G: np.ndarray, b: np.ndarray, x: tuple[float, float, float], duals: np.ndarray, tol: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bool ``[M]``: rows of ``G x <= b`` (``G [M, 3]``) within ``tol (1 + |b|)`` of equality at
+    ``x``; and ``duals [M]`` clipped below at 0 (empty when ``duals`` is: unknown)."""
     m = b.shape[0]
     tight = np.empty(m, np.bool_)
     for r in range(m):
-        gx = 0.0
-        for j in range(G.shape[1]):
-            gx += G[r, j] * x[j]
+        gx = G[r, 0] * x[0] + G[r, 1] * x[1] + G[r, 2] * x[2]
         tight[r] = b[r] - gx <= tol * (1.0 + abs(b[r]))
-    return tight
+    clipped = np.empty(duals.shape[0])
+    for r in range(duals.shape[0]):
+        clipped[r] = max(duals[r], 0.0)
+    return tight, clipped
 
 
 @njit(cache=True)

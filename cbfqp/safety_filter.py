@@ -170,6 +170,7 @@ def _solvers() -> ModuleType:
 
 
 _NO_JACOBIAN = np.zeros((0, 2))  # what _cells passes to the finite check without a Jacobian
+_NO_DUALS = np.zeros(0)  # what _solve_robot passes for a solution without duals
 _FD_STEP = 1e-5  # (m/s, rad/s) central-difference step for models that return no Jacobian
 _ACTIVE_TOL = 1e-7  # m, a row within this of equality (scaled by 1 + |b|) counts as active
 #: (m/s, rad/s) trust region of re-linearised round 1, doubled each further round (module doc)
@@ -276,14 +277,17 @@ for _name in _DENSE_FIELDS:  # after the dataclass is built: the fields stay req
     setattr(FilterResult, _name, _Dense(_name))
 
 
-def _as_numeric(name: str, value: Any) -> np.ndarray:
+def _as_numeric(name: str, value: Any, *, check_finite: bool = True) -> np.ndarray:
+    """``value`` as a numeric array; :class:`InputError` if it is not one or, with
+    ``check_finite``, if it has a NaN or an infinity (the filter checks its main inputs in
+    ``kernels.box_inputs`` instead, in the pass that reads them)."""
     try:
         array = np.asarray(value)
     except (TypeError, ValueError) as exc:
         raise InputError(f"{name} is not an array of numbers: {exc}") from exc
     if array.dtype.kind not in "biuf":
         raise InputError(f"{name} must be numeric (bool, int or float), got dtype {array.dtype}")
-    if array.dtype.kind == "f" and not _all_finite(array):  # ints are always finite
+    if check_finite and array.dtype.kind == "f" and not _all_finite(array):  # ints are finite
         raise InputError(f"{name} contains NaN or inf")
     return array
 
@@ -303,7 +307,9 @@ def _check_shape(name: str, array: np.ndarray, expected: tuple[int, ...], what: 
 def _validate(
     obs: Any, action: Any, config: FilterConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """``(costmap [N,K,H,W], velocity [N,2], action [N,2], batched)`` or :class:`InputError`."""
+    """``(costmap [N,K,H,W], velocity [N,2], action [N,2], batched)`` or :class:`InputError`
+    for a missing key, a wrong shape or dtype; ``filter`` checks the three for NaN and inf (in
+    ``kernels.box_inputs``)."""
     if not isinstance(obs, Mapping):
         raise InputError(
             f"obs must be a dict with 'costmap' and 'velocity', got {type(obs).__name__}"
@@ -311,7 +317,7 @@ def _validate(
     for key in ("costmap", "velocity"):
         if key not in obs:
             raise InputError(f"obs is missing key {key!r} (has {sorted(obs)})")
-    costmap = _as_numeric("obs['costmap']", obs["costmap"])
+    costmap = _as_numeric("obs['costmap']", obs["costmap"], check_finite=False)
     grid = config.grid.shape
     if costmap.ndim not in (3, 4) or costmap.shape[-2:] != grid or costmap.shape[-3] < 1:
         raise InputError(
@@ -326,11 +332,11 @@ def _validate(
     n = costmap.shape[0]
     lead = (n,) if batched else ()
     what = "(N, 2)" if batched else "(2,)"
-    velocity = _as_numeric("obs['velocity']", obs["velocity"])
+    velocity = _as_numeric("obs['velocity']", obs["velocity"], check_finite=False)
     _check_shape("obs['velocity']", velocity, (*lead, 2), what)
     if "goal" in obs:
         _check_shape("obs['goal']", _as_numeric("obs['goal']", obs["goal"]), (*lead, 2), what)
-    act = _as_numeric("action", action)
+    act = _as_numeric("action", action, check_finite=False)
     _check_shape("action", act, (*lead, 2), what)
     velocity = velocity.astype(np.float64).reshape(n, 2)
     return costmap, velocity, act.astype(np.float64).reshape(n, 2), batched
@@ -637,11 +643,13 @@ class SafetyFilter:
         hw = costmap.shape[2] * costmap.shape[3]
         # the nominal action projected and the measured velocity clipped into the box (module
         # doc: the clip never loosens for v0 > v_max), and the contact flags, in one pass
-        nominal, projected, velocity, velocity_clipped, contact = kernels.box_inputs(
+        nonfinite, nominal, projected, velocity, velocity_clipped, contact = kernels.box_inputs(
             raw, measured, self._low, self._high,
             kernels.compilable(costmap.reshape(n, costmap.shape[1], hw)), self._inner_cells,
             float(cfg.occupancy_threshold),
         )  # fmt: skip
+        if nonfinite:
+            raise InputError(f"{kernels.NONFINITE_INPUTS[nonfinite]} contains NaN or inf")
         self._nonfinite = np.zeros(n, dtype=bool)
         self._any_nonfinite = False
         self._seen, self._layout = [], None
@@ -880,8 +888,11 @@ class SafetyFilter:
         (v_lo, w_lo), (v_hi, w_hi) = self._box
         v, w, eps = sol.x.tolist()
         v, w, eps = min(max(v, v_lo), v_hi), min(max(w, w_lo), w_hi), max(eps, 0.0)
-        tight = kernels.tight_rows(G, b, np.array([v, w, eps]), _ACTIVE_TOL)
-        duals = None if sol.duals_G is None else np.maximum(sol.duals_G, 0.0)
+        known = sol.duals_G is not None
+        tight, duals = kernels.kept_rows(
+            G, b, (v, w, eps), sol.duals_G if known else _NO_DUALS, _ACTIVE_TOL
+        )
+        duals = duals if known else None
         return _RoundSolution(v, w, eps, sol.solver, sol.primal_residual, sol.dual_residual, m,
                               cell, duals, tight)  # fmt: skip
 

@@ -154,15 +154,6 @@ def unicycle_arc(v: Any, w: Any, dt: float, xp: ModuleType = np) -> tuple[Any, .
     return vdt * a, vdt * b, phi, dt * a, dt * b, vdt * dt * da, vdt * dt * db
 
 
-def _robot_constants(action: np.ndarray, dt: float, t_h: float) -> np.ndarray:
-    """Per-robot ``[N, 9]``: cos, sin of ``phi``, ``R(-phi) p``, ``v t_h``, ``d d'/dv``
-    (= ``-R(-phi) dp/dv``, the same for every cell) and ``R(-phi) dp/dw``, from the arc of
-    :func:`unicycle_arc` under ``action [N, 2]`` (m/s, rad/s); one compiled loop
-    (:func:`cbfqp.kernels.robot_constants`)."""
-    a = np.ascontiguousarray(action, dtype=np.float64).reshape(-1, 2)
-    return kernels.robot_constants(a, float(dt), float(t_h), _TAYLOR_PHI)
-
-
 @dataclass(frozen=True)
 class QuasiStaticPrepared:
     """Occupied cells of the last frame of a batch as flat lists (:class:`QuasiStaticModel`)."""
@@ -346,7 +337,7 @@ class QuasiStaticModel:
                 "robot": row_robot[pick], "cell": row_cell[pick], "x": rows[0, pick],
                 "y": rows[1, pick], "h": rows[2, pick],
             })  # fmt: skip
-        x, y, h_rows, weight = rows
+        x, y, h_rows, weight = rows[0], rows[1], rows[2], rows[3]  # (iterating is slower)
         return frozen_record(QuasiStaticPrepared, {
             "n": n, "robot": occupied[0], "cell": occupied[1], "x": occupied_xyh[0],
             "y": occupied_xyh[1], "h": h.reshape(n, height, width),
@@ -363,7 +354,7 @@ class QuasiStaticModel:
     def _cell_table(self, barrier: CostmapBarrier) -> tuple[np.ndarray, np.ndarray]:
         """Action- and velocity-independent constants per flat cell, cached per barrier.
 
-        ``[5, H * W]``: x, y, r (m), the velocity factor of eq. 6, and the lower bound
+        ``[H * W, 5]``: x, y, r (m), the velocity factor of eq. 6, and the lower bound
         ``r - v_abs_max (dt + t_h) - r_min`` of ``f`` over the box (``+inf`` inside the robot's
         own disc: never considered); ``[H * W]`` bool: the cell gets a distance-floor row when
         occupied (``r - v_abs_max dt - r_min < required_next(min(r - r_min, r_max))``, outside
@@ -377,7 +368,8 @@ class QuasiStaticModel:
         lower = np.where(inside, np.inf, r - c.bounds.v_abs_max * (self.dt + c.t_h) - c.r_min)
         h0 = np.minimum(r - c.r_min, c.r_max)
         floor = (r - c.bounds.v_abs_max * self.dt - c.r_min < required_next(h0, c)) & ~inside
-        table = np.stack([x, y, r, factor, lower])
+        # cell-major: the kernel reads the five constants of one cell together (one cache line)
+        table = np.stack([x, y, r, factor, lower], axis=1)
         self._tables = (barrier, table, floor)
         return table, floor
 
@@ -458,8 +450,9 @@ def _points_next(
     ``t_h`` times the weight where the velocity term applies, else 0; ``|d'|`` is floored at
     ``_RHO_FLOOR``. The loop is :func:`cbfqp.kernels.points_next`.
     """
-    consts = _robot_constants(action, dt, t_h)
+    a = np.ascontiguousarray(action, dtype=np.float64).reshape(-1, 2)
     f, jac = kernels.points_next(
-        robot, x, y, weight, consts, dt, t_h, r_min, cap, _RHO_FLOOR, closing_only, jacobian
-    )
+        robot, x, y, weight, a, float(dt), float(t_h), r_min, cap, _RHO_FLOOR, closing_only,
+        jacobian, _TAYLOR_PHI,
+    )  # fmt: skip
     return f, (jac if jacobian else None)

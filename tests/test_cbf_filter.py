@@ -237,8 +237,26 @@ def test_any_world_model_plugs_in() -> None:
             np.zeros(2),
             r"\(2, 2\)",
         ),
-        ({"costmap": np.full((4, 64, 64), np.nan), "velocity": np.zeros(2)}, np.zeros(2), "NaN"),
-        ({"costmap": np.zeros((4, 64, 64)), "velocity": np.zeros(2)}, [np.inf, 0], "NaN or inf"),
+        (
+            {"costmap": np.full((4, 64, 64), np.nan), "velocity": np.zeros(2)},
+            np.zeros(2),
+            r"obs\['costmap'\] contains NaN",
+        ),
+        (
+            {"costmap": np.zeros((4, 64, 64)), "velocity": np.zeros(2)},
+            [np.inf, 0],
+            "action contains NaN or inf",
+        ),
+        (
+            {"costmap": np.zeros((4, 64, 64)), "velocity": np.array([0.0, np.nan], np.float32)},
+            np.zeros(2),
+            r"obs\['velocity'\] contains NaN",
+        ),
+        (
+            {"costmap": np.zeros((4, 64, 64)), "velocity": np.zeros(2), "goal": [np.nan, 0]},
+            [0, 0],
+            r"obs\['goal'\] contains NaN",
+        ),
         (
             {"costmap": np.zeros((4, 64, 64)), "velocity": np.array(["a", "b"])},
             np.zeros(2),

@@ -11,7 +11,7 @@ from cbfqp.alm import _LAGRANGIAN_CAP, _box_excess
 from cbfqp.barrier import required_next
 from cbfqp.exceptions import InputError
 from cbfqp.qp import linearise, objective_vector, prunable
-from cbfqp.world_model import _robot_constants, floor_cells
+from cbfqp.world_model import _TAYLOR_PHI, floor_cells
 
 RNG_SEED = 7
 
@@ -85,9 +85,9 @@ def test_points_next_matches_numpy(closing_only: bool) -> None:
     weight = (rng.random(p) < 0.8).astype(float)
     action = np.column_stack([rng.uniform(0, 1, n), rng.uniform(-1.5, 1.5, n)])
     action[0, 1] = 0.0  # the straight-line limit of the arc
-    consts = _robot_constants(action, dt, t_h)
+    consts = kernels.robot_constants(action, dt, t_h, _TAYLOR_PHI)
     f, jac = kernels.points_next(
-        robot, x, y, weight, consts, dt, t_h, r_min, np.inf, 1e-9, closing_only, True
+        robot, x, y, weight, action, dt, t_h, r_min, np.inf, 1e-9, closing_only, True, _TAYLOR_PHI
     )
     c, s, qx, qy, vth = consts.T[:5, robot]
     dx, dy = c * x + s * y - qx, c * y - s * x - qy
@@ -97,15 +97,14 @@ def test_points_next_matches_numpy(closing_only: bool) -> None:
     want = rho - vth * weight * factor - r_min
     np.testing.assert_allclose(f, want, rtol=0, atol=1e-12)
     capped, _ = kernels.points_next(
-        robot, x, y, weight, consts, dt, t_h, r_min, 2.0, 1e-9, closing_only, False
+        robot, x, y, weight, action, dt, t_h, r_min, 2.0, 1e-9, closing_only, False, _TAYLOR_PHI
     )
     np.testing.assert_array_equal(capped, np.minimum(f, 2.0))
     step = 1e-6  # the Jacobian against central differences of the kernel itself
 
     def shifted(d: np.ndarray) -> np.ndarray:
-        consts = _robot_constants(action + d, dt, t_h)
-        args = (dt, t_h, r_min, np.inf, 1e-9, closing_only, False)
-        return kernels.points_next(robot, x, y, weight, consts, *args)[0]
+        args = (dt, t_h, r_min, np.inf, 1e-9, closing_only, False, _TAYLOR_PHI)
+        return kernels.points_next(robot, x, y, weight, action + d, *args)[0]
 
     for k in range(2):
         d = np.zeros((n, 2))
@@ -203,8 +202,12 @@ def test_qp_residuals_and_checks_match_numpy() -> None:
     assert kernels.qp_data_error(P, bad_q, G, h, lb, ub) == 1
     assert kernels.qp_data_error(P, q, G, bad_h, lb, ub) == 2
     assert kernels.qp_data_error(P, q, G, h, bad_lb, ub) == 3
-    tight = kernels.tight_rows(G, G @ x + np.where(np.arange(7) < 3, 0.0, 1.0), x, 1e-7)
+    duals = np.linspace(-1.0, 2.0, 7)
+    b = G @ x + np.where(np.arange(7) < 3, 0.0, 1.0)
+    tight, clipped = kernels.kept_rows(G, b, tuple(x.tolist()), duals, 1e-7)
     np.testing.assert_array_equal(tight, np.arange(7) < 3)
+    np.testing.assert_array_equal(clipped, np.maximum(duals, 0.0))
+    assert kernels.kept_rows(G, b, tuple(x.tolist()), np.zeros(0), 1e-7)[1].shape == (0,)
     upper, lower = kernels.daqp_bounds(lb, ub, h, -1e30)
     np.testing.assert_array_equal(upper, np.concatenate([ub, h]))
     np.testing.assert_array_equal(lower, np.concatenate([lb, np.full(7, -1e30)]))
@@ -252,9 +255,10 @@ def test_box_inputs_and_objective_match_numpy() -> None:
     maps[:, -1, inner] = 0.0
     maps[2, -1, inner[3]] = 1.0  # contact in the last frame
     maps[3, 0, inner[3]] = 1.0  # an earlier frame: no contact
-    nominal, projected, velocity, clipped, contact = kernels.box_inputs(
+    nonfinite, nominal, projected, velocity, clipped, contact = kernels.box_inputs(
         raw, measured, low, high, maps, inner, config.occupancy_threshold
     )
+    assert nonfinite == 0
     np.testing.assert_array_equal(nominal, np.clip(raw, low, high))
     np.testing.assert_array_equal(velocity, np.clip(measured, low, high))
     np.testing.assert_array_equal(projected, (np.clip(raw, low, high) != raw).any(axis=1))
@@ -269,6 +273,33 @@ def test_box_inputs_and_objective_match_numpy() -> None:
         velocity, nominal, weights, slack, config.slack_weight, config.slack_quadratic
     )
     np.testing.assert_array_equal(objective, expected)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_box_inputs_names_the_first_nonfinite_input(dtype: type) -> None:
+    config = FilterConfig()
+    low, high = config.bounds.low, config.bounds.high
+    inner = np.flatnonzero(CostmapBarrier(config).r.ravel() <= config.robot_radius)
+
+    def code(maps: np.ndarray, measured: np.ndarray, raw: np.ndarray) -> int:
+        return kernels.box_inputs(raw, measured, low, high, maps, inner, 0.5)[0]
+
+    maps, pair = np.zeros((3, 4, 64 * 64), dtype=dtype), np.zeros((3, 2))
+    assert code(maps, pair, pair) == 0
+    for bad in (np.nan, np.inf, -np.inf):
+        for frame in (0, 3):  # every frame is checked, not only the last
+            broken = maps.copy()
+            broken[2, frame, 4095] = bad
+            assert code(broken, pair, pair) == 1
+        broken_pair = pair.copy()
+        broken_pair[1, 1] = bad
+        assert code(maps, broken_pair, pair) == 2
+        assert code(maps, pair, broken_pair) == 3
+        assert code(maps, broken_pair, broken_pair) == 2  # the velocity is named first
+    strided = np.zeros((3, 4, 2 * 64 * 64), dtype=dtype)[:, :, ::2]  # not contiguous
+    strided[0, 1, 7] = np.nan
+    assert code(strided, pair, pair) == 1
+    assert code(np.zeros((3, 4, 64 * 64), dtype=np.uint8), pair, pair) == 0
 
 
 def test_any_true() -> None:

@@ -7,9 +7,16 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cbfqp import BarrierPrediction, CostmapBarrier, FilterConfig, QuasiStaticModel, WorldModel
+from cbfqp import (
+    BarrierPrediction,
+    CostmapBarrier,
+    FilterConfig,
+    QuasiStaticModel,
+    WorldModel,
+    kernels,
+)
 from cbfqp.barrier import required_next
-from cbfqp.world_model import _arc_scalar, _robot_constants, floor_cells, unicycle_arc
+from cbfqp.world_model import _TAYLOR_PHI, _arc_scalar, floor_cells, unicycle_arc
 
 BAR = CostmapBarrier()
 MODEL = QuasiStaticModel()
@@ -155,9 +162,15 @@ def test_compiled_robot_constants_match_the_numpy_arc() -> None:
         -(cs * px_v + sn * py_v), sn * px_v - cs * py_v,
         cs * px_w + sn * py_w, cs * py_w - sn * px_w,
     ])  # fmt: skip
-    np.testing.assert_allclose(_robot_constants(action, 0.1, 0.3), expected, rtol=0, atol=1e-15)
-    one_by_one = np.vstack([_robot_constants(a[None], 0.1, 0.3) for a in action])
-    np.testing.assert_array_equal(one_by_one, _robot_constants(action, 0.1, 0.3))
+    np.testing.assert_allclose(
+        kernels.robot_constants(action, 0.1, 0.3, _TAYLOR_PHI), expected, rtol=0, atol=1e-15
+    )
+    one_by_one = np.vstack(
+        [kernels.robot_constants(a[None], 0.1, 0.3, _TAYLOR_PHI) for a in action]
+    )
+    np.testing.assert_array_equal(
+        one_by_one, kernels.robot_constants(action, 0.1, 0.3, _TAYLOR_PHI)
+    )
     arc = np.array(unicycle_arc(action[:, 0], action[:, 1], 0.1)).T
     np.testing.assert_allclose([_arc_scalar(v, w, 0.1) for v, w in action], arc, atol=1e-16)
 
