@@ -139,7 +139,7 @@ def prepare_cells(
     alpha: float,
     no_worse: bool,
     floor_mode: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The occupied cells of the last frame and the rows of their conditions, for a batch.
 
     ``maps [N, K, HW]`` (any numeric dtype; occupied above ``threshold``; frames oldest first),
@@ -153,8 +153,6 @@ def prepare_cells(
       occupied cells, in robot then cell order;
     * ``occupied_xyh [3, P]``: their ``x``, ``y`` (m) and ``h = min(r - v0 t_h factor - r_min,
       r_max)`` (m);
-    * ``h [N, HW]``: the dense current barrier (``r_max`` on free cells);
-    * ``considered [N, HW]`` bool;
     * ``row_index [3, C + F]`` int64: robot, cell and position among the occupied cells of the
       rows: per robot, its considered cells, then its cells with a distance-floor row (``C``
       and ``F`` in all);
@@ -178,8 +176,6 @@ def prepare_cells(
     starts[n] = count
     occupied = np.empty((3, count), np.int64)
     occupied_xyh = np.empty((3, count))
-    h_dense = np.full((n, hw), r_max)
-    considered = np.zeros((n, hw), np.bool_)
     positions = np.empty(2 * count, np.int64)
     floor_h = np.empty(count)
     n_sel = 0
@@ -196,11 +192,9 @@ def prepare_cells(
             occupied_xyh[0, p] = table[c, 0]
             occupied_xyh[1, p] = table[c, 1]
             occupied_xyh[2, p] = h
-            h_dense[k, c] = h
             if table[c, 4] < _required(h, alpha, no_worse):
                 positions[n_sel] = p
                 n_sel += 1
-                considered[k, c] = True
             if floor_mode != 0 and floor_candidate[c]:
                 moving = floor_mode == 1
                 for f in range(last):  # "moving": not occupied in every earlier frame
@@ -236,7 +230,7 @@ def prepare_cells(
         row_index[2, i] = q
         rows[0, i] = occupied_xyh[0, q]
         rows[1, i] = occupied_xyh[1, q]
-    return occupied, occupied_xyh, h_dense, considered, row_index, rows, positions[:n_sel].copy()
+    return occupied, occupied_xyh, row_index, rows, positions[:n_sel].copy()
 
 
 @njit(cache=True)

@@ -39,6 +39,7 @@ first prediction (optional too; the deep model's variant b offers both).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -163,8 +164,10 @@ class QuasiStaticPrepared:
     cell: np.ndarray  # [P] int, flat cell index i * W + j
     x: np.ndarray  # [P] robot-frame cell centre, m (forward)
     y: np.ndarray  # [P] m (left)
-    h: np.ndarray  # [N, H, W] float64 current barrier (dense), m
-    considered: np.ndarray  # [N, H, W] bool
+    # [N, H, W] float64 current barrier (dense), m; given as an array, or as a function without
+    # arguments that builds it on first read (_Grid)
+    h: np.ndarray
+    considered: np.ndarray  # [N, H, W] bool (given like h)
     t_h: float  # s, barrier parameters of the config used by `prepare`
     r_min: float  # m
     r_max: float  # m
@@ -195,6 +198,48 @@ class QuasiStaticPrepared:
         rows = ConditionRows(robot, cell, x, y, h, weight)
         rows.freeze()
         return rows
+
+
+class _Grid:
+    """Descriptor of a dense field of :class:`QuasiStaticPrepared`: it holds an array, or a
+    function that builds it, called on the first read and replaced by its array."""
+
+    def __init__(self, name: str) -> None:
+        self._name = name
+
+    def __get__(self, obj: QuasiStaticPrepared | None, owner: type | None = None) -> np.ndarray:
+        if obj is None:  # no class-level value: the dataclass field has no default
+            raise AttributeError(self._name)
+        value = obj.__dict__[self._name]
+        if callable(value):
+            value = obj.__dict__[self._name] = value()
+        return value
+
+    def __set__(self, obj: QuasiStaticPrepared, value: Any) -> None:
+        obj.__dict__[self._name] = value  # only __init__ sets it (the dataclass is frozen)
+
+
+for _name in ("h", "considered"):  # after the dataclass is built: the fields stay required
+    setattr(QuasiStaticPrepared, _name, _Grid(_name))
+
+
+def _dense_h(
+    n: int, height: int, width: int, occupied: np.ndarray, h: np.ndarray, r_max: float
+) -> np.ndarray:
+    """``[N, H, W]``: ``h`` (m) on the ``occupied [3, P]`` cells (robot, cell rows of
+    :func:`cbfqp.kernels.prepare_cells`), ``r_max`` elsewhere."""
+    dense = np.full((n, height * width), r_max)
+    dense[occupied[0], occupied[1]] = h
+    return dense.reshape(n, height, width)
+
+
+def _dense_considered(
+    n: int, height: int, width: int, occupied: np.ndarray, selected: np.ndarray
+) -> np.ndarray:
+    """Bool ``[N, H, W]``: the occupied cells at the positions ``selected``."""
+    dense = np.zeros((n, height * width), dtype=bool)
+    dense[occupied[0, selected], occupied[1, selected]] = True
+    return dense.reshape(n, height, width)
 
 
 @dataclass(frozen=True)
@@ -322,7 +367,7 @@ class QuasiStaticModel:
         table, floor_candidate = self._cell_table(barrier)
         v0 = np.ascontiguousarray(np.asarray(velocity, dtype=np.float64).reshape(n, 2)[:, 0])
         maps = kernels.compilable(costmap.reshape(n, frames, hw))
-        occupied, occupied_xyh, h, considered, row_index, rows, selected = kernels.prepare_cells(
+        occupied, occupied_xyh, row_index, rows, selected = kernels.prepare_cells(
             maps, float(c.occupancy_threshold), table, floor_candidate, v0, c.t_h, c.r_min,
             c.r_max, c.alpha, c.unsafe_cells == "no_worse", kernels.FLOOR_MODES[c.distance_floor],
         )  # fmt: skip
@@ -340,8 +385,12 @@ class QuasiStaticModel:
         x, y, h_rows, weight = rows[0], rows[1], rows[2], rows[3]  # (iterating is slower)
         return frozen_record(QuasiStaticPrepared, {
             "n": n, "robot": occupied[0], "cell": occupied[1], "x": occupied_xyh[0],
-            "y": occupied_xyh[1], "h": h.reshape(n, height, width),
-            "considered": considered.reshape(n, height, width), "t_h": c.t_h, "r_min": c.r_min,
+            "y": occupied_xyh[1],
+            # the dense grids, built on first read (the filter's path never reads them)
+            "h": functools.partial(_dense_h, n, height, width, occupied, occupied_xyh[2], c.r_max),
+            "considered": functools.partial(_dense_considered, n, height, width, occupied,
+                                            selected),
+            "t_h": c.t_h, "r_min": c.r_min,
             "r_max": c.r_max, "selected": selected, "closing_only": barrier.closing_only,
             "floor": floor,
             # the cached property, from the same pass
