@@ -413,9 +413,13 @@ def all_finite(values: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def any_true(flags: np.ndarray) -> bool:
-    """``flags.any()`` of a 1-D bool array, without numpy's per-call overhead."""
-    return np.any(flags)
+def any_at(flags: np.ndarray, index: np.ndarray) -> bool:
+    """``flags[index].any()`` of a 1-D bool array at int positions ``index``, without the
+    gathered copy and numpy's per-call overhead."""
+    for i in index:  # noqa: SIM110 (a loop numba compiles, not a generator)
+        if flags[i]:
+            return True
+    return False
 
 
 @njit(cache=True)

@@ -162,9 +162,9 @@ def objective_vector(nominal: np.ndarray, config: FilterConfig) -> np.ndarray:
     ``nominal`` ``(v m/s, w rad/s)`` ``[2]`` or ``[N, 2]``."""
     wv, ww = config.action_weights
     a = np.asarray(nominal, dtype=np.float64)
-    q = kernels.objective_vectors(a.reshape(-1, 2), -2.0 * wv * wv, -2.0 * ww * ww,
-                                  config.slack_weight)  # fmt: skip
-    return q.reshape(*a.shape[:-1], 3)
+    batch = a if a.ndim == 2 else a.reshape(-1, 2)
+    q = kernels.objective_vectors(batch, -2.0 * wv * wv, -2.0 * ww * ww, config.slack_weight)
+    return q if a.ndim == 2 else q.reshape(*a.shape[:-1], 3)
 
 
 def make_qp(

@@ -572,8 +572,8 @@ class SafetyFilter:
         index = None
         if n > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
             index = np.argsort(cells.robot, kind="stable")
-        inner = self._inner[cells.cell]
-        if kernels.any_true(inner):
+        if kernels.any_at(self._inner, cells.cell):
+            inner = self._inner[cells.cell]
             index = np.flatnonzero(~inner) if index is None else index[~inner[index]]
         key = (cells.robot, cells.cell, cells.h)
         picked = key if index is None else tuple(a[index] for a in key)
@@ -712,27 +712,26 @@ class SafetyFilter:
         grids = _DenseOutputs(
             functools.partial(self._dense_outputs, prepared, safe.copy(), dense, out, bad)
         )
-        fields = dict(
-            action=safe,
-            nominal=raw,
-            projected=projected,
-            velocity_clipped=velocity_clipped,
-            contact=contact,
-            status=out.status,
-            slack=slack,
-            objective=objective,
-            r_c=r_c,
-            solver=out.solver,
-            solve_time_s=np.array(out.solve_time),
-            iterations=np.array(out.iterations, dtype=np.int64),
-            primal_residual=np.array(out.primal),
-            dual_residual=np.array(out.dual),
-            num_rows=np.array(out.num_rows, dtype=np.int64),
-            filter_time_s=time.perf_counter() - start,
-        )
-        if not batched:
-            return frozen_record(FilterResult, _unbatch(fields, grids))
-        return frozen_record(FilterResult, fields | dict.fromkeys(_DENSE_FIELDS, grids))
+        arrays = {"action": safe, "nominal": raw, "projected": projected,
+                  "velocity_clipped": velocity_clipped, "contact": contact, "slack": slack,
+                  "objective": objective, "r_c": r_c}  # fmt: skip
+        per_robot = {"status": (out.status, None), "solver": (out.solver, None),
+                     "solve_time_s": (out.solve_time, np.float64),
+                     "iterations": (out.iterations, np.int64),
+                     "primal_residual": (out.primal, np.float64),
+                     "dual_residual": (out.dual, np.float64),
+                     "num_rows": (out.num_rows, np.int64)}  # fmt: skip
+        if batched:
+            fields = arrays | dict.fromkeys(_DENSE_FIELDS, grids)
+            fields |= {name: values if dtype is None else np.array(values, dtype=dtype)
+                       for name, (values, dtype) in per_robot.items()}  # fmt: skip
+        else:  # one robot: its entries (numpy scalars of each field's dtype, as indexing gives)
+            fields = {name: value[0] for name, value in arrays.items()}
+            fields |= {name: values[0] if dtype is None else dtype(values[0])
+                       for name, (values, dtype) in per_robot.items()}  # fmt: skip
+            fields |= dict.fromkeys(_DENSE_FIELDS, grids.first())
+        fields["filter_time_s"] = time.perf_counter() - start
+        return frozen_record(FilterResult, fields)
 
     def _dense_outputs(
         self,
@@ -1053,15 +1052,6 @@ def _empty_result(grid: tuple[int, int], start: float) -> FilterResult:
         num_rows=empty(dtype=np.int64),
         filter_time_s=time.perf_counter() - start,
     )
-
-
-def _unbatch(fields: dict[str, Any], dense: _DenseOutputs) -> dict[str, Any]:
-    """The fields of a :class:`FilterResult` for a batch of one without the leading axis, from
-    the batched ``fields`` but the dense ones; those (``_DENSE_FIELDS``) from ``dense``, still
-    deferred."""
-    out = {name: value[0] for name, value in fields.items() if name != "filter_time_s"}
-    out["filter_time_s"] = fields["filter_time_s"]
-    return out | dict.fromkeys(_DENSE_FIELDS, dense.first())
 
 
 _DEFAULT_FILTERS: dict[tuple[FilterConfig, str | None, int], SafetyFilter] = {}

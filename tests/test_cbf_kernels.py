@@ -302,10 +302,11 @@ def test_box_inputs_names_the_first_nonfinite_input(dtype: type) -> None:
     assert code(np.zeros((3, 4, 64 * 64), dtype=np.uint8), pair, pair) == 0
 
 
-def test_any_true() -> None:
-    assert not kernels.any_true(np.zeros(0, dtype=bool))
-    assert not kernels.any_true(np.zeros(5, dtype=bool))
-    assert kernels.any_true(np.arange(5) == 4)
+def test_any_at() -> None:
+    flags = np.arange(6) == 4
+    assert not kernels.any_at(flags, np.zeros(0, dtype=np.int64))
+    assert not kernels.any_at(flags, np.array([0, 1, 5, 3]))
+    assert kernels.any_at(flags, np.array([0, 4]))
 
 
 def test_objective_vector_matches_numpy() -> None:
