@@ -60,8 +60,9 @@ Reward feedback (paper IV-B): :func:`cbf_reward` returns ``r_c = -L(a_nom)`` wit
 multipliers and penalty. ``L(a_nom) >= 0`` with equality iff every considered cell is safe and
 the nominal is in the box, so ``r_c <= 0``: more violation means a lower reward. The cell terms
 use the prediction at the box-projected nominal action, the dynamics terms the raw one.
-:func:`cbf_reward_cells` is the one implementation (the filter's ``FilterResult.r_c`` calls it
-on its considered cells); it is finite for every finite input: each constraint value is bounded
+:func:`cbf_reward_cells` is the one implementation (the filter's ``FilterResult.r_c`` is its
+compiled loop, run on the considered cells in the pass of their margins by
+:func:`cbf_reward_and_worst`); it is finite for every finite input: each constraint value is bounded
 below by ``-1e12`` before it is squared, the box norms are taken with ``hypot`` (no squared
 overflow) and ``L(a_nom)`` is capped at ``1e12``, so ``r_c >= -1e12``. Realistic inputs are far
 below the caps (``|C_ij| <= r_max + r_min + v_max t_h`` plus model error, box excess O(1)).
@@ -89,6 +90,7 @@ __all__ = [
     "ALMResult",
     "ALMSettings",
     "cbf_reward",
+    "cbf_reward_and_worst",
     "cbf_reward_cells",
     "condition_margin",
     "nonlinear_violation",
@@ -312,6 +314,27 @@ def cbf_reward_cells(
         np.ascontiguousarray(nominal, dtype=np.float64).reshape(-1, 2), b.low, b.high,
         config.alm_gamma, config.alm_lambda0, config.alm_sigma0, _LAGRANGIAN_CAP,
     )  # fmt: skip
+
+
+def cbf_reward_and_worst(
+    robot: np.ndarray,
+    h: np.ndarray,
+    h_next: np.ndarray,
+    nominal: np.ndarray,
+    config: FilterConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`cbf_reward_cells` ``[N]`` of the considered cells of robots ``robot [C]`` (int,
+    sorted) with current ``h [C]`` and predicted ``h_next [C]`` (m, at the projected nominal
+    action), and each robot's worst margin ``h_next - required_next(h)`` ``[N]`` (m, ``inf``
+    without cells), in one compiled pass (the filter's first step). ``nominal [N, 2]`` is
+    float64 (m/s, rad/s), as given."""
+    b = config.bounds
+    worst, r_c = kernels.worst_and_reward(
+        robot, h, h_next, nominal.shape[0], config.alpha, config.unsafe_cells == "no_worse",
+        nominal, b.low, b.high, config.alm_gamma, config.alm_lambda0, config.alm_sigma0,
+        _LAGRANGIAN_CAP,
+    )  # fmt: skip
+    return r_c, worst
 
 
 class _Cells:

@@ -439,6 +439,28 @@ def cell_margins(
 
 
 @njit(cache=True)
+def worst_and_reward(
+    robot: np.ndarray,
+    h: np.ndarray,
+    h_next: np.ndarray,
+    n: int,
+    alpha: float,
+    no_worse: bool,
+    nominal: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    gamma: float,
+    lam: float,
+    sigma: float,
+    cap: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each robot's worst margin ``[n]`` of :func:`cell_margins` and :func:`cbf_reward` ``[n]``
+    of those margins, in one call (:func:`cbfqp.alm.cbf_reward_and_worst`)."""
+    margin, worst = cell_margins(robot, h, h_next, n, alpha, no_worse)
+    return worst, cbf_reward(margin, robot, nominal, low, high, gamma, lam, sigma, cap)
+
+
+@njit(cache=True)
 def flag_nonfinite(
     robot: np.ndarray, h: np.ndarray, h_next: np.ndarray, jacobian: np.ndarray, flags: np.ndarray
 ) -> bool:

@@ -67,7 +67,8 @@ always lies in the box.
 Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, minus the initial value of the
 augmented Lagrangian (eq. 9) at the nominal action, with ``C_ij = min(margin_ij, 0)`` over
 considered cells at the box-projected nominal action and the dynamics terms on the raw one:
-:func:`cbfqp.alm.cbf_reward_cells`, the one implementation (its docstring and :mod:`cbfqp.alm`
+:func:`cbfqp.alm.cbf_reward_cells`, the one implementation, here in the pass of the margins
+(:func:`cbfqp.alm.cbf_reward_and_worst`; its docstring and :mod:`cbfqp.alm`
 give the formula, the sign convention and the caps that keep it finite). ``L0 >= 0`` and is 0
 iff the nominal action is safe and in the box; the reward is its negative so that ``r = r_g +
 r_c`` penalises unsafe nominal actions.
@@ -133,7 +134,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cbfqp import kernels
-from cbfqp.alm import cbf_reward_cells
+from cbfqp.alm import cbf_reward_and_worst
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError, SolverError, SolverNotFoundError
@@ -525,7 +526,8 @@ class SafetyFilter:
         if self._sparse:
             cells = self.world_model.predict_cells(prepared, action, jacobian=jacobian)
             dense = None
-            self._seen.append(action.tolist())
+            if not self._finite:  # only read by the non-finite check of the safe actions
+                self._seen.append(action.tolist())
         else:
             dense = self._predict(prepared, action, jacobian)
             cells = cells_from_dense(dense)
@@ -664,8 +666,7 @@ class SafetyFilter:
                     floor.robot * hw + floor.cell,
                 )
         cells, dense = self._cells(prepared, nominal, self._cheap_jacobian)
-        margin_cells, worst = self._margins(cells, n)
-        r_c = cbf_reward_cells(margin_cells, cells.robot, raw, cfg)
+        r_c, worst = cbf_reward_and_worst(cells.robot, cells.h, cells.h_next, raw, cfg)
 
         out = _RobotOutputs.unchanged(nominal)
         safe = out.action

@@ -10,8 +10,15 @@ import scipy.sparse as sp
 
 import cbfqp
 import cbfqp.solvers as solvers
-from cbfqp.alm import ALMSettings, cbf_reward, cbf_reward_cells, nonlinear_violation, solve_alm
-from cbfqp.barrier import CostmapBarrier
+from cbfqp.alm import (
+    ALMSettings,
+    cbf_reward,
+    cbf_reward_and_worst,
+    cbf_reward_cells,
+    nonlinear_violation,
+    solve_alm,
+)
+from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 from cbfqp.qp import CBFQP
 from cbfqp.world_model import BarrierPrediction, QuasiStaticModel
@@ -230,3 +237,18 @@ def test_settings_validation() -> None:
         ALMSettings(outer_steps=-1)
     with pytest.raises(ValueError, match="FilterConfig"):
         ALMSettings(config=0.3)  # type: ignore[arg-type]
+
+
+def test_cbf_reward_and_worst_is_the_reward_of_the_margins() -> None:
+    rng = np.random.default_rng(3)
+    config = FilterConfig()
+    robot = np.sort(rng.integers(0, 4, 60))
+    robot = robot[robot != 2]  # robot 2 has no cell
+    h, h_next = rng.uniform(-0.2, 1.0, (2, robot.size))
+    nominal = rng.uniform(-2.0, 2.0, (5, 2))  # some outside the box
+    r_c, worst = cbf_reward_and_worst(robot, h, h_next, nominal, config)
+    margin = h_next - required_next(h, config)
+    np.testing.assert_array_equal(r_c, cbf_reward_cells(margin, robot, nominal, config))
+    expected = [margin[robot == k].min() if (robot == k).any() else np.inf for k in range(5)]
+    np.testing.assert_array_equal(worst, expected)
+    assert (r_c <= 0).all() and np.isinf(worst[2])
