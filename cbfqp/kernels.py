@@ -132,7 +132,7 @@ def prepare_cells(
     threshold: float,
     table: np.ndarray,
     floor_candidate: np.ndarray,
-    v0: np.ndarray,
+    velocity: np.ndarray,
     t_h: float,
     r_min: float,
     r_max: float,
@@ -145,7 +145,7 @@ def prepare_cells(
     ``maps [N, K, HW]`` (any numeric dtype; occupied above ``threshold``; frames oldest first),
     ``table [HW, 5]`` the per-cell ``x, y, r`` (m), velocity factor and lower bound of
     :meth:`cbfqp.world_model.QuasiStaticModel._cell_table`, ``floor_candidate [HW]`` bool,
-    ``v0 [N]`` the measured speeds (m/s).
+    ``velocity [N, 2]`` the measured velocities (``v0 = velocity[:, 0]``, m/s).
 
     Returns (few arrays: each one returned costs a microsecond):
 
@@ -181,7 +181,7 @@ def prepare_cells(
     n_sel = 0
     n_floor = 0
     for k in range(n):
-        vt = v0[k] * t_h
+        vt = velocity[k, 0] * t_h
         for p in range(starts[k], starts[k + 1]):
             c = np.int64(cells[p])
             r = table[c, 2]

@@ -311,7 +311,7 @@ def _validate(
     """``(costmap [N,K,H,W], velocity [N,2], action [N,2], batched)`` or :class:`InputError`
     for a missing key, a wrong shape or dtype; ``filter`` checks the three for NaN and inf (in
     ``kernels.box_inputs``)."""
-    if not isinstance(obs, Mapping):
+    if type(obs) is not dict and not isinstance(obs, Mapping):  # (the ABC check is slow)
         raise InputError(
             f"obs must be a dict with 'costmap' and 'velocity', got {type(obs).__name__}"
         )

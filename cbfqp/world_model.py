@@ -365,10 +365,10 @@ class QuasiStaticModel:
         n, frames, height, width = costmap.shape
         hw = height * width
         table, floor_candidate = self._cell_table(barrier)
-        v0 = np.ascontiguousarray(np.asarray(velocity, dtype=np.float64).reshape(n, 2)[:, 0])
+        velocity = np.asarray(velocity, dtype=np.float64).reshape(n, 2)
         maps = kernels.compilable(costmap.reshape(n, frames, hw))
         occupied, occupied_xyh, row_index, rows, selected = kernels.prepare_cells(
-            maps, float(c.occupancy_threshold), table, floor_candidate, v0, c.t_h, c.r_min,
+            maps, float(c.occupancy_threshold), table, floor_candidate, velocity, c.t_h, c.r_min,
             c.r_max, c.alpha, c.unsafe_cells == "no_worse", kernels.FLOOR_MODES[c.distance_floor],
         )  # fmt: skip
         row_index.setflags(write=False)  # the rows are shared by every prediction of the batch
