@@ -149,6 +149,12 @@ METHODS: dict[str, MethodSpec] = {
         "orca", "approach", "ORCA through the Nav2 Collision Monitor's approach zone"
     ),
     "orca+brake": MethodSpec("orca", "brake", "ORCA through the safety_limiter-style brake"),
+    "orca+cbf": MethodSpec(
+        "orca", "cbf", "ORCA through the safety filter of goal+cbf (quasi-static world model)"
+    ),
+    "orca+cbf-deep": MethodSpec(
+        "orca", "cbf-deep", "ORCA through the safety filter of goal+cbf-deep (deep world model)"
+    ),
     "td3-joint": MethodSpec(
         None, None, "the shipped joint TD3 policy with no safety layer", policy_file=_JOINT_POLICY
     ),

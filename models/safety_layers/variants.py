@@ -10,11 +10,10 @@ writing ``DIR/<variant>/<scenario>/``:
   zone plus the package's example stop and slowdown polygons
   (:meth:`~models.safety_layers.CollisionMonitorConfig.with_stop_and_slowdown`);
 * ``goal+brake-noyaw``: go-to-goal through the braking limiter without its yaw term
-  (``yaw_term=False``), a deviation from the node that shows what the yaw term costs;
-* ``orca+cbf``: ORCA through the CBF filter as ``goal+cbf`` runs it (the layer ``cbf`` of
-  :data:`models.experiments.methods.SAFETY_LAYERS`), the ORCA row's filter column.
+  (``yaw_term=False``), a deviation from the node that shows what the yaw term costs.
 
-None is a registered method (``cbfqp evaluate`` runs the registry, whose practitioner layers use
+(ORCA through the filter is the registered ``orca+cbf`` / ``orca+cbf-deep``.) Neither is a
+registered method (``cbfqp evaluate`` runs the registry, whose practitioner layers use
 the published defaults); ``python -m models.safety_layers.report DIR`` reads the folders alike.
 """
 
@@ -28,12 +27,11 @@ from typing import Any
 
 __all__ = ["VARIANTS", "main", "make_variant"]
 
-VARIANTS = ("goal+approach+zones", "goal+brake-noyaw", "orca+cbf")
+VARIANTS = ("goal+approach+zones", "goal+brake-noyaw")
 
 
 def make_variant(name: str) -> tuple[str, str, Any]:
     """``(policy name, layer name, safety layer)`` of variant ``name``."""
-    from models.experiments.methods import make_safety_layer
     from models.safety_layers import (
         BrakingLimiter,
         BrakingLimiterConfig,
@@ -46,8 +44,6 @@ def make_variant(name: str) -> tuple[str, str, Any]:
         return "goal", name, layer
     if name == "goal+brake-noyaw":
         return "goal", name, BrakingLimiter(BrakingLimiterConfig(yaw_term=False))
-    if name == "orca+cbf":
-        return "orca", "cbf", make_safety_layer("cbf")
     raise ValueError(f"unknown variant {name!r}; known: {', '.join(VARIANTS)}")
 
 
