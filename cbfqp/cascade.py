@@ -10,6 +10,13 @@ leaves such actions alone as long as they keep 0.30 m and the crowd-safe conditi
 the mutual closing-in of robots that the paper's formulation allows (``docs/design.md``, "Crowd
 safety with the paper's success", has the figures that decided it).
 
+:meth:`CascadeFilter.lean` is the least-intervening configuration, for a nominal policy that
+already avoids other robots and obstacles (ORCA, ``orca+cbf-lean``): both stages without the
+velocity term (``t_h = 0``) and at ``r_min`` 0.25 m; the paper stage at ``alpha = 1`` (each
+step only has to end outside ``r_min``), the crowd-safe backstop at ``alpha = 0.5`` (the
+largest for which its distance floor keeps two robots apart). The paper's cascade keeps margins
+that such a policy does not need, and its robots wait (``docs/practitioner_layers.md``).
+
 The merged :class:`~cbfqp.safety_filter.FilterResult`, per robot:
 
 * ``action``, the dense grids (``h``, ``margin``, ...) and ``objective``: the last stage's
@@ -34,6 +41,9 @@ from cbfqp.world_model import WorldModel
 
 #: m, safe distance of the backstop stage of :meth:`CascadeFilter.paper_with_backstop`
 BACKSTOP_R_MIN = 0.30
+#: m, safe distance of both stages of :meth:`CascadeFilter.lean` (tuned with ORCA on the
+#: tuning seeds 100..119, docs/practitioner_layers.md)
+LEAN_R_MIN = 0.25
 _DECIDED = ("status", "slack", "solver", "primal_residual", "dual_residual", "num_rows")
 _SUMMED = ("solve_time_s", "iterations")
 
@@ -66,6 +76,21 @@ class CascadeFilter:
             [
                 SafetyFilter(FilterConfig.paper(), first),
                 SafetyFilter(FilterConfig(r_min=backstop_r_min), second),
+            ]
+        )
+
+    @classmethod
+    def lean(
+        cls, world_models: tuple[WorldModel, WorldModel] | None = None, r_min: float = LEAN_R_MIN
+    ) -> CascadeFilter:
+        """The least-intervening cascade (module docstring) at safe distance ``r_min`` (m):
+        ``FilterConfig.paper(r_min, t_h=0, alpha=1)``, then ``FilterConfig(r_min, t_h=0,
+        alpha=0.5)``. ``world_models``: one per stage (default: a quasi-static model each)."""
+        first, second = world_models if world_models is not None else (None, None)
+        return cls(
+            [
+                SafetyFilter(FilterConfig.paper(r_min=r_min, t_h=0.0, alpha=1.0), first),
+                SafetyFilter(FilterConfig(r_min=r_min, t_h=0.0, alpha=0.5), second),
             ]
         )
 

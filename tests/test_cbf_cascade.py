@@ -6,7 +6,7 @@ import numpy as np
 
 import cbfqp
 from cbfqp import CascadeFilter, FilterConfig, SafetyFilter, SafetyLayer
-from cbfqp.cascade import BACKSTOP_R_MIN
+from cbfqp.cascade import BACKSTOP_R_MIN, LEAN_R_MIN
 
 
 def _wall_obs(distance: float, n: int = 3) -> dict[str, np.ndarray]:
@@ -67,3 +67,24 @@ def test_backstop_catches_what_the_paper_formulation_lets_through():
     cascade = CascadeFilter.paper_with_backstop().filter(obs, np.array([1.0, 0.0]))
     assert cascade.action[0] <= paper.action[0]
     assert cascade.action[0] < 0.05
+
+
+def test_lean_cascade_intervenes_later_and_still_stops_at_its_margin():
+    lean = CascadeFilter.lean()
+    first, second = lean.stages
+    assert first.config == FilterConfig.paper(r_min=LEAN_R_MIN, t_h=0.0, alpha=1.0)
+    assert second.config == FilterConfig(r_min=LEAN_R_MIN, t_h=0.0, alpha=0.5)
+    nominal = np.tile([1.0, 0.0], (3, 1))
+    # a wall 0.6 m ahead: the paper cascade brakes, the lean one (t_h = 0, alpha = 1) need not
+    far = _wall_obs(0.6)
+    assert (
+        lean.filter(far, nominal).action[0, 0]
+        > CascadeFilter.paper_with_backstop().filter(far, nominal).action[0, 0]
+    )
+    # nearest wall cell centres at (0.25, +-0.05) m, just outside r_min: the backstop's distance
+    # floor (alpha 0.5) lets one step close at most half of that gap
+    near = lean.filter(_wall_obs(0.3), nominal)
+    gap = np.hypot(0.25, 0.05) - LEAN_R_MIN
+    step = near.action[0, 0] * 0.1  # straight ahead (w = 0)
+    assert near.status[0] != "unchanged" and step > 0.0
+    assert np.hypot(0.25 - step, 0.05) - LEAN_R_MIN >= 0.5 * gap - 1e-9

@@ -59,6 +59,14 @@ def _cbf_deep() -> Any:
     return CascadeFilter.paper_with_backstop((DeepWorldModel.load(), QuasiStaticModel()))
 
 
+def _cbf_lean() -> Any:
+    """The least-intervening cascade for a policy that already avoids
+    (:meth:`cbfqp.cascade.CascadeFilter.lean`), quasi-static model."""
+    from cbfqp.cascade import CascadeFilter
+
+    return CascadeFilter.lean()
+
+
 def _approach() -> Any:
     """The Nav2 Collision Monitor with ``nav2_bringup``'s one zone, the footprint approach
     (1.2 s, 0.1 s steps, 6 points; :mod:`models.safety_layers.collision_monitor`)."""
@@ -92,6 +100,9 @@ SAFETY_LAYERS: dict[str, SafetyLayerSpec] = {
     "cbf": SafetyLayerSpec(_cbf_quasi_static, "the CBF safety filter, quasi-static world model"),
     "cbf-deep": SafetyLayerSpec(
         _cbf_deep, "the CBF safety filter, shipped deep world model (quasi-static backstop)"
+    ),
+    "cbf-lean": SafetyLayerSpec(
+        _cbf_lean, "the least-intervening CBF cascade, for a policy that already avoids (ORCA)"
     ),
     "approach": SafetyLayerSpec(
         _approach, "Nav2 Collision Monitor, approach zone (nav2_bringup defaults), a baseline"
@@ -154,6 +165,11 @@ METHODS: dict[str, MethodSpec] = {
     ),
     "orca+cbf-deep": MethodSpec(
         "orca", "cbf-deep", "ORCA through the safety filter of goal+cbf-deep (deep world model)"
+    ),
+    "orca+cbf-lean": MethodSpec(
+        "orca",
+        "cbf-lean",
+        "ORCA through the least-intervening CBF cascade (cbfqp CascadeFilter.lean)",
     ),
     "td3-joint": MethodSpec(
         None, None, "the shipped joint TD3 policy with no safety layer", policy_file=_JOINT_POLICY

@@ -12,6 +12,8 @@ What is timed: one ``layer.filter(obs, action)`` call (validation included), wal
 * ``cbf``: the CBF filter as ``goal+cbf`` evaluates it
   (:meth:`cbfqp.cascade.CascadeFilter.paper_with_backstop`, quasi-static model), on the
   64 x 64 costmap built from the same scans;
+* ``cbf-lean``: the least-intervening cascade of ``orca+cbf-lean``
+  (:meth:`cbfqp.cascade.CascadeFilter.lean`), on the same costmap;
 * ``cbf-single``: one default :class:`~cbfqp.safety_filter.SafetyFilter` (what
   ``cbfqp.filter`` runs, and the filter the joint TD3 policy was trained and is evaluated
   with), on the same costmap;
@@ -92,6 +94,7 @@ def layers(deep: bool = False) -> dict[str, Any]:
         "approach+zones": CollisionMonitor(CollisionMonitorConfig.with_stop_and_slowdown()),
         "brake": BrakingLimiter(),
         "cbf": CascadeFilter.paper_with_backstop(),
+        "cbf-lean": CascadeFilter.lean(),
         "cbf-single": SafetyFilter(),
     }
     if deep:

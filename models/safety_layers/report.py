@@ -33,6 +33,7 @@ LAYER_OF = {
     "cbf": "cbf",
     "cbf-cascade": "cbf",
     "cbf-deep": "cbf-deep",
+    "cbf-lean": "cbf-lean",
     "approach": "approach",
     "approach+zones": "approach+zones",
     "brake": "brake",
