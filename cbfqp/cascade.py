@@ -12,10 +12,12 @@ safety with the paper's success", has the figures that decided it).
 
 :meth:`CascadeFilter.lean` is the least-intervening configuration, for a nominal policy that
 already avoids other robots and obstacles (ORCA, ``orca+cbf-lean``): both stages without the
-velocity term (``t_h = 0``) and at ``r_min`` 0.25 m; the paper stage at ``alpha = 1`` (each
+velocity term (``t_h = 0``) and at ``r_min`` 0.28 m; the paper stage at ``alpha = 1`` (each
 step only has to end outside ``r_min``), the crowd-safe backstop at ``alpha = 0.5`` (the
 largest for which its distance floor keeps two robots apart). The paper's cascade keeps margins
 that such a policy does not need, and its robots wait (``docs/practitioner_layers.md``).
+``r_min`` 0.28 m is the robot radius (0.2 m) plus half a cell's diagonal (0.071 m) and a little:
+the obstacle may lie anywhere in an occupied cell. At 0.25 m go-to-goal collided behind it.
 
 The merged :class:`~cbfqp.safety_filter.FilterResult`, per robot:
 
@@ -41,9 +43,9 @@ from cbfqp.world_model import WorldModel
 
 #: m, safe distance of the backstop stage of :meth:`CascadeFilter.paper_with_backstop`
 BACKSTOP_R_MIN = 0.30
-#: m, safe distance of both stages of :meth:`CascadeFilter.lean` (tuned with ORCA on the
-#: tuning seeds 100..119, docs/practitioner_layers.md)
-LEAN_R_MIN = 0.25
+#: m, safe distance of both stages of :meth:`CascadeFilter.lean`: robot radius plus half a
+#: cell's diagonal and a little (module docstring; docs/practitioner_layers.md)
+LEAN_R_MIN = 0.28
 _DECIDED = ("status", "slack", "solver", "primal_residual", "dual_residual", "num_rows")
 _SUMMED = ("solve_time_s", "iterations")
 

@@ -81,10 +81,10 @@ def test_lean_cascade_intervenes_later_and_still_stops_at_its_margin():
         lean.filter(far, nominal).action[0, 0]
         > CascadeFilter.paper_with_backstop().filter(far, nominal).action[0, 0]
     )
-    # nearest wall cell centres at (0.25, +-0.05) m, just outside r_min: the backstop's distance
+    # nearest wall cell centres at (0.35, +-0.05) m, outside r_min: the backstop's distance
     # floor (alpha 0.5) lets one step close at most half of that gap
-    near = lean.filter(_wall_obs(0.3), nominal)
-    gap = np.hypot(0.25, 0.05) - LEAN_R_MIN
+    near = lean.filter(_wall_obs(0.4), nominal)
+    gap = np.hypot(0.35, 0.05) - LEAN_R_MIN
     step = near.action[0, 0] * 0.1  # straight ahead (w = 0)
     assert near.status[0] != "unchanged" and step > 0.0
-    assert np.hypot(0.25 - step, 0.05) - LEAN_R_MIN >= 0.5 * gap - 1e-9
+    assert np.hypot(0.35 - step, 0.05) - LEAN_R_MIN >= 0.5 * gap - 1e-9
