@@ -193,6 +193,12 @@ METHODS: dict[str, MethodSpec] = {
         "and backstop), not the filter it was trained with",
         policy_file=_JOINT_POLICY,
     ),
+    "td3-joint+cbf-lean": MethodSpec(
+        None,
+        "cbf-lean",
+        "the shipped joint TD3 policy through the least-intervening CBF cascade (cbf-lean)",
+        policy_file=_JOINT_POLICY,
+    ),
     "td3-joint+cbf-deep": MethodSpec(
         None,
         "cbf-deep",
