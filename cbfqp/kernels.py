@@ -147,7 +147,7 @@ def prepare_cells(
     :meth:`cbfqp.world_model.QuasiStaticModel._cell_table`, ``floor_candidate [HW]`` bool,
     ``velocity [N, 2]`` the measured velocities (``v0 = velocity[:, 0]``, m/s).
 
-    Returns (few arrays: each one returned costs a microsecond):
+    Returns (few arrays: numba boxes each returned array, which costs more than a cheap loop):
 
     * ``occupied [3, P]`` int64: robot, cell and flat index ``robot * HW + cell`` of the ``P``
       occupied cells, in robot then cell order;

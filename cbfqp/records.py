@@ -1,9 +1,9 @@
 """Construction of the frozen dataclasses a filter call builds by the dozen.
 
 A frozen dataclass's generated ``__init__`` sets every field through ``object.__setattr__``,
-about 0.2 us a field, and a filter call on one robot builds a dozen such records (the
-prediction, the rows, the solution, the result), which costs as much as its arithmetic.
-:func:`frozen_record` builds the same instance from its ``__dict__``.
+and a filter call on one robot builds a dozen such records (the prediction, the rows, the
+solution, the result): together they cost as much as its arithmetic (docs/design.md, compiled
+inner loops). :func:`frozen_record` builds the same instance from its ``__dict__``.
 """
 
 from __future__ import annotations
