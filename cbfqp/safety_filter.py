@@ -147,7 +147,7 @@ from cbfqp.qp import (
     objective_vector,
     trust_bounds,
 )
-from cbfqp.records import frozen_record
+from cbfqp.records import Deferred, frozen_record, lazy_fields
 from cbfqp.world_model import (
     BarrierPrediction,
     CellPrediction,
@@ -182,7 +182,7 @@ _V_TOL = 1e-9
 _LINE_SEARCH_STEPS = 6  # bisection steps from the stop action towards a QP solution (1/64)
 
 
-class _DenseOutputs:
+class _DenseOutputs(Deferred):
     """The dense ``[N, H, W]`` fields of one :class:`FilterResult` (``_DENSE_FIELDS``), computed
     together by ``compute`` on the first read of any of them."""
 
@@ -198,28 +198,12 @@ class _DenseOutputs:
             self._values, self._compute = self._compute(), None  # drops the inputs it held
         return self._values
 
+    def value(self, name: str) -> np.ndarray:
+        return self.values()[name]
+
     def first(self) -> _DenseOutputs:
         """The same outputs without their leading batch axis (still computed on first read)."""
         return _DenseOutputs(lambda: {name: value[0] for name, value in self.values().items()})
-
-
-class _Dense:
-    """Descriptor of a dense field of :class:`FilterResult`: it holds an array, or the call's
-    :class:`_DenseOutputs`, replaced by its array on the first read."""
-
-    def __init__(self, name: str) -> None:
-        self._name = name
-
-    def __get__(self, obj: FilterResult | None, owner: type | None = None) -> np.ndarray:
-        if obj is None:  # no class-level value: the dataclass field has no default
-            raise AttributeError(self._name)
-        value = obj.__dict__[self._name]
-        if isinstance(value, _DenseOutputs):
-            value = obj.__dict__[self._name] = value.values()[self._name]
-        return value
-
-    def __set__(self, obj: FilterResult, value: np.ndarray | _DenseOutputs) -> None:
-        obj.__dict__[self._name] = value  # only __init__ sets it (the dataclass is frozen)
 
 
 _DENSE_FIELDS = ("h", "h_next", "margin", "considered", "active", "duals")
@@ -274,8 +258,7 @@ class FilterResult:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
-for _name in _DENSE_FIELDS:  # after the dataclass is built: the fields stay required
-    setattr(FilterResult, _name, _Dense(_name))
+lazy_fields(FilterResult, _DENSE_FIELDS)
 
 
 def _as_numeric(name: str, value: Any, *, check_finite: bool = True) -> np.ndarray:

@@ -39,7 +39,6 @@ first prediction (optional too; the deep model's variant b offers both).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -52,7 +51,7 @@ from cbfqp import kernels
 from cbfqp.actions import DT
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
-from cbfqp.records import frozen_record
+from cbfqp.records import DeferredCall, frozen_record, lazy_fields
 
 _TAYLOR_PHI = 1e-2  # below this |w dt| the arc uses its Taylor series
 _RHO_FLOOR = 1e-9  # m, floor of |d'| in the degenerate cell
@@ -164,8 +163,8 @@ class QuasiStaticPrepared:
     cell: np.ndarray  # [P] int, flat cell index i * W + j
     x: np.ndarray  # [P] robot-frame cell centre, m (forward)
     y: np.ndarray  # [P] m (left)
-    # [N, H, W] float64 current barrier (dense), m; given as an array, or as a function without
-    # arguments that builds it on first read (_Grid)
+    # [N, H, W] float64 current barrier (dense), m; given as an array, or as a Deferred that
+    # builds it on first read (cbfqp.records.LazyField)
     h: np.ndarray
     considered: np.ndarray  # [N, H, W] bool (given like h)
     t_h: float  # s, barrier parameters of the config used by `prepare`
@@ -200,27 +199,7 @@ class QuasiStaticPrepared:
         return rows
 
 
-class _Grid:
-    """Descriptor of a dense field of :class:`QuasiStaticPrepared`: it holds an array, or a
-    function that builds it, called on the first read and replaced by its array."""
-
-    def __init__(self, name: str) -> None:
-        self._name = name
-
-    def __get__(self, obj: QuasiStaticPrepared | None, owner: type | None = None) -> np.ndarray:
-        if obj is None:  # no class-level value: the dataclass field has no default
-            raise AttributeError(self._name)
-        value = obj.__dict__[self._name]
-        if callable(value):
-            value = obj.__dict__[self._name] = value()
-        return value
-
-    def __set__(self, obj: QuasiStaticPrepared, value: Any) -> None:
-        obj.__dict__[self._name] = value  # only __init__ sets it (the dataclass is frozen)
-
-
-for _name in ("h", "considered"):  # after the dataclass is built: the fields stay required
-    setattr(QuasiStaticPrepared, _name, _Grid(_name))
+lazy_fields(QuasiStaticPrepared, ("h", "considered"))
 
 
 def _dense_h(
@@ -387,9 +366,8 @@ class QuasiStaticModel:
             "n": n, "robot": occupied[0], "cell": occupied[1], "x": occupied_xyh[0],
             "y": occupied_xyh[1],
             # the dense grids, built on first read (the filter's path never reads them)
-            "h": functools.partial(_dense_h, n, height, width, occupied, occupied_xyh[2], c.r_max),
-            "considered": functools.partial(_dense_considered, n, height, width, occupied,
-                                            selected),
+            "h": DeferredCall(_dense_h, n, height, width, occupied, occupied_xyh[2], c.r_max),
+            "considered": DeferredCall(_dense_considered, n, height, width, occupied, selected),
             "t_h": c.t_h, "r_min": c.r_min,
             "r_max": c.r_max, "selected": selected, "closing_only": barrier.closing_only,
             "floor": floor,
