@@ -299,8 +299,9 @@ def _parser() -> argparse.ArgumentParser:
         default=POLICY_LAYERS[0],
         choices=POLICY_LAYERS,
         help="the safety layer of --policy: the one it was trained with (default), the single "
-        "filter or the cascade (paper stage and quasi-static backstop) on the run's world "
-        "model, or none; other than trained, the method is named <training method>+<layer>",
+        "filter, the cascade (paper stage and quasi-static backstop) or the least-intervening "
+        "cascade (lean, the cbf-lean layer) on the run's world model, or none; other than "
+        "trained, the method is named <training method>+<layer>",
     )
     ev.add_argument(
         "--seeds",

@@ -121,12 +121,15 @@ def _pymunk_gap(obstacles: tuple, k: int, spacing: float) -> float:
 def test_training_scenarios_are_built_in_but_not_evaluated():
     from cbfqp.cli import DEFAULT_SCENARIOS
 
-    assert {"train_4", "train_8"} <= set(available_scenarios())
-    assert not {"train_4", "train_8"} & set(DEFAULT_SCENARIOS)
+    training = {"train_4", "train_4_clutter", "train_8"}
+    assert training <= set(available_scenarios())
+    assert not training & set(DEFAULT_SCENARIOS)
     train_4, train_8 = load_scenario("train_4"), load_scenario("train_8")
-    assert (train_4.num_robots, train_8.num_robots) == (4, 8)
-    assert train_4.obstacles == () and train_8.obstacles == ()
+    clutter = load_scenario("train_4_clutter")
+    assert (train_4.num_robots, train_8.num_robots, clutter.num_robots) == (4, 8, 4)
+    assert train_4.obstacles == () and train_8.obstacles == () and clutter.obstacles == ()
     assert train_4.random_obstacles.count == (2, 6) and train_8.random_obstacles.count == (0, 4)
+    assert clutter.random_obstacles.count == (4, 14)
     assert train_4.random_obstacles.types == ("circle", "box")
     assert train_4.arena_size == (10.0, 10.0) and train_4.sampling.heading == "random"
     for name in ("sparse_4", "dense_4", "empty_8", "circle_crossing"):
@@ -262,6 +265,24 @@ def test_counts_types_and_sizes_follow_the_table():
                 assert np.all(sides <= config.side_range[1] + 1e-9)
                 np.testing.assert_allclose(sides[:2], sides[2:])  # a rectangle
     assert counts == set(range(2, 7)) and kinds == {"circle", "box"}
+
+
+def test_the_clutter_scene_places_its_densest_draws():
+    """train_4_clutter's upper end (14 obstacles, 0.6 m apart) fits its arena on every seed."""
+    scenario = load_scenario("train_4_clutter")
+    counts = set()
+    for seed in range(40):
+        obstacles = sample_obstacles(scenario, np.random.default_rng(seed))
+        counts.add(len(obstacles))
+    assert min(counts) >= 4 and max(counts) <= 14 and {4, 14} <= counts
+    dense = load_scenario("train_4_clutter", random_obstacles={"count": [14, 14]})
+    for seed in range(5):
+        core = _core(dense, seed)
+        assert len(core.obstacles) == 14
+        for k, obstacle in enumerate(core.obstacles):
+            others = obstacle_geometry(core.obstacles[:k] + core.obstacles[k + 1 :])
+            shape, center = _local_shape(obstacle)
+            assert shape_gaps(shape, center[None], others)[0] >= 0.6
 
 
 @pytest.mark.parametrize("seed", range(8))

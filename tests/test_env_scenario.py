@@ -39,6 +39,7 @@ BUILTIN = [
     "swarm_256",
     "swarm_64",
     "train_4",
+    "train_4_clutter",
     "train_8",
 ]
 

@@ -376,6 +376,12 @@ def test_policy_method_runs_a_policy_behind_another_layer(tmp_path):
     first, backstop = (stage.world_model for stage in cascade.env_wrapper.layer.stages)
     assert isinstance(first, DeepWorldModel)  # the run's learned model, then the backstop
     assert isinstance(backstop, train_module.QuasiStaticModel)
+    lean = policy_method(path, "lean")
+    assert lean.name == "rl_cbf_joint+lean" and lean.env_wrapper.name == "cbf-lean-deep"
+    stages = lean.env_wrapper.layer.stages
+    assert [stage.config for stage in stages] == [s.config for s in CascadeFilter.lean().stages]
+    assert isinstance(stages[0].world_model, DeepWorldModel)
+    assert isinstance(stages[1].world_model, train_module.QuasiStaticModel)
     single = policy_method(path, "single")
     assert single.name == "rl_cbf_joint+single"
     assert isinstance(single.env_wrapper.layer, SafetyFilter)
@@ -388,3 +394,17 @@ def test_policy_method_runs_a_policy_behind_another_layer(tmp_path):
             "empty_8", "--seeds", "1", "--out", str(out), "--no-gif", "--no-progress"]  # fmt: skip
     assert main(argv) == 0
     assert (out / "rl_cbf_joint+cascade" / "empty_8" / "summary.json").exists()
+
+
+def test_make_layer_builds_each_kind_and_names_an_unknown_one():
+    from cbfqp.cascade import CascadeFilter
+    from cbfqp.safety_filter import SafetyFilter
+
+    assert isinstance(train_module.make_layer("single"), SafetyFilter)
+    for kind, reference in (("cascade", CascadeFilter.paper_with_backstop()),
+                            ("lean", CascadeFilter.lean())):  # fmt: skip
+        layer = train_module.make_layer(kind)
+        assert [s.config for s in layer.stages] == [s.config for s in reference.stages]
+        assert all(isinstance(s.world_model, train_module.QuasiStaticModel) for s in layer.stages)
+    with pytest.raises(ValueError, match="unknown safety layer kind 'zone': cascade, lean or"):
+        train_module.make_layer("zone")

@@ -293,7 +293,7 @@ def build_method(name: str) -> Method:
     return Method(name, make_policy(spec.policy), wrapper)
 
 
-POLICY_LAYERS = (TRAINED_LAYER, "single", "cascade", "none")
+POLICY_LAYERS = (TRAINED_LAYER, "single", "cascade", "lean", "none")
 """``layer`` choices of :func:`policy_method` (``cbfqp evaluate --policy-layer``)."""
 
 
@@ -305,9 +305,9 @@ def policy_method(path: str | Path, layer: str = TRAINED_LAYER) -> Method:
     alongside it, ``world_model.pt`` next to the policy file; ``rl`` runs unfiltered). Named
     after the training method.
 
-    ``layer`` (:data:`POLICY_LAYERS`) replaces the trained layer: ``"single"`` or
-    ``"cascade"`` (:func:`models.rl.train.make_layer`, with the run's world model; the cascade
-    keeps the quasi-static backstop) or ``"none"`` (unfiltered). The method is then named
+    ``layer`` (:data:`POLICY_LAYERS`) replaces the trained layer: ``"single"``, ``"cascade"``
+    or ``"lean"`` (:func:`models.rl.train.make_layer`, with the run's world model; the cascades
+    keep the quasi-static backstop) or ``"none"`` (unfiltered). The method is then named
     ``<training method>+<layer>``, so its results never mix with the trained layer's.
 
     Raises:

@@ -174,7 +174,7 @@ class Table1Config:
     """training override (None: the TrainConfig default)"""
     checkpoint_every: int | None = None
     """training override (None: the TrainConfig default)"""
-    layer: Literal["cascade", "single"] | None = None
+    layer: Literal["cascade", "single", "lean"] | None = None
     """safety layer of the filtered methods (None: the TrainConfig default)"""
     smooth: int = 10
     """moving-average window of the training curves, episodes (1: raw)"""

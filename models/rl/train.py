@@ -153,10 +153,11 @@ class TrainConfig:
     net: NetConfig = field(default_factory=NetConfig)
     """actor / critic shapes; the fields the method fixes (METHOD_NETS) follow the method when
     left at their defaults, and raise when set to something else"""
-    layer: Literal["cascade", "single"] = "single"
+    layer: Literal["cascade", "single", "lean"] = "single"
     """the filtered methods' safety layer: single = one SafetyFilter with the filter config
     below (the crowd-safe defaults; the committed Table I runs), cascade = the paper's
-    formulation with the crowd-safe backstop (what goal+cbf evaluates)"""
+    formulation with the crowd-safe backstop (what goal+cbf evaluates), lean = the
+    least-intervening cascade (cbfqp.CascadeFilter.lean, the cbf-lean layer)"""
     filter: FilterConfig = field(default_factory=FilterConfig)
     """the config of the single-stage layer"""
     world_model: Literal["quasi_static", "deep"] = "quasi_static"
@@ -238,15 +239,16 @@ def make_layer(
     kind: str, filter_config: FilterConfig | None = None, world_model: Any = None
 ) -> Any:
     """The safety layer of a filtered method (``TrainConfig.layer``): the quasi-static model,
-    or ``world_model`` (the cascade keeps the quasi-static model in its backstop, as the
-    evaluated ``cbf-deep`` layer does)."""
-    if kind == "cascade":
+    or ``world_model`` (the two cascades keep the quasi-static model in their backstop, as the
+    evaluated ``cbf-deep`` layer does). ``filter_config`` is the single filter's only."""
+    cascades = {"cascade": CascadeFilter.paper_with_backstop, "lean": CascadeFilter.lean}
+    if kind in cascades:
         if world_model is None:
-            return CascadeFilter.paper_with_backstop()
-        return CascadeFilter.paper_with_backstop((world_model, QuasiStaticModel()))
+            return cascades[kind]()
+        return cascades[kind]((world_model, QuasiStaticModel()))
     if kind == "single":
         return SafetyFilter(filter_config, world_model=world_model)
-    raise ValueError(f"unknown safety layer kind {kind!r}: cascade or single")
+    raise ValueError(f"unknown safety layer kind {kind!r}: cascade, lean or single")
 
 
 def replay_obs_fields(net: NetConfig) -> dict[str, Field]:
