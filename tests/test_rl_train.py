@@ -408,3 +408,14 @@ def test_make_layer_builds_each_kind_and_names_an_unknown_one():
         assert all(isinstance(s.world_model, train_module.QuasiStaticModel) for s in layer.stages)
     with pytest.raises(ValueError, match="unknown safety layer kind 'zone': cascade, lean or"):
         train_module.make_layer("zone")
+
+
+def test_train_cli_names_an_unknown_scenario_without_a_traceback(capsys):
+    from cbfqp.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--scenario", "nope", "--episodes", "1"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "cbfqp train: --scenario nope: unknown scenario 'nope'" in err
+    assert "Traceback" not in err

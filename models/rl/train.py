@@ -478,8 +478,19 @@ def train(config: TrainConfig) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> None:
     """``python -m models.rl.train`` / ``cbfqp train``: parse the typed config, train, and print
-    one JSON line with the success and collision rates of the last 10 episodes."""
-    progress = train(tyro.cli(TrainConfig, args=argv, prog=prog))
+    one JSON line with the success and collision rates of the last 10 episodes. An unknown or
+    malformed training scenario exits with status 2 and a one-line message, before training."""
+    import sys
+
+    from envs.scenario import load_scenario
+
+    config = tyro.cli(TrainConfig, args=argv, prog=prog)
+    try:
+        load_scenario(config.scenario)
+    except (OSError, ValueError) as exc:
+        print(f"{prog or 'models.rl.train'}: --scenario {config.scenario}: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    progress = train(config)
     last = progress["rows"][-10:]
     summary = {k: float(np.mean([r[k] for r in last])) for k in ("success", "collision")}
     print(json.dumps({"episodes": progress["episode"], "last_10": summary}))
