@@ -365,6 +365,14 @@ def test_command_lines_parse_back_to_the_same_configs(tmp_path):
         assert args[:3] == ["python", "-m", "models.rl.train"]
         assert tyro.cli(TrainConfig, args=args[3:]) == job.train_config()
         assert job.train_config().threads == 1 and job.train_config().layer == "single"
+    # the critic-action override reaches every job's training config and its command line
+    nominal = _tiny(tmp_path, methods=("rl_cbf_refine",), seeds=(0,), critic_action="nominal")
+    assert tyro.cli(Table1Config, args=shlex.split(command_line(nominal))[2:]) == nominal
+    (job,) = table1_jobs(nominal)
+    assert job.train_config().critic_action == "nominal"
+    assert "--critic-action nominal" in train_command(job)
+    default = table1_jobs(_tiny(tmp_path, methods=("rl_cbf_refine",), seeds=(0,)))[0]
+    assert default.train_config().critic_action == "executed"
 
 
 def test_config_checks_and_method_names():

@@ -176,6 +176,9 @@ class Table1Config:
     """training override (None: the TrainConfig default)"""
     layer: Literal["cascade", "single", "lean"] | None = None
     """safety layer of the filtered methods (None: the TrainConfig default)"""
+    critic_action: Literal["nominal", "executed"] | None = None
+    """training override: the action the critic learns on (None: each method's default,
+    models.rl.train.CRITIC_ACTIONS)"""
     smooth: int = 10
     """moving-average window of the training curves, episodes (1: raw)"""
     report_only: bool = False
@@ -346,7 +349,7 @@ def table1_jobs(config: Table1Config) -> list[Job]:
     overrides = {
         name: getattr(config, name)
         for name in ("max_episode_steps", "random_steps", "batch_size", "update_every",
-                     "checkpoint_every", "layer")
+                     "checkpoint_every", "layer", "critic_action")
         if getattr(config, name) is not None
     }  # fmt: skip
     command = command_line(config)
