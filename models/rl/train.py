@@ -98,7 +98,10 @@ CRITIC_ACTIONS: dict[str, Literal["nominal", "executed"]] = {"rl_cbf_joint": "no
 """The action the critic learns on by default, per method (absent: ``"executed"``, which is
 the nominal one for an unfiltered method). For ``rl_cbf_joint`` the nominal action won the
 measured comparison (docs/training.md): ``r_c`` judges the nominal action, and a critic of
-the executed one sees the same ``a*`` after differently penalised proposals."""
+the executed one sees the same ``a*`` after differently penalised proposals. ``rl_cbf_refine``
+learns far better with the nominal action too (docs/training.md), but its default stays the
+executed one, with which the committed Table I runs were trained (``cbfqp table1`` finds them
+by their config)."""
 METHOD_NETS: dict[str, dict[str, Any]] = {
     "rl": {"inputs": "costmap"},
     "rl_cbf_refine": {"inputs": "costmap"},
@@ -147,7 +150,8 @@ class TrainConfig:
     critic_action: Literal["nominal", "executed"] | None = None
     """the action the critic learns on: the policy's nominal a (the action r_c judges) or the
     filter's executed a*; None: the method's (CRITIC_ACTIONS: nominal for rl_cbf_joint, whose
-    r_c the executed action cannot explain; executed for the others)"""
+    r_c the executed action cannot explain; executed for the others; nominal is the better
+    choice for rl_cbf_refine too, docs/training.md)"""
     td3: TD3Config = field(default_factory=TD3Config)
     """TD3 hyper-parameters"""
     net: NetConfig = field(default_factory=NetConfig)
