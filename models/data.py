@@ -131,7 +131,8 @@ def _policy(behaviour: str, core: Any, rng: np.random.Generator) -> Any:
     if behaviour == "random":
         return _RandomCommands(core.num_robots, rng)
     if behaviour == "orca":
-        orca = ORCAPolicy()
+        # the shipped world model's data were generated before ORCA's perturbation existed
+        orca = ORCAPolicy(pref_velocity_noise=0.0)
         orca.reset(SimpleNamespace(unwrapped=SimpleNamespace(core=core)))
         return orca.act
     goal = GoToGoalPolicy()

@@ -24,6 +24,20 @@ radius = 3.0
 random_rotation = false
 """
 
+RING_16 = """
+name = "ring_16"
+num_robots = 16
+arena_size = [10.0, 10.0]
+time_limit_s = 45.0
+goal_tolerance_m = 0.2
+
+[sampling]
+mode = "circle"
+heading = "goal"
+radius = 4.0
+random_rotation = false
+"""
+
 EMPTY_1 = """
 name = "empty_1"
 num_robots = 1
@@ -78,3 +92,37 @@ def test_orca_avoids_head_on_collision_where_go_to_goal_collides(scenario_file):
 def test_orca_requires_reset():
     with pytest.raises(RuntimeError, match="reset"):
         ORCAPolicy().act({"goal": np.zeros((1, 2))})
+
+
+def test_orca_needs_its_perturbation_to_leave_a_symmetric_ring(scenario_file):
+    """RVO2's remedy for deadlocks by perfect symmetry: without it the ring jams for good."""
+    env = make_env(scenario_file(RING_16))
+    exact = run_episode(env, ORCAPolicy(pref_velocity_noise=0.0), 0)
+    assert not any(r.success or r.collision for r in exact.robots)
+    perturbed = run_episode(env, ORCAPolicy(), 0)
+    assert all(r.success for r in perturbed.robots)
+
+
+def test_orca_perturbation_repeats_per_episode_seed(scenario_file):
+    env = make_env(scenario_file(HEAD_ON))
+    fresh = run_episode(env, ORCAPolicy(seed=3), 1)
+    policy = ORCAPolicy(seed=3)
+    run_episode(env, policy, 0)  # an earlier episode does not change the next one
+    again = run_episode(env, policy, 1)
+    assert [r.done_time_s for r in again.robots] == [r.done_time_s for r in fresh.robots]
+    other = run_episode(env, ORCAPolicy(seed=4), 1)
+    assert [r.path_length_m for r in other.robots] != [r.path_length_m for r in fresh.robots]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"pref_velocity_noise": -0.1}, "pref_velocity_noise must be a finite length >= 0"),
+        ({"pref_velocity_noise": float("nan")}, "pref_velocity_noise must be a finite length"),
+        ({"seed": -1}, "seed must be an int >= 0"),
+        ({"seed": 1.5}, "seed must be an int >= 0"),
+    ],
+)
+def test_orca_refuses_a_bad_perturbation_setting(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ORCAPolicy(**kwargs)

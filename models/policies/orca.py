@@ -17,7 +17,12 @@ from envs.core import DT, V_MAX, W_MAX
 from models.policies.base import JSONParameters
 from models.policies.go_to_goal import unicycle_tracking
 
-__all__ = ["ORCAPolicy"]
+__all__ = ["PREF_VELOCITY_NOISE", "ORCAPolicy"]
+
+#: m/s, default largest length of the symmetry-breaking perturbation of ORCA's preferred
+#: velocities (:class:`ORCAPolicy`); chosen for ORCA alone on the tuning seeds 100..119
+#: (docs/practitioner_layers.md, "ORCA's symmetry-breaking perturbation")
+PREF_VELOCITY_NOISE = 0.3
 
 
 def _circle_polygon(center: np.ndarray, radius: float, segments: int) -> list[tuple[float, float]]:
@@ -48,10 +53,21 @@ class ORCAPolicy(JSONParameters):
     polygons (circles circumscribed by ``circle_segments``-gons) and the four arena walls as
     slabs outside the arena. Each call copies the robots' true positions and world velocity
     vectors ``v * (cos th, sin th)`` into the simulator, sets each preferred velocity towards the
-    goal with speed ``min(v_max, k_pref * distance)``, runs one ORCA step of ``dt`` and converts
-    the resulting holonomic velocity into ``(v, w)`` with :func:`unicycle_tracking` (heading
-    error to the velocity's direction -> w; v = |vel| * max(cos err, 0)). Robots that arrived or
-    collided stay in the simulator as static agents with zero preferred velocity.
+    goal with speed ``min(v_max, k_pref * distance)`` plus a random perturbation (below), runs one
+    ORCA step of ``dt`` and converts the resulting holonomic velocity into ``(v, w)`` with
+    :func:`unicycle_tracking` (heading error to the velocity's direction -> w; v = |vel| *
+    max(cos err, 0)). Robots that arrived or collided stay in the simulator as static agents
+    with zero preferred velocity.
+
+    The perturbation is RVO2's own remedy for "deadlocks due to perfect symmetry" (its example
+    programs add one to every preferred velocity): each step, every active robot's preferred
+    velocity gains a vector of uniformly random direction and uniformly random length in
+    ``[0, pref_velocity_noise]``. Without it, robots started on a circle (``circle_crossing``)
+    meet in a ring, all facing its centre, and ORCA's answer stays exactly radial: they creep
+    or stand still to the end of the episode. Its random numbers come from a generator seeded
+    at each :meth:`reset` by ``seed`` and the env's reset seed (``env.unwrapped.np_random_seed``
+    where the env has a non-negative one), so an episode is repeatable whatever episodes ran
+    before it.
 
     Args:
         neighbor_dist: agents considered within this distance, m.
@@ -66,6 +82,9 @@ class ORCAPolicy(JSONParameters):
         dt: ORCA time step, s (the env's control period).
         v_max: linear velocity bound (also ORCA's max speed), m/s.
         w_max: angular velocity bound, rad/s.
+        pref_velocity_noise: m/s, the largest length of the random perturbation added to each
+            preferred velocity (0: none, ORCA exactly as computed).
+        seed: seeds the perturbation's generator, with the env's reset seed.
     """
 
     neighbor_dist: float = 3.0
@@ -79,8 +98,18 @@ class ORCAPolicy(JSONParameters):
     dt: float = DT
     v_max: float = V_MAX
     w_max: float = W_MAX
+    pref_velocity_noise: float = PREF_VELOCITY_NOISE
+    seed: int = 0
+    _rng: np.random.Generator | None = field(default=None, init=False, repr=False, compare=False)
     _core: Any = field(default=None, init=False, repr=False, compare=False)
     _sim: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.pref_velocity_noise) and self.pref_velocity_noise >= 0.0):
+            noise = self.pref_velocity_noise
+            raise ValueError(f"pref_velocity_noise must be a finite length >= 0 m/s, got {noise}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
 
     def reset(self, env: Any) -> None:
         """Rebuild the RVO simulator for the episode that ``env`` has just been reset to."""
@@ -88,6 +117,10 @@ class ORCAPolicy(JSONParameters):
 
         core = env.unwrapped.core
         self._core = core
+        episode_seed = getattr(env.unwrapped, "np_random_seed", None)
+        known = isinstance(episode_seed, int | np.integer) and episode_seed >= 0
+        entropy = [self.seed, int(episode_seed)] if known else [self.seed]
+        self._rng = np.random.default_rng(entropy)
         sim = pyrvo.RVOSimulator(
             self.dt,
             self.neighbor_dist,
@@ -142,6 +175,10 @@ class ORCAPolicy(JSONParameters):
         dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
         pref_speed = np.minimum(self.v_max, self.k_pref * dist)
         pref = to_goal * (pref_speed / np.maximum(dist, 1e-9))[:, None]
+        if self.pref_velocity_noise > 0.0:
+            angle = self._rng.uniform(0.0, 2.0 * np.pi, positions.shape[0])
+            length = self._rng.uniform(0.0, self.pref_velocity_noise, positions.shape[0])
+            pref += length[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
         pref[~np.asarray(core.active, dtype=bool)] = 0.0
         for n in range(positions.shape[0]):
             sim.set_agent_position(n, (float(positions[n, 0]), float(positions[n, 1])))
