@@ -181,6 +181,23 @@ def test_network_inputs_of_each_method_fit_its_env_networks_and_replay(method):
         network_inputs(wrong, net)
 
 
+def test_twin_critic_shares_its_trunk_unless_told_not_to():
+    x = to_tensors({"costmap": np.ones((3, 4, 32, 32), np.float32), "goal": np.ones((3, 2),
+                    np.float32), "velocity": np.zeros((3, 2), np.float32)})  # fmt: skip
+    shared = TwinCritic(NetConfig())
+    separate = TwinCritic(NetConfig(shared_critic_trunk=False))
+    assert shared.trunk2 is None and separate.trunk2 is not None
+    trunk_params = sum(p.numel() for p in shared.trunk.parameters())
+    count = sum(p.numel() for p in separate.parameters()) - sum(
+        p.numel() for p in shared.parameters()
+    )
+    assert count == trunk_params  # exactly one more trunk
+    _, q2 = separate(x, torch.zeros(3, 2))
+    q2.sum().backward()  # q2 reads the second trunk only
+    assert all(p.grad is None for p in separate.trunk.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in separate.trunk2.parameters())
+
+
 def test_method_fixes_its_net_fields_and_a_contradicting_net_raises():
     assert TrainConfig(method="rl").net == NetConfig()
     fdmca = TrainConfig(method="fdmca", net=NetConfig(embed=16)).net

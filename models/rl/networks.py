@@ -3,7 +3,8 @@
 
 Two observation trunks, picked by :attr:`NetConfig.inputs`, under the same heads (fully
 connected ``hidden`` widths, tanh on the actor's output; the twin critic computes the trunk ONCE
-for both heads and embeds the action to ``embed``):
+for both heads, unless :attr:`NetConfig.shared_critic_trunk` is off, and embeds the action to
+``embed``):
 
 * ``"costmap"`` (:class:`CostmapTrunk`, the default), after the lab's model-free TD3 for this
   family of policies (costmap trunk with 4, 8, 16, 32 channels; goal and velocity each
@@ -61,6 +62,8 @@ class NetConfig:
     """width of the goal, velocity and (critic) action embeddings"""
     hidden: tuple[int, ...] = (256, 256, 64)
     """widths of the fully connected layers before the output"""
+    shared_critic_trunk: bool = True
+    """the twin critic's two heads read one trunk (False: each has its own, as in TD3's paper)"""
     goal_scale: float = 5.0
     """m; the goal vector is divided by this"""
     velocity_scale: tuple[float, float] = (1.0, 1.5)
@@ -221,11 +224,13 @@ class Actor(nn.Module):
 
 
 class TwinCritic(nn.Module):
-    """``(obs, action [B, 2]) -> (q1 [B], q2 [B])`` with one shared trunk and two heads."""
+    """``(obs, action [B, 2]) -> (q1 [B], q2 [B])``: two heads over one shared trunk, or over
+    a trunk each (``trunk`` and ``trunk2``) when ``config.shared_critic_trunk`` is off."""
 
     def __init__(self, config: NetConfig) -> None:
         super().__init__()
         self.trunk = make_trunk(config)
+        self.trunk2 = None if config.shared_critic_trunk else make_trunk(config)
         self.action1 = nn.Sequential(nn.Linear(2, config.embed), nn.ReLU())
         self.action2 = nn.Sequential(nn.Linear(2, config.embed), nn.ReLU())
         self.q1 = _head(self.trunk.features + config.embed, config.hidden, 1)
@@ -233,6 +238,7 @@ class TwinCritic(nn.Module):
 
     def forward(self, obs: Obs, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         features = self.trunk(obs)
+        features2 = features if self.trunk2 is None else self.trunk2(obs)
         q1 = self.q1(torch.cat([features, self.action1(action)], dim=-1))
-        q2 = self.q2(torch.cat([features, self.action2(action)], dim=-1))
+        q2 = self.q2(torch.cat([features2, self.action2(action)], dim=-1))
         return q1.squeeze(-1), q2.squeeze(-1)
