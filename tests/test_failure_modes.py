@@ -7,7 +7,7 @@ import json
 import numpy as np
 
 from models.experiments.evaluation import evaluate
-from models.experiments.failure_modes import classify_timeout, failure_modes, main
+from models.experiments.failure_modes import classify_timeout, deadlock_holder, failure_modes, main
 from models.experiments.methods import build_method
 
 T = 150  # 15 s of steps
@@ -35,6 +35,14 @@ def test_only_the_last_window_counts():
     assert classify_timeout(early_stop, np.zeros(2 * T)) == "wandering"
 
 
+def test_a_deadlock_is_held_by_the_policy_that_asks_to_wait_or_by_the_filter_that_stops_it():
+    assert deadlock_holder(np.tile([0.02, 0.3], (T, 1))) == "policy"
+    assert deadlock_holder(np.tile([0.8, 0.0], (T, 1))) == "filter"
+    # judged over the last window only: a policy that drove, then asked to wait
+    drove_then_waited = np.concatenate([np.tile([0.8, 0.0], (T, 1)), np.tile([0.0, 0.0], (T, 1))])
+    assert deadlock_holder(drove_then_waited) == "policy"
+
+
 def test_report_counts_every_robot_episode_of_an_evaluation(tmp_path, capsys):
     built = build_method("goal+cbf")
     out = tmp_path / "eval"
@@ -46,3 +54,26 @@ def test_report_counts_every_robot_episode_of_an_evaluation(tmp_path, capsys):
     assert record["success"] + classified == 8 and "unclassified" not in record["timeouts"]
     assert main([str(tmp_path)]) == 0
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == [record]
+
+
+def test_report_splits_deadlocks_by_who_holds_the_robot(tmp_path):
+    # one round, three timed-out robots: the filter stops 0, robot 1's policy waits, 2 wanders
+    nominal = np.zeros((T, 3, 2))
+    nominal[:, 0] = [0.8, 0.0]
+    nominal[:, 2] = [0.5, 0.6]
+    action = nominal.copy()
+    action[:, 0] = [0.0, 0.0]
+    robots = [
+        {"robot": k, "success": False, "collision": False, "collision_kind": None, "timeout": True}
+        for k in range(3)
+    ]
+    log = {"nominal": nominal.tolist(), "action": action.tolist(),
+           "intervention": np.abs(action - nominal).sum(axis=2).tolist()}  # fmt: skip
+    episodes = tmp_path / "dense_4" / "episodes"
+    episodes.mkdir(parents=True)
+    (episodes / "seed_0000.json").write_text(
+        json.dumps({"episode": {"robots": robots, "steps_log": log}})
+    )
+    (record,) = failure_modes(tmp_path)
+    assert record["timeouts"] == {"deadlock": 2, "wandering": 1}
+    assert record["deadlocks_held_by"] == {"filter": 1, "policy": 1}

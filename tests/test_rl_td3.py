@@ -59,11 +59,49 @@ def test_state_dict_resume_gives_the_same_updates():
         _agent(0, tau=0.5).load_state_dict(a.state_dict())
 
 
+def test_pre_activation_penalty_adds_exactly_its_term_to_the_actor_loss():
+    weight = 0.5
+    plain, penalised = _agent(4), _agent(4, pre_activation_weight=weight)
+    for agent in (plain, penalised):  # critic-only step: the same for both
+        agent.update(*_batch(0))
+    obs = _batch(1)[0]
+    expected = plain.actor.pre_activation(obs).square().sum(dim=1).mean().item()
+    m_plain, m_penalised = plain.update(*_batch(1)), penalised.update(*_batch(1))
+    assert m_penalised["pre_activation_sq"] == pytest.approx(expected, rel=1e-6)
+    assert m_penalised["actor_loss"] - m_plain["actor_loss"] == pytest.approx(
+        weight * expected, rel=1e-5
+    )
+    assert "pre_activation_sq" not in m_plain
+
+
+def test_pre_activation_penalty_pulls_a_saturated_actor_off_the_bound():
+    agent = _agent(5, pre_activation_weight=10.0)
+    with torch.no_grad():
+        agent.actor.net[-1].bias.fill_(-6.0)  # tanh'(-6) ~ 2.5e-5: the critic cannot move it
+    obs = _batch(2)[0]
+    before = agent.actor.pre_activation(obs).mean().item()
+    for k in range(2):  # the second update is the actor's
+        agent.update(*_batch(2 + k))
+    assert agent.actor.pre_activation(obs).mean().item() > before
+
+
+def test_pre_activation_penalty_needs_an_actor_that_exposes_it():
+    class TanhOnly(torch.nn.Module):
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return torch.tanh(obs[:, :1])
+
+    with pytest.raises(ValueError, match="pre_activation"):
+        TD3(TanhOnly(), TwinCritic(3, 1, 16), TD3Config(pre_activation_weight=0.1))
+
+
 def test_config_rejects_out_of_range_values():
     with pytest.raises(ValueError, match="policy_delay"):
         TD3Config(policy_delay=0)
     with pytest.raises(ValueError, match="tau"):
         TD3Config(tau=0.0)
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="pre_activation_weight"):
+            TD3Config(pre_activation_weight=bad)
 
 
 def test_action_scaling_maps_the_unit_box_onto_the_robot_box():

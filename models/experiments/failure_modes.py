@@ -16,6 +16,12 @@ only; unfiltered rounds log no actions and their timeouts stay ``unclassified``)
   changed the action in at least half of those steps: the refinement flips the robot from one
   side of an obstacle to the other (the paper's "oscillating refinements");
 * ``wandering``: any other timeout (moving, not oscillating, not arriving).
+
+A deadlock is held either by the policy or by the filter (:func:`deadlock_holder`, from the
+policy's nominal actions over the same window): ``policy`` when the nominal speed is below
+:data:`STUCK_SPEED` as well (the policy itself asks to wait), ``filter`` when the policy asks to
+drive and the filter stops it. A policy trained against ``r_c`` that learned to wait shows as
+``policy``; a filter margin that a policy keeps pushing into shows as ``filter``.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["classify_timeout", "failure_modes", "main"]
+__all__ = ["classify_timeout", "deadlock_holder", "failure_modes", "main"]
 
 DT = 0.1
 """s, control step of the logs."""
@@ -61,6 +67,13 @@ def classify_timeout(actions: np.ndarray, intervention: np.ndarray) -> str:
     return "wandering"
 
 
+def deadlock_holder(nominal: np.ndarray) -> str:
+    """``"policy"`` or ``"filter"`` (module docstring) for a deadlocked robot, from the policy's
+    nominal actions ``[T, 2]`` (m/s, rad/s) over the episode."""
+    window = max(1, round(WINDOW_S / DT))
+    return "policy" if np.mean(np.abs(np.asarray(nominal)[-window:, 0])) < STUCK_SPEED else "filter"
+
+
 def _episode_files(folder: Path) -> dict[str, list[Path]]:
     """Scenario folder -> its round files, for every ``episodes/`` below ``folder``."""
     found: dict[str, list[Path]] = {}
@@ -71,18 +84,21 @@ def _episode_files(folder: Path) -> dict[str, list[Path]]:
 
 def failure_modes(folder: str | Path) -> list[dict[str, Any]]:
     """One record per scenario folder below ``folder``: ``robot_episodes``, ``success``,
-    ``collisions`` (kind -> count) and ``timeouts`` (class -> count; ``unclassified`` when the
-    round logged no actions)."""
+    ``collisions`` (kind -> count), ``timeouts`` (class -> count; ``unclassified`` when the
+    round logged no actions) and ``deadlocks_held_by`` (``policy``/``filter`` -> count, over the
+    deadlocks of rounds that logged the nominal actions)."""
     records = []
     for scenario_dir, files in _episode_files(Path(folder)).items():
         outcome: Counter[str] = Counter()
         collisions: Counter[str] = Counter()
         timeouts: Counter[str] = Counter()
+        held_by: Counter[str] = Counter()
         for path in files:
             episode = json.loads(path.read_text())["episode"]
             log = episode.get("steps_log") or {}
             actions = np.asarray(log["action"]) if "action" in log else None
             intervention = np.asarray(log["intervention"]) if "intervention" in log else None
+            nominal = np.asarray(log["nominal"]) if "nominal" in log else None
             for robot in episode["robots"]:
                 outcome["robot_episodes"] += 1
                 if robot["success"]:
@@ -93,27 +109,32 @@ def failure_modes(folder: str | Path) -> list[dict[str, Any]]:
                     timeouts["unclassified"] += 1
                 else:
                     k = robot["robot"]
-                    timeouts[classify_timeout(actions[:, k], intervention[:, k])] += 1
+                    kind = classify_timeout(actions[:, k], intervention[:, k])
+                    timeouts[kind] += 1
+                    if kind == "deadlock" and nominal is not None:
+                        held_by[deadlock_holder(nominal[:, k])] += 1
         records.append({
             "folder": scenario_dir, "robot_episodes": outcome["robot_episodes"],
             "success": outcome["success"], "collisions": dict(collisions),
-            "timeouts": dict(timeouts),
+            "timeouts": dict(timeouts), "deadlocks_held_by": dict(held_by),
         })  # fmt: skip
     return records
 
 
 def _markdown(records: Sequence[dict[str, Any]]) -> str:
     lines = [
-        "| folder | robot-episodes | success | collisions | deadlock | oscillation | wandering "
-        "| unclassified |",
+        "| folder | robot-episodes | success | collisions | deadlock (policy / filter) "
+        "| oscillation | wandering | unclassified |",
         "|---|---:|---:|---|---:|---:|---:|---:|",
     ]
     for r in records:
         t = r["timeouts"]
         collisions = ", ".join(f"{k} {v}" for k, v in r["collisions"].items()) or "0"
+        held = r["deadlocks_held_by"]
+        deadlocks = f"{t.get('deadlock', 0)} ({held.get('policy', 0)} / {held.get('filter', 0)})"
         lines.append(
             f"| {r['folder']} | {r['robot_episodes']} | {r['success']} | {collisions} | "
-            f"{t.get('deadlock', 0)} | {t.get('oscillation', 0)} | {t.get('wandering', 0)} | "
+            f"{deadlocks} | {t.get('oscillation', 0)} | {t.get('wandering', 0)} | "
             f"{t.get('unclassified', 0)} |"
         )
     return "\n".join(lines)

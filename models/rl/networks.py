@@ -212,15 +212,19 @@ def _head(inputs: int, hidden: tuple[int, ...], outputs: int) -> nn.Sequential:
 
 
 class Actor(nn.Module):
-    """``obs -> [B, 2]`` normalised action in ``[-1, 1]`` (tanh)."""
+    """``obs -> [B, 2]`` normalised action in ``[-1, 1]``: the tanh of :meth:`pre_activation`."""
 
     def __init__(self, config: NetConfig) -> None:
         super().__init__()
         self.trunk = make_trunk(config)
         self.head = _head(self.trunk.features, config.hidden, 2)
 
+    def pre_activation(self, obs: Obs) -> torch.Tensor:
+        """``[B, 2]``, the head's output before the tanh (unbounded)."""
+        return self.head(self.trunk(obs))
+
     def forward(self, obs: Obs) -> torch.Tensor:
-        return torch.tanh(self.head(self.trunk(obs)))
+        return torch.tanh(self.pre_activation(obs))
 
 
 class TwinCritic(nn.Module):

@@ -68,8 +68,12 @@ class Actor(nn.Module):
         super().__init__()
         self.net = mlp(obs_dim, act_dim, hidden)
 
+    def pre_activation(self, obs: torch.Tensor) -> torch.Tensor:
+        """The output before the tanh (what ``TD3Config.pre_activation_weight`` penalises)."""
+        return self.net(obs)
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(obs))
+        return torch.tanh(self.pre_activation(obs))
 
 
 class TwinCritic(nn.Module):

@@ -17,6 +17,14 @@ One :meth:`TD3.update` on a batch ``(obs, action, reward, next_obs, done)``:
 4. every ``policy_delay``-th update, the actor ascends ``Q1(s, pi(s))`` and all target networks
    move by Polyak averaging with factor ``tau``.
 
+Pre-activation penalty (``pre_activation_weight`` ``c``, 0 by default): the actor's loss gains
+``c * mean_B sum_d u_d^2`` with ``u`` the actor's output *before* its tanh (``pi = tanh(u)``),
+as rlkit's DDPG offers. Without it nothing bounds ``u``: an actor pushed to a bound of the box
+(a speed of 0, say) drifts to ``|u| >> 1``, where ``tanh' = 1 - tanh(u)^2`` all but cancels the
+critic's gradient, and it stays at the bound after the critic has changed its mind. With ``c >
+0`` the actor must have a method ``pre_activation(obs) -> u`` (``forward = tanh o
+pre_activation``).
+
 Randomness (target noise) comes from the agent's own ``torch.Generator``, saved with
 :meth:`TD3.state_dict`, so a resumed run draws the same noise as an uninterrupted one.
 """
@@ -52,6 +60,8 @@ class TD3Config:
     """the smoothing noise is clipped to +- this"""
     policy_delay: int = 2
     """the actor and the targets are updated every this many critic updates"""
+    pre_activation_weight: float = 0.0
+    """weight of the penalty on the actor's squared pre-tanh outputs (module docstring; 0: none)"""
 
     def __post_init__(self) -> None:
         checks = {
@@ -62,6 +72,7 @@ class TD3Config:
             "policy_noise": self.policy_noise >= 0.0,
             "noise_clip": self.noise_clip >= 0.0,
             "policy_delay": isinstance(self.policy_delay, int) and self.policy_delay >= 1,
+            "pre_activation_weight": 0.0 <= self.pre_activation_weight < float("inf"),
         }
         for name, ok in checks.items():
             if not ok:
@@ -90,6 +101,11 @@ class TD3:
     """
 
     def __init__(self, actor: nn.Module, critic: nn.Module, config: TD3Config, seed: int = 0):
+        if config.pre_activation_weight > 0.0 and not hasattr(actor, "pre_activation"):
+            raise ValueError(
+                "TD3Config.pre_activation_weight > 0 needs an actor with a pre_activation(obs) "
+                f"method (its output before the tanh); {type(actor).__name__} has none"
+            )
         self.config = config
         self.actor, self.critic = actor, critic
         self.actor_target = copy.deepcopy(actor).requires_grad_(False)
@@ -130,8 +146,15 @@ class TD3:
         self.updates += 1
         metrics = {"critic_loss": critic_loss.item(), "target_q": target.mean().item()}
         if self.updates % cfg.policy_delay == 0:
-            q1_pi, _ = self.critic(obs, self.actor(obs))
-            actor_loss = -q1_pi.mean()
+            if cfg.pre_activation_weight > 0.0:
+                pre = self.actor.pre_activation(obs)
+                q1_pi, _ = self.critic(obs, torch.tanh(pre))
+                penalty = pre.square().sum(dim=1).mean()
+                actor_loss = -q1_pi.mean() + cfg.pre_activation_weight * penalty
+                metrics["pre_activation_sq"] = penalty.item()
+            else:
+                q1_pi, _ = self.critic(obs, self.actor(obs))
+                actor_loss = -q1_pi.mean()
             self.actor_optimizer.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.actor_optimizer.step()
