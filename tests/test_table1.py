@@ -373,6 +373,15 @@ def test_command_lines_parse_back_to_the_same_configs(tmp_path):
     assert "--critic-action nominal" in train_command(job)
     default = table1_jobs(_tiny(tmp_path, methods=("rl_cbf_refine",), seeds=(0,)))[0]
     assert default.train_config().critic_action == "executed"
+    assert default.train_config().td3.pre_activation_weight == 0.0
+    # so does the pre-activation penalty, a field of the nested TD3 config
+    penalised = _tiny(tmp_path, methods=("rl_cbf_joint",), seeds=(0,), pre_activation_weight=0.01)
+    assert tyro.cli(Table1Config, args=shlex.split(command_line(penalised))[2:]) == penalised
+    (job,) = table1_jobs(penalised)
+    assert job.train_config().td3.pre_activation_weight == 0.01
+    args = shlex.split(train_command(job))
+    assert "--td3.pre-activation-weight" in args
+    assert tyro.cli(TrainConfig, args=args[3:]) == job.train_config()
 
 
 def test_config_checks_and_method_names():

@@ -179,6 +179,9 @@ class Table1Config:
     critic_action: Literal["nominal", "executed"] | None = None
     """training override: the action the critic learns on (None: each method's default,
     models.rl.train.CRITIC_ACTIONS)"""
+    pre_activation_weight: float | None = None
+    """training override: TD3Config.pre_activation_weight, the penalty on the actor's squared
+    pre-tanh outputs (None: the TrainConfig default, no penalty)"""
     smooth: int = 10
     """moving-average window of the training curves, episodes (1: raw)"""
     report_only: bool = False
@@ -321,7 +324,11 @@ def train_command(job: Job) -> str:
     parts = ["python", "-m", "models.rl.train"]
     for key, value in job.train.items():
         flag = "--" + key.replace("_", "-")
-        if isinstance(value, bool):
+        if dataclasses.is_dataclass(value):  # a nested config: its non-default fields
+            for f in dataclasses.fields(value):
+                if getattr(value, f.name) != f.default:
+                    parts += [f"{flag}.{f.name.replace('_', '-')}", str(getattr(value, f.name))]
+        elif isinstance(value, bool):
             parts.append(flag if value else "--no-" + key.replace("_", "-"))
         else:
             parts += [flag, str(value)]
@@ -352,6 +359,10 @@ def table1_jobs(config: Table1Config) -> list[Job]:
                      "checkpoint_every", "layer", "critic_action")
         if getattr(config, name) is not None
     }  # fmt: skip
+    if config.pre_activation_weight is not None:
+        from models.rl.td3 import TD3Config
+
+        overrides["td3"] = TD3Config(pre_activation_weight=config.pre_activation_weight)
     command = command_line(config)
     jobs = []
     for method in config.methods:
