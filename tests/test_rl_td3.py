@@ -57,6 +57,12 @@ def test_state_dict_resume_gives_the_same_updates():
         assert torch.equal(p, q)
     with pytest.raises(ValueError, match="config"):
         _agent(0, tau=0.5).load_state_dict(a.state_dict())
+    # a state saved before a config field existed resumes at that field's default only
+    old = a.state_dict()
+    del old["config"]["pre_activation_weight"]
+    _agent(0).load_state_dict(old)
+    with pytest.raises(ValueError, match="config"):
+        _agent(0, pre_activation_weight=0.1).load_state_dict(old)
 
 
 def test_pre_activation_penalty_adds_exactly_its_term_to_the_actor_loss():

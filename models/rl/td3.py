@@ -189,8 +189,11 @@ class TD3:
         )
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict` (the networks must have the same architecture)."""
-        if state["config"] != asdict(self.config):
+        """Restore :meth:`state_dict` (the networks must have the same architecture, and the
+        config must be the same; a field the saved config lacks, saved before it existed, counts
+        as its default)."""
+        saved = {**asdict(TD3Config()), **state["config"]}
+        if saved != asdict(self.config):
             raise ValueError(
                 f"TD3 state was saved with config {state['config']}, not {asdict(self.config)}"
             )
