@@ -198,6 +198,28 @@ def test_twin_critic_shares_its_trunk_unless_told_not_to():
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in separate.trunk2.parameters())
 
 
+def test_the_3d_trunk_convolves_over_the_frames_and_round_trips_in_a_policy_file(tmp_path):
+    net = NetConfig(conv="3d", channels=(4, 8, 16, 32))  # the lab's channels, pooled maps
+    actor = Actor(net)
+    assert isinstance(actor.trunk.maps[1], torch.nn.Conv3d)
+    assert actor.trunk.maps[1].in_channels == 1
+    side = 64 // 2 // 2**4
+    assert actor.trunk.features == 32 * net.frames * side * side + 2 * net.embed
+    g = torch.Generator().manual_seed(0)
+    maps = (torch.rand(5, 4, 32, 32, generator=g) < 0.2).float()
+    x = {"costmap": maps, "goal": torch.ones(5, 2), "velocity": torch.zeros(5, 2)}
+    action = actor(x)
+    assert action.shape == (5, 2) and bool((action.abs() <= 1).all())
+    q1, q2 = TwinCritic(net)(x, action)
+    assert q1.shape == q2.shape == (5,)
+    path = TD3Policy(actor, net, {"method": "rl_cbf_joint"}).save(tmp_path / "policy.pt")
+    loaded = TD3Policy.load(path)
+    assert loaded.net == net
+    torch.testing.assert_close(loaded.actor(x), action)
+    with pytest.raises(ValueError, match=r"NetConfig\.conv"):
+        NetConfig(conv="4d")
+
+
 def test_method_fixes_its_net_fields_and_a_contradicting_net_raises():
     assert TrainConfig(method="rl").net == NetConfig()
     fdmca = TrainConfig(method="fdmca", net=NetConfig(embed=16)).net

@@ -9,8 +9,9 @@ for both heads, unless :attr:`NetConfig.shared_critic_trunk` is off, and embeds 
 * ``"costmap"`` (:class:`CostmapTrunk`, the default), after the lab's model-free TD3 for this
   family of policies (costmap trunk with 4, 8, 16, 32 channels; goal and velocity each
   embedded to 32; fully connected 256 -> 256 -> 64 -> 2), shrunk for the CPU: the trunk is
-  2-D, the K frames of the stack are its input channels (a 3-D trunk over the frames costs
-  about ten times more per update); the binary ``64 x 64`` maps are max-pooled by ``pool``
+  2-D by default, the K frames of the stack are its input channels (``conv = "3d"`` gives the
+  lab's 3-D convolutions over the frames, several times slower per update; the figures are in
+  ``docs/training.md``); the binary ``64 x 64`` maps are max-pooled by ``pool``
   before they reach the network, by :func:`pool_costmap` in numpy when the robot acts and
   when a transition is stored (an occupied cell stays occupied in the coarser map; the replay
   memory holds the small maps), then three stride-2 convolutions bring them to ``32 x 4 x 4``
@@ -58,6 +59,9 @@ class NetConfig:
     """max-pool factor applied to the binary maps before the first convolution"""
     channels: tuple[int, ...] = (8, 16, 32)
     """output channels of the stride-2 convolutions (the input has K channels)"""
+    conv: Literal["2d", "3d"] = "2d"
+    """costmap trunk: 2-D convolutions with the K frames as input channels, or 3-D ones over
+    (frames, rows, cols) as in the lab's network (stride 1 over the frames, 2 over the map)"""
     embed: int = 32
     """width of the goal, velocity and (critic) action embeddings"""
     hidden: tuple[int, ...] = (256, 256, 64)
@@ -82,6 +86,8 @@ class NetConfig:
     def __post_init__(self) -> None:
         if self.inputs not in ("costmap", "scan"):
             raise ValueError(f"NetConfig.inputs must be 'costmap' or 'scan', got {self.inputs!r}")
+        if self.conv not in ("2d", "3d"):
+            raise ValueError(f"NetConfig.conv must be '2d' or '3d', got {self.conv!r}")
         if len(self.scan_channels) != len(self.scan_kernels):
             raise ValueError(
                 f"NetConfig.scan_channels {self.scan_channels} and scan_kernels "
@@ -146,20 +152,30 @@ def to_tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 
 class CostmapTrunk(nn.Module):
     """``[B, K, G / pool, G / pool]`` binary maps -> ``[B, features]``, the goal and velocity
-    embeddings appended."""
+    embeddings appended. With ``conv = "2d"`` the K frames are the input channels of stride-2
+    2-D convolutions; with ``"3d"`` the stack is one input channel of 3-D convolutions (kernel
+    3, padding 1, stride 1 over the K frames and 2 over the map), so the frame axis is kept to
+    the flatten (each kernel mixes neighbouring frames) and the features are K times as many."""
 
     def __init__(self, config: NetConfig) -> None:
         super().__init__()
-        layers: list[nn.Module] = []
-        channels = (config.frames, *config.channels)
+        three_d = config.conv == "3d"
+        layers: list[nn.Module] = [nn.Unflatten(1, (1, config.frames))] if three_d else []
+        channels = (1 if three_d else config.frames, *config.channels)
         for c_in, c_out in itertools.pairwise(channels):
-            layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1), nn.ReLU()]
+            conv = (
+                nn.Conv3d(c_in, c_out, 3, stride=(1, 2, 2), padding=1)
+                if three_d
+                else nn.Conv2d(c_in, c_out, 3, stride=2, padding=1)
+            )
+            layers += [conv, nn.ReLU()]
         layers.append(nn.Flatten())
         self.maps = nn.Sequential(*layers)
         side = config.grid // config.pool // 2 ** len(config.channels)
+        depth = config.frames if three_d else 1
         self.goal = nn.Sequential(nn.Linear(2, config.embed), nn.ReLU())
         self.velocity = nn.Sequential(nn.Linear(2, config.embed), nn.ReLU())
-        self.features = config.channels[-1] * side * side + 2 * config.embed
+        self.features = config.channels[-1] * depth * side * side + 2 * config.embed
         self.register_buffer("goal_scale", torch.tensor(config.goal_scale))
         self.register_buffer("velocity_scale", torch.tensor(config.velocity_scale))
 
