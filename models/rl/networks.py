@@ -58,7 +58,7 @@ class NetConfig:
     pool: int = 2
     """max-pool factor applied to the binary maps before the first convolution"""
     channels: tuple[int, ...] = (8, 16, 32)
-    """output channels of the stride-2 convolutions (the input has K channels)"""
+    """output channels of the convolutions (the input has K channels, or 1 with ``conv = "3d"``)"""
     conv: Literal["2d", "3d"] = "2d"
     """costmap trunk: 2-D convolutions with the K frames as input channels, or 3-D ones over
     (frames, rows, cols) as in the lab's network (stride 1 over the frames, 2 over the map)"""
