@@ -51,10 +51,15 @@ INTERVENED = 1e-6
 """|a* - a| above which a step counts as changed by the filter."""
 
 
+def _window_steps() -> int:
+    """Control steps in the last :data:`WINDOW_S` seconds."""
+    return max(1, round(WINDOW_S / DT))
+
+
 def classify_timeout(actions: np.ndarray, intervention: np.ndarray) -> str:
     """``"deadlock"``, ``"oscillation"`` or ``"wandering"`` (module docstring) of one timed-out
     robot, from its executed actions ``[T, 2]`` (m/s, rad/s) and ``|a* - a|`` per step ``[T]``."""
-    window = max(1, round(WINDOW_S / DT))
+    window = _window_steps()
     actions, intervention = np.asarray(actions)[-window:], np.asarray(intervention)[-window:]
     if np.mean(np.abs(actions[:, 0])) < STUCK_SPEED:
         return "deadlock"
@@ -70,8 +75,8 @@ def classify_timeout(actions: np.ndarray, intervention: np.ndarray) -> str:
 def deadlock_holder(nominal: np.ndarray) -> str:
     """``"policy"`` or ``"filter"`` (module docstring) for a deadlocked robot, from the policy's
     nominal actions ``[T, 2]`` (m/s, rad/s) over the episode."""
-    window = max(1, round(WINDOW_S / DT))
-    return "policy" if np.mean(np.abs(np.asarray(nominal)[-window:, 0])) < STUCK_SPEED else "filter"
+    speed = np.mean(np.abs(np.asarray(nominal)[-_window_steps() :, 0]))
+    return "policy" if speed < STUCK_SPEED else "filter"
 
 
 def _episode_files(folder: Path) -> dict[str, list[Path]]:
