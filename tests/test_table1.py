@@ -388,7 +388,9 @@ def test_config_checks_and_method_names():
     assert METHOD_NAMES == METHODS == typing.get_args(MethodName)
     assert Table1Config().methods == METHODS and Table1Config().seeds == (0, 1, 2)
     for bad in ({"seeds": (0, 0)}, {"eval_seeds": 0}, {"workers": -1},
-                {"eval_scenarios": ("dense_4", "x/dense_4.toml")}):  # fmt: skip
+                {"eval_scenarios": ("dense_4", "x/dense_4.toml")},
+                {"pre_activation_weight": -1.0},
+                {"pre_activation_weight": float("nan")}):  # fmt: skip
         with pytest.raises(ValueError):
             Table1Config(**bad)
     with pytest.raises(SystemExit):  # the command line knows the methods

@@ -207,6 +207,9 @@ class Table1Config:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.workers < 0:
             raise ValueError(f"workers must be >= 0, got {self.workers}")
+        weight = self.pre_activation_weight
+        if weight is not None and not 0.0 <= weight < math.inf:
+            raise ValueError(f"pre_activation_weight must be finite and >= 0, got {weight}")
 
     @property
     def eval_seed_list(self) -> list[int]:
