@@ -80,15 +80,32 @@ def test_pre_activation_penalty_adds_exactly_its_term_to_the_actor_loss():
     assert "pre_activation_sq" not in m_plain
 
 
+class _PrefersTheLowBound(torch.nn.Module):
+    """``Q = offset - 100 a``: its gradient pushes every action down, onto the box's bound."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.offset = torch.nn.Parameter(torch.zeros(()))
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        q = self.offset - 100.0 * action.sum(dim=1)
+        return q, q
+
+
 def test_pre_activation_penalty_pulls_a_saturated_actor_off_the_bound():
-    agent = _agent(5, pre_activation_weight=10.0)
-    with torch.no_grad():
-        agent.actor.net[-1].bias.fill_(-6.0)  # tanh'(-6) ~ 2.5e-5: the critic cannot move it
-    obs = _batch(2)[0]
-    before = agent.actor.pre_activation(obs).mean().item()
-    for k in range(2):  # the second update is the actor's
-        agent.update(*_batch(2 + k))
-    assert agent.actor.pre_activation(obs).mean().item() > before
+    moved = {}
+    for weight in (0.0, 10.0):
+        torch.manual_seed(5)
+        agent = TD3(Actor(3, 1, 16), _PrefersTheLowBound(),
+                    TD3Config(pre_activation_weight=weight))  # fmt: skip
+        with torch.no_grad():
+            agent.actor.net[-1].bias.fill_(-3.0)  # tanh'(-3) ~ 0.01
+        obs = _batch(2)[0]
+        before = agent.actor.pre_activation(obs).mean().item()
+        for k in range(6):  # three actor steps
+            agent.update(*_batch(2 + k))
+        moved[weight] = agent.actor.pre_activation(obs).mean().item() - before
+    assert moved[0.0] < 0.0 < moved[10.0]  # the critic drives it deeper, the penalty back
 
 
 def test_pre_activation_penalty_needs_an_actor_that_exposes_it():
