@@ -71,14 +71,15 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path):
     np.testing.assert_array_equal(x._data["executed"], y._data["executed"])
 
 
-@pytest.mark.parametrize("r_c_weight", [1.0, 0.25])
+@pytest.mark.parametrize(("r_c_weight", "proximity_weight"), [(1.0, 0.0), (0.25, 0.5)])
 def test_stored_executed_action_is_what_the_env_received_and_joint_reward_is_r_g_plus_r_c(
-    tmp_path, monkeypatch, r_c_weight
+    tmp_path, monkeypatch, r_c_weight, proximity_weight
 ):
-    received, infos = [], []
+    received, infos, reward_configs = [], [], []
 
     class RecordingEnv(MultiRobotNavGymEnv):
         def step(self, action):
+            reward_configs.append(self.core.reward_config)
             received.append(
                 (np.array(action, dtype=np.float64), ~(self.core.arrived | self.core.collided))
             )
@@ -93,7 +94,7 @@ def test_stored_executed_action_is_what_the_env_received_and_joint_reward_is_r_g
     monkeypatch.setattr(train_module, "MultiRobotNavGymEnv", RecordingEnv)
     monkeypatch.setattr(train_module, "SafetyFilterWrapper", RecordingWrapper)
     train(_tiny(tmp_path, method="rl_cbf_joint", episodes=1, random_steps=100,
-                r_c_weight=r_c_weight))  # fmt: skip
+                r_c_weight=r_c_weight, joint_proximity_weight=proximity_weight))  # fmt: skip
     bounds = ActionBounds()
     executed = np.concatenate(
         [normalise_action(a, bounds.low, bounds.high)[m] for a, m in received]
@@ -109,6 +110,19 @@ def test_stored_executed_action_is_what_the_env_received_and_joint_reward_is_r_g
     np.testing.assert_allclose(buffer._data["executed"][: len(buffer)], executed, atol=1e-6)
     np.testing.assert_allclose(buffer._data["reward"][: len(buffer)], reward, rtol=1e-6)
     assert all(float(np.asarray(i["reward_terms"]["collision"]).sum()) == 0.0 for i in infos)
+    # r_g: the goal terms, and the proximity penalty only at the configured weight
+    assert {(c.collision_penalty, c.proximity_weight) for c in reward_configs} == {
+        (0.0, proximity_weight)
+    }
+
+
+def test_reward_weights_are_checked():
+    with pytest.raises(ValueError, match="r_c_weight must be finite and >= 0"):
+        TrainConfig(method="rl_cbf_joint", r_c_weight=float("nan"))
+    with pytest.raises(ValueError, match="joint_proximity_weight must be finite and >= 0"):
+        TrainConfig(method="rl_cbf_joint", joint_proximity_weight=-0.1)
+    with pytest.raises(ValueError, match="applies to rl_cbf_joint only"):
+        TrainConfig(method="rl_cbf_refine", joint_proximity_weight=0.2)
 
 
 @pytest.mark.parametrize("critic_action", ["nominal", "executed"])

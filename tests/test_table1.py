@@ -254,6 +254,30 @@ def test_results_run_of_another_config_is_reported_and_left_alone(tmp_path):
     assert "RunConflict" in error and "layer: absent (stored, so 'single')" in error
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
     assert not (config.runs / "rl_cbf_joint").exists()
+    # the table and the curves leave the run out, and say so
+    table_md = (config.results / "table.md").read_text()
+    assert "Left out" in table_md and "`rl_cbf_joint/seed0`: " in table_md
+    assert "layer: absent (stored, so 'single')" in table_md
+    assert "training_curves.png" not in report.written  # its episodes.csv is not plotted
+    table = json.loads((config.results / "table.json").read_text())
+    assert list(table["left_out"]) == ["rl_cbf_joint/seed0"]
+
+
+def test_report_only_refuses_runs_of_another_config(tmp_path, capsys):
+    results = tmp_path / "results"
+    folder = _copy_committed(results, "rl_cbf_joint", with_policy=False)
+    shutil.copy2(COMMITTED / "rl_cbf_joint" / "train_4" / "seed0" / "evaluation.json", folder)
+    argv = ["table1", "--report-only", "--results", str(results), "--methods", "rl_cbf_joint",
+            "--seeds", "0", "--baselines", "None"]  # fmt: skip
+    # trained with the nominal critic and the single filter, asked for as something else
+    for options, difference in ((["--critic-action", "executed"], "critic_action: 'nominal'"),
+                                (["--layer", "cascade"], "layer: 'single'")):  # fmt: skip
+        assert cli_main(argv + options) == 2
+        error = capsys.readouterr().err
+        assert "cbfqp table1: error:" in error and difference in error
+        assert "Traceback" not in error and not (results / "table.md").exists()
+    assert cli_main(argv) == 0  # the options it was trained with
+    assert _row((results / "table.md").read_text(), "rl_cbf_joint")[0] != "-"
 
 
 def test_report_only_rebuilds_table_and_curves_from_committed_files(tmp_path):
@@ -382,6 +406,18 @@ def test_command_lines_parse_back_to_the_same_configs(tmp_path):
     args = shlex.split(train_command(job))
     assert "--td3.pre-activation-weight" in args
     assert tyro.cli(TrainConfig, args=args[3:]) == job.train_config()
+    # the joint reward's overrides reach the joint jobs only
+    shaped = _tiny(tmp_path, methods=("rl_cbf_refine", "rl_cbf_joint"), seeds=(0,),
+                   r_c_weight=0.1, joint_proximity_weight=0.2)  # fmt: skip
+    assert tyro.cli(Table1Config, args=shlex.split(command_line(shaped))[2:]) == shaped
+    refine, joint = table1_jobs(shaped)
+    assert (joint.train_config().r_c_weight, joint.train_config().joint_proximity_weight) == (
+        0.1, 0.2,
+    )  # fmt: skip
+    assert refine.train_config().joint_proximity_weight == 0.0
+    args = shlex.split(train_command(joint))
+    assert "--joint-proximity-weight" in args and "--r-c-weight" in args
+    assert tyro.cli(TrainConfig, args=args[3:]) == joint.train_config()
 
 
 def test_config_checks_and_method_names():
@@ -390,7 +426,8 @@ def test_config_checks_and_method_names():
     for bad in ({"seeds": (0, 0)}, {"eval_seeds": 0}, {"workers": -1},
                 {"eval_scenarios": ("dense_4", "x/dense_4.toml")},
                 {"pre_activation_weight": -1.0},
-                {"pre_activation_weight": float("nan")}):  # fmt: skip
+                {"pre_activation_weight": float("nan")}, {"r_c_weight": -0.5},
+                {"joint_proximity_weight": float("inf")}):  # fmt: skip
         with pytest.raises(ValueError):
             Table1Config(**bad)
     with pytest.raises(SystemExit):  # the command line knows the methods

@@ -55,7 +55,7 @@ import shlex
 import sys
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -182,6 +182,12 @@ class Table1Config:
     pre_activation_weight: float | None = None
     """training override: TD3Config.pre_activation_weight, the penalty on the actor's squared
     pre-tanh outputs (None: the TrainConfig default, no penalty)"""
+    r_c_weight: float | None = None
+    """training override of rl_cbf_joint's jobs: the weight of r_c in its reward (None: the
+    TrainConfig default, the paper's 1)"""
+    joint_proximity_weight: float | None = None
+    """training override of rl_cbf_joint's jobs: the env's proximity penalty kept in r_g
+    (None: the TrainConfig default, none, as in the paper)"""
     smooth: int = 10
     """moving-average window of the training curves, episodes (1: raw)"""
     report_only: bool = False
@@ -207,9 +213,10 @@ class Table1Config:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.workers < 0:
             raise ValueError(f"workers must be >= 0, got {self.workers}")
-        weight = self.pre_activation_weight
-        if weight is not None and not 0.0 <= weight < math.inf:
-            raise ValueError(f"pre_activation_weight must be finite and >= 0, got {weight}")
+        for name in ("pre_activation_weight", "r_c_weight", "joint_proximity_weight"):
+            weight = getattr(self, name)
+            if weight is not None and not 0.0 <= weight < math.inf:
+                raise ValueError(f"{name} must be finite and >= 0, got {weight}")
 
     @property
     def eval_seed_list(self) -> list[int]:
@@ -366,6 +373,11 @@ def table1_jobs(config: Table1Config) -> list[Job]:
         from models.rl.td3 import TD3Config
 
         overrides["td3"] = TD3Config(pre_activation_weight=config.pre_activation_weight)
+    joint_overrides = {
+        name: getattr(config, name)
+        for name in ("r_c_weight", "joint_proximity_weight")
+        if getattr(config, name) is not None
+    }
     command = command_line(config)
     jobs = []
     for method in config.methods:
@@ -373,7 +385,8 @@ def table1_jobs(config: Table1Config) -> list[Job]:
             out = config.runs / method / config.scenario_label / f"seed{seed}"
             train = {
                 "method": method, "scenario": config.scenario, "seed": seed,
-                "episodes": config.episodes, **overrides, "out": out,
+                "episodes": config.episodes, **overrides,
+                **(joint_overrides if method == "rl_cbf_joint" else {}), "out": out,
                 "threads": config.threads, "progress": False,
             }  # fmt: skip
             jobs.append(
@@ -441,6 +454,18 @@ def _check_run_config(path: Path, job: Job) -> None:
 
 class RunConflict(RuntimeError):
     """A runs or results folder holds a run of another training config."""
+
+
+def stored_run_conflicts(config: Table1Config) -> dict[str, str]:
+    """Job name -> why its run in ``config.results`` was trained with another config than
+    ``config`` asks for (such a run's numbers are not this config's)."""
+    conflicts = {}
+    for job in table1_jobs(config):
+        try:
+            _check_run_config(_result_dir(config, job.method, job.seed) / "config.json", job)
+        except RunConflict as exc:
+            conflicts[job.name] = str(exc)
+    return conflicts
 
 
 def _episode_rows(path: Path) -> int:
@@ -769,11 +794,13 @@ def _stat(values: Sequence[float]) -> dict[str, Any]:
     return {"mean": mean, "std": std, "n": n}
 
 
-def _learned_rows(config: Table1Config) -> list[dict[str, Any]]:
+def _learned_rows(config: Table1Config, leave_out: Collection[str]) -> list[dict[str, Any]]:
     rows = []
     for method in config.methods:
         per_seed: dict[int, dict[str, dict[str, Any]]] = {}
         for seed in config.seeds:
+            if f"{method}/seed{seed}" in leave_out:
+                continue
             evaluation = _read_evaluation(_result_dir(config, method, seed) / "evaluation.json")
             usable = _usable_summaries(evaluation, config.eval_seed_list, config.eval_env)
             if usable:
@@ -833,7 +860,9 @@ def _cell_text(cell: Mapping[str, Any] | None, metric: str, seeds: int) -> str:
     return text
 
 
-def table1_table(config: Table1Config) -> tuple[str, dict[str, Any]]:
+def table1_table(
+    config: Table1Config, leave_out: Mapping[str, str] | None = None
+) -> tuple[str, dict[str, Any]]:
     """Table I from the results folder: the markdown text and the same numbers as a dict.
 
     Rows: the methods of ``config.baselines`` (when that file exists; ``baseline_methods``, or
@@ -841,11 +870,13 @@ def table1_table(config: Table1Config) -> tuple[str, dict[str, Any]]:
     ``evaluation.json`` (summaries made with ``config``'s evaluation rounds only). Per scenario
     and metric (:data:`TABLE_METRICS`): ``mean``, ``std`` (sample std over the seeds, None for
     one), ``n`` (seeds), ``values`` (per seed, in ``seeds`` order) and ``seeds``. Rates are
-    fractions in the dict, % in the text.
+    fractions in the dict, % in the text. ``leave_out``: job name (``<method>/seed<k>``) ->
+    why its stored run is not used (the text and the dict say so).
     """
+    leave_out = dict(leave_out or {})
     labels = list(map(_label, config.eval_scenarios))
     baselines, source = _baseline_rows(config)
-    rows = baselines + _learned_rows(config)
+    rows = baselines + _learned_rows(config, leave_out)
     header = ["method"] + [f"{s} {TABLE_METRICS[m][0]}" for s in labels for m in TABLE_METRICS]
     lines = ["| " + " | ".join(header) + " |", "|---|" + "---:|" * (len(header) - 1)]
     for row in rows:
@@ -884,6 +915,9 @@ def table1_table(config: Table1Config) -> tuple[str, dict[str, Any]]:
             f"one evaluation each (no training seeds), from `{source['path']}` (evaluation "
             f"seeds {_seeds_text(source['eval_seeds'])}).",
         ]
+    if leave_out:
+        intro += ["", "Left out, trained with another config than this table's command:"]
+        intro += [f"- `{name}`: {why}" for name, why in leave_out.items()]
     compact_intro = (
         "The same numbers, one cell per scenario: success % / collision % / done time s."
     )
@@ -895,6 +929,7 @@ def table1_table(config: Table1Config) -> tuple[str, dict[str, Any]]:
                        "env": config.eval_env},
         "std": "sample standard deviation over the training seeds (ddof = 1); null for one",
         "baselines": source,
+        "left_out": leave_out,
         "rows": rows,
     }  # fmt: skip
     return text, _finite(data)
@@ -950,15 +985,19 @@ def training_curves(
     scenario: str,
     seeds: Sequence[int],
     smooth: int = 10,
+    leave_out: Collection[str] = (),
 ) -> list[Curve]:
     """The curves of the paper's Fig. 3 from ``results/<method>/<scenario>/seed<k>/
     episodes.csv``: per method, each seed's :data:`CURVE_METRICS` smoothed by a trailing moving
     average of ``smooth`` episodes, cut to the shortest seed's length, then mean and sample std
-    over the seeds. Methods without any file are left out."""
+    over the seeds. Methods without any file, and the runs named in ``leave_out``
+    (``<method>/seed<k>``), are left out."""
     curves = []
     for method in methods:
         found = {}
         for seed in seeds:
+            if f"{method}/seed{seed}" in leave_out:
+                continue
             path = Path(results) / method / _label(scenario) / f"seed{seed}" / "episodes.csv"
             if path.exists():
                 data = _read_curve(path)
@@ -1081,15 +1120,28 @@ def _commands_md(config: Table1Config) -> str:
 def write_report(config: Table1Config) -> dict[str, Path]:
     """Build ``table.md``, ``table.json``, ``training_curves.png`` (when a run has an
     ``episodes.csv``), ``training_curves.csv`` and ``commands.md`` in ``config.results`` from
-    the files there alone; returns name -> path of what was written."""
-    text, data = table1_table(config)
+    the files there alone; returns name -> path of what was written. A run there trained with
+    another config than ``config`` asks for (:func:`stored_run_conflicts`) is left out of the
+    table and the curves, which say so; with ``config.report_only`` it is an error instead.
+
+    Raises:
+        RunConflict: ``config.report_only`` and a stored run of another config (nothing is
+            written).
+    """
+    conflicts = stored_run_conflicts(config)
+    if conflicts and config.report_only:
+        raise RunConflict(
+            "the results folder holds runs of another config than the one asked for; give the "
+            "options they were trained with:\n" + "\n".join(conflicts.values())
+        )
+    text, data = table1_table(config, conflicts)
     data["command"] = command_line(config)
     written = {
         "table.md": write_text_atomic(config.results / "table.md", text),
         "table.json": write_text_atomic(config.results / "table.json", _json_text(data)),
     }
     curves = training_curves(
-        config.results, config.methods, config.scenario, config.seeds, config.smooth
+        config.results, config.methods, config.scenario, config.seeds, config.smooth, conflicts
     )
     png = plot_training_curves(curves, config.results / "training_curves.png", config.smooth)
     if png is not None:
@@ -1173,7 +1225,11 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     import tyro
 
     config = tyro.cli(Table1Config, args=argv, prog=prog or "cbfqp table1")
-    report = run_table1(config)
+    try:
+        report = run_table1(config)
+    except RunConflict as exc:
+        print(f"cbfqp table1: error: {exc}", file=sys.stderr)
+        return 2
     for title, names in (("done before", report.done), ("trained", report.trained),
                          ("evaluated", report.evaluated)):  # fmt: skip
         if names:

@@ -11,7 +11,8 @@ Methods (``--method``):
 * ``rl_cbf_refine``: every action passes the filter at training (and evaluation); reward ``r_g``.
 * ``rl_cbf_joint``: the filter in the loop and the reward ``r = r_g + r_c`` with ``r_g`` the
   goal terms alone (no collision or proximity penalty, as in the paper) and ``r_c <= 0`` the
-  filter's CBF reward of that robot (``FilterResult.r_c``); ``--r-c-weight`` scales ``r_c``.
+  filter's CBF reward of that robot (``FilterResult.r_c``); ``--r-c-weight`` scales ``r_c``,
+  ``--joint-proximity-weight`` keeps the env's proximity penalty in ``r_g`` (an ablation).
 * ``fdmca``: the learned baseline after Long et al. (ICRA 2018): no filter, the env's reward
   as ``rl``; the network sees the last 3 raw lidar scans (1-D conv trunk, ``NetConfig.inputs =
   "scan"``, ``frames = 3``, one hidden layer of 128 after the trunk as in that paper).
@@ -59,6 +60,7 @@ import csv
 import dataclasses
 import io
 import json
+import math
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
@@ -147,6 +149,10 @@ class TrainConfig:
     """robot transitions kept in the replay memory"""
     r_c_weight: float = 1.0
     """rl_cbf_joint: the reward is r_g + r_c_weight * r_c (1: the paper's r = r_g + r_c)"""
+    joint_proximity_weight: float = 0.0
+    """rl_cbf_joint: the env's proximity penalty kept in r_g with this largest per-step value
+    (envs.reward.RewardConfig.proximity_weight; 0: the paper's r_g, the goal terms alone; the
+    other methods' env reward has its own 0.2)"""
     critic_action: Literal["nominal", "executed"] | None = None
     """the action the critic learns on: the policy's nominal a (the action r_c judges) or the
     filter's executed a*; None: the method's (CRITIC_ACTIONS: nominal for rl_cbf_joint, whose
@@ -185,6 +191,15 @@ class TrainConfig:
     """show a progress bar"""
 
     def __post_init__(self) -> None:
+        for name in ("r_c_weight", "joint_proximity_weight"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if self.joint_proximity_weight and self.method != "rl_cbf_joint":
+            raise ValueError(
+                f"joint_proximity_weight applies to rl_cbf_joint only (method {self.method!r} "
+                f"keeps the env's reward as it is)"
+            )
         self.net = method_net(self.method, self.net)
         if self.critic_action is None:
             self.critic_action = CRITIC_ACTIONS.get(self.method, "executed")
@@ -228,8 +243,8 @@ def make_env(config: TrainConfig) -> Any:
     """The team env of the training scenario (stacking what the network takes), with the
     filter for the filtered methods."""
     reward = None
-    if config.method == "rl_cbf_joint":  # r_g: the goal terms alone
-        reward = {"collision_penalty": 0.0, "proximity_weight": 0.0}
+    if config.method == "rl_cbf_joint":  # r_g: the goal terms (and the optional proximity term)
+        reward = {"collision_penalty": 0.0, "proximity_weight": config.joint_proximity_weight}
     env = MultiRobotNavGymEnv(
         config.scenario, time_limit_s=config.max_episode_steps * config.filter.dt, reward=reward,
         **env_options(config.net),
