@@ -149,7 +149,7 @@ METHODS: dict[str, MethodSpec] = {
         None,
         TRAINED_LAYER,
         "the shipped TD3 policy trained jointly with the filter (rl_cbf_joint, "
-        "results/table1), through the filter it was trained with",
+        "results/table1_clutter_shaped), through the filter it was trained with",
         policy_file=_JOINT_POLICY,
     ),
     "goal+approach": MethodSpec(
