@@ -12,7 +12,8 @@ Methods (``--method``):
 * ``rl_cbf_joint``: the filter in the loop and the reward ``r = r_g + r_c`` with ``r_g`` the
   goal terms alone (no collision or proximity penalty, as in the paper) and ``r_c <= 0`` the
   filter's CBF reward of that robot (``FilterResult.r_c``); ``--r-c-weight`` scales ``r_c``,
-  ``--joint-proximity-weight`` keeps the env's proximity penalty in ``r_g`` (an ablation).
+  ``--joint-proximity-weight`` keeps the env's proximity penalty in ``r_g`` (both options
+  together: the shaped reward of ``results/table1_clutter_shaped``, docs/training.md).
 * ``fdmca``: the learned baseline after Long et al. (ICRA 2018): no filter, the env's reward
   as ``rl``; the network sees the last 3 raw lidar scans (1-D conv trunk, ``NetConfig.inputs =
   "scan"``, ``frames = 3``, one hidden layer of 128 after the trunk as in that paper).
