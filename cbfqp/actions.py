@@ -18,6 +18,8 @@ which the tests check against these.
 from __future__ import annotations
 
 import functools
+import math
+import numbers
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -31,8 +33,10 @@ class ActionBounds:
     """Box ``[v_min, v_max] x [w_min, w_max]`` of admissible physical actions (m/s, rad/s).
 
     ``v_min``, ``v_max`` (m/s) bound the linear velocity (forward positive); ``w_min``, ``w_max``
-    (rad/s) the angular velocity (counter-clockwise, i.e. turning left, positive). All finite,
-    each ``min <= max`` (``ValueError`` otherwise).
+    (rad/s) the angular velocity (counter-clockwise, i.e. turning left, positive). Each a finite
+    real number (ints and numpy numbers accepted and stored as ``float``; a bool or a str is
+    not), each ``min <= max``; a ``ValueError`` names the field otherwise, e.g.
+    ``ActionBounds.v_max must be a finite number (m/s), got '1'``.
     """
 
     v_min: float = 0.0
@@ -41,11 +45,24 @@ class ActionBounds:
     w_max: float = 1.5
 
     def __post_init__(self) -> None:
-        values = (self.v_min, self.v_max, self.w_min, self.w_max)
-        if not all(np.isfinite(x) for x in values):
-            raise ValueError(f"ActionBounds must be finite, got {values}")
-        if self.v_min > self.v_max or self.w_min > self.w_max:
-            raise ValueError(f"ActionBounds need min <= max, got {values}")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, numbers.Real)
+                or not math.isfinite(value)
+            ):
+                unit = "m/s" if f.name.startswith("v") else "rad/s"
+                raise ValueError(
+                    f"ActionBounds.{f.name} must be a finite number ({unit}), got {value!r}"
+                )
+            object.__setattr__(self, f.name, float(value))
+        for axis, unit in (("v", "m/s"), ("w", "rad/s")):
+            low, high = getattr(self, f"{axis}_min"), getattr(self, f"{axis}_max")
+            if low > high:
+                raise ValueError(
+                    f"ActionBounds.{axis}_max must be >= {axis}_min = {low} {unit}, got {high}"
+                )
 
     def __getstate__(self) -> dict[str, float]:
         # the fields only: ``low`` / ``high`` are rebuilt read-only where they are read

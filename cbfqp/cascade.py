@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from cbfqp.config import FilterConfig
+from cbfqp.exceptions import InputError
 from cbfqp.safety_filter import FilterResult, SafetyFilter
 from cbfqp.world_model import WorldModel
 
@@ -54,15 +55,33 @@ class CascadeFilter:
     """Stages of :class:`SafetyFilter` in series (module docstring).
 
     Args:
-        stages: the filters, applied in this order (at least one; ``ValueError`` otherwise).
+        stages: the filters, applied in this order: a list or tuple of at least one object with
+            a ``filter(obs, action)`` method (a :class:`SafetyFilter` or a
+            :class:`CascadeFilter`); :class:`~cbfqp.exceptions.InputError` (a ValueError)
+            otherwise.
 
     Attributes:
         stages: the filters, as a tuple.
     """
 
     def __init__(self, stages: Sequence[SafetyFilter]) -> None:
+        if not isinstance(stages, list | tuple):
+            raise InputError(
+                f"CascadeFilter stages must be a list or tuple of filters, got "
+                f"{type(stages).__name__}"
+            )
         if len(stages) == 0:
-            raise ValueError("CascadeFilter needs at least one stage")
+            raise InputError("CascadeFilter needs at least one stage")
+        bad = [
+            f"{k}: {type(stage).__name__}"
+            for k, stage in enumerate(stages)
+            if not callable(getattr(stage, "filter", None))
+        ]
+        if bad:
+            raise InputError(
+                f"CascadeFilter stages must be filters (SafetyFilter, CascadeFilter), got "
+                f"{', '.join(bad)}"
+            )
         self.stages = tuple(stages)
 
     @classmethod
@@ -73,7 +92,7 @@ class CascadeFilter:
     ) -> CascadeFilter:
         """The paper's formulation, then the default crowd-safe rules at ``backstop_r_min``
         (m). ``world_models``: one per stage (default: a quasi-static model each)."""
-        first, second = world_models if world_models is not None else (None, None)
+        first, second = _two_models(world_models)
         return cls(
             [
                 SafetyFilter(FilterConfig.paper(), first),
@@ -88,7 +107,7 @@ class CascadeFilter:
         """The least-intervening cascade (module docstring) at safe distance ``r_min`` (m):
         ``FilterConfig.paper(r_min, t_h=0, alpha=1)``, then ``FilterConfig(r_min, t_h=0,
         alpha=0.5)``. ``world_models``: one per stage (default: a quasi-static model each)."""
-        first, second = world_models if world_models is not None else (None, None)
+        first, second = _two_models(world_models)
         return cls(
             [
                 SafetyFilter(FilterConfig.paper(r_min=r_min, t_h=0.0, alpha=1.0), first),
@@ -140,3 +159,18 @@ class CascadeFilter:
         )  # fmt: skip
         fields["filter_time_s"] = sum(r.filter_time_s for r in results)
         return FilterResult(**fields)
+
+
+def _two_models(
+    world_models: tuple[WorldModel, WorldModel] | None,
+) -> tuple[WorldModel | None, WorldModel | None]:
+    """The two stages' world models (None: each stage's default); :class:`InputError` unless
+    ``world_models`` is None or a pair (each model is checked by :class:`SafetyFilter`)."""
+    if world_models is None:
+        return None, None
+    if not isinstance(world_models, list | tuple) or len(world_models) != 2:
+        raise InputError(
+            "world_models must be None or a pair (first stage's, second stage's), got "
+            f"{type(world_models).__name__} {world_models!r:.80}"
+        )
+    return world_models[0], world_models[1]

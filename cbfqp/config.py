@@ -2,7 +2,8 @@
 
 Every field is validated at construction by its entry in ``_FIELD_SPECS`` (type, finiteness and
 range; ints given for float fields are stored as float, lists as tuples); a bad value raises a
-``ValueError`` naming the field, e.g. ``FilterConfig.t_h must be a finite number >= 0 s``.
+``ValueError`` naming the field, e.g. ``FilterConfig.t_h must be a finite number >= 0 s``. Two
+cross-field checks follow: ``r_max >= r_min`` and ``robot_radius <= r_min`` (so ``r_min > 0``).
 """
 
 from __future__ import annotations
@@ -146,7 +147,9 @@ class FilterConfig:
     (robot radius 0.2 m + 0.15 m margin for the 0.1 m cells and for obstacles that move, which
     the quasi-static model does not foresee), ``r_max`` (m) the maximum considered distance,
     ``t_h`` (s) the look-ahead time of the velocity term (the paper's ``Delta t`` in eq. 6).
-    ``robot_radius`` (m): the robot is a disc of this radius; an occupied cell whose centre is
+    ``robot_radius`` (m, ``0 < robot_radius <= r_min``; a larger one would treat every cell
+    inside it, e.g. a wall 0.65 m ahead of a 1 m robot, as contact and leave it out of the
+    conditions): the robot is a disc of this radius; an occupied cell whose centre is
     within it (``r_ij <= robot_radius``) is reported as ``FilterResult.contact`` and left out of
     the conditions (no action can move the robot away from its own disc; see
     ``cbfqp.safety_filter``). Sign convention: ``h >= 0`` is safe (:mod:`cbfqp.barrier`).
@@ -264,6 +267,11 @@ class FilterConfig:
         if self.r_max < self.r_min:
             raise ValueError(
                 f"FilterConfig.r_max must be >= r_min = {self.r_min} m, got {self.r_max}"
+            )
+        if self.robot_radius > self.r_min:
+            raise ValueError(
+                f"FilterConfig.robot_radius must be <= r_min = {self.r_min} m (the safe distance "
+                f"from the robot centre includes the robot), got {self.robot_radius}"
             )
 
     def __hash__(self) -> int:

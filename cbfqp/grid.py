@@ -12,6 +12,8 @@ and a robot-frame point ``(x, y)`` falls in cell ``i = floor(H / 2 - x / res)``,
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,9 +23,12 @@ import numpy as np
 class GridSpec:
     """Costmap size ``height x width`` cells of ``resolution`` metres (module docstring).
 
-    ``height`` (cells, >= 1): rows, along the robot's x axis, row 0 front-most (+x);
-    ``width`` (cells, >= 1): columns, along y, column 0 left-most (+y); ``resolution`` (m, > 0):
-    the side of a square cell. ``ValueError`` otherwise.
+    ``height`` (cells, an integer >= 1): rows, along the robot's x axis, row 0 front-most (+x);
+    ``width`` (cells, an integer >= 1): columns, along y, column 0 left-most (+y);
+    ``resolution`` (m, a finite number > 0): the side of a square cell. Integers (numpy ones
+    too) are stored as ``int``, the resolution as ``float``; a bool, a non-integral size such
+    as 64.5, a str or a non-finite resolution raises a ``ValueError`` naming the field, e.g.
+    ``GridSpec.height must be an integer >= 1 cells, got 64.5``.
     """
 
     height: int = 64
@@ -31,10 +36,19 @@ class GridSpec:
     resolution: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.height < 1 or self.width < 1:
-            raise ValueError(f"grid must be at least 1 x 1, got {self.height} x {self.width}")
-        if not self.resolution > 0:
-            raise ValueError(f"grid resolution must be > 0 m, got {self.resolution}")
+        for name in ("height", "width"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+                raise ValueError(f"GridSpec.{name} must be an integer >= 1 cells, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        res = self.resolution
+        if (
+            isinstance(res, bool)
+            or not isinstance(res, numbers.Real)
+            or not (math.isfinite(res) and res > 0)
+        ):
+            raise ValueError(f"GridSpec.resolution must be a finite number > 0 m, got {res!r}")
+        object.__setattr__(self, "resolution", float(res))
 
     @property
     def shape(self) -> tuple[int, int]:

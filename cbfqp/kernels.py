@@ -145,7 +145,10 @@ def prepare_cells(
     ``maps [N, K, HW]`` (any numeric dtype; occupied above ``threshold``; frames oldest first),
     ``table [HW, 5]`` the per-cell ``x, y, r`` (m), velocity factor and lower bound of
     :meth:`cbfqp.world_model.QuasiStaticModel._cell_table`, ``floor_candidate [HW]`` bool,
-    ``velocity [N, 2]`` the measured velocities (``v0 = velocity[:, 0]``, m/s).
+    ``velocity [N, 2]`` the measured velocities (``v0 = velocity[:, 0]``, m/s). A candidate
+    cell gets a distance-floor row when ``floor_mode`` is ``"all"``, or ``"moving"`` and it is
+    either not occupied in every earlier frame or inside ``r_min`` (the contact rule of
+    :func:`cbfqp.world_model.floor_cells`).
 
     Returns (few arrays: numba boxes each returned array, which costs more than a cheap loop):
 
@@ -196,7 +199,8 @@ def prepare_cells(
                 positions[n_sel] = p
                 n_sel += 1
             if floor_mode != 0 and floor_candidate[c]:
-                moving = floor_mode == 1
+                # every cell inside r_min gets its row (the contact rule), moving or not
+                moving = floor_mode == 1 or r < r_min
                 for f in range(last):  # "moving": not occupied in every earlier frame
                     if not maps[k, f, c] > threshold:
                         moving = True

@@ -14,8 +14,10 @@ Per robot, given its observation (the dict of ``docs/conventions.md``) and nomin
 3. Otherwise the condition is linearised at ``a_nom`` (:func:`cbfqp.qp.linearise`: the rows
    of all robots built and pruned at once; only the solves loop over robots), rows that hold
    over the whole box are pruned exactly, and the QP is solved by ``config.solver``, then each of
-   ``config.fallback_solvers`` in turn if one raises or finds nothing. Status ``"optimal"`` (slack
-   ``<= feasibility_tol``) or ``"relaxed"``. Adaptive re-linearisation, with
+   ``config.fallback_solvers`` in turn if one raises or finds nothing. Status ``"optimal"``
+   when the slack is ``<= feasibility_tol`` AND the nonlinear condition holds within
+   ``feasibility_tol`` (m) on every row at the returned action (evaluated, whatever the backend
+   reported); ``"relaxed"`` otherwise. Adaptive re-linearisation, with
    ``config.relinearize_rounds = R > 0``: after each round the nonlinear condition is
    evaluated at every new solution (one model prediction for the batch, which also gives the
    next linearisation); a robot whose worst violation ``max(0, -(h_next - required_next(h)))``
@@ -30,17 +32,18 @@ Per robot, given its observation (the dict of ``docs/conventions.md``) and nomin
    lowest nonlinear violation (the earliest on ties), because one round alone can be worse
    than none; a round whose solve fails leaves the kept round as it is.
 4. Stop check (``config.stop_check``, not in the paper), two line searches under the
-   nonlinear condition. (a) A kept *relaxed* solution that still violates the nonlinear
-   condition is compared with the stop actions ``(clip(0, v_min, v_max), w)`` for ``w`` in
+   nonlinear condition. (a) A kept solution that still violates the nonlinear condition by
+   more than ``feasibility_tol`` (relaxed, or a QP solution whose linearisation error remains)
+   is compared with the stop actions ``(clip(0, v_min, v_max), w)`` for ``w`` in
    ``{w_nom, 0, w_min, w_max}``; the least worst violation wins (then the lower cost). A
    winning stop action is moved back towards the QP solution by bisection (6 steps) as far as
-   its violation allows: status ``"stop"`` (no step) or ``"scaled"``. (b) A kept action at the
+   its violation allows: status ``"stop"`` (no step) or ``"scaled"``, or ``"relaxed"`` when
+   even the winner violates the condition (the least bad action; under the quasi-static
+   model with ``v = 0`` in the box and the default rules it never does). (b) A kept action at the
    stop speed (to 1e-9 m/s) has its ``w`` moved towards ``w_nom`` as far as the violation
    allows (status ``"scaled"``): linearised at a nominal ``v > 0`` the QP sees turning as moving the
    obstacles, although turning in place moves nothing for a round robot, and robots sat still
-   (or flipped between turning left and right) in front of an obstacle. Only relaxed solutions
-   enter (a): an optimal one's small linearisation error is left to the re-linearisation rounds
-   (checking those too cost success, docs/design.md).
+   (or flipped between turning left and right) in front of an obstacle.
 5. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
    ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
    keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
@@ -92,12 +95,12 @@ Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
   and a learned model only saw velocities in the box.
 * Contact. An occupied cell of the last frame whose centre lies within
   ``config.robot_radius`` of the robot centre (``r <= robot_radius``) is inside the robot's
-  own disc: the robot already touches it, or the sensor sees the robot itself. ``contact``
-  flags the robot, and such cells enter no condition (no barrier or distance-floor row): no
-  action moves the robot off its own disc, and their ``h ~ r - r_min < 0`` would make every
-  action look infeasible. :class:`~cbfqp.world_model.QuasiStaticModel` never considers them;
-  the filter drops them from any other model's considered cells. The robot is filtered on its
-  other cells as usual; the dense outputs still show these cells, with ``considered`` False.
+  own disc: the robot already touches it. ``contact`` flags the robot, and the cell is an
+  obstacle like any other: with the distance floor on (the default), every occupied cell
+  inside ``r_min``, this one included, gets the contact rule's row ``h0_next >= h0``, "the
+  cell may not come closer" (:func:`cbfqp.world_model.floor_cells`). Returns from the robot's
+  own body (a lidar that sees its mount) are the sensor's to remove (``range_min``, a
+  footprint mask), before the filter: the filter cannot tell them from an obstacle.
 * Non-finite predictions (e.g. a corrupted learned model). A NaN or inf in ``h``, ``h_next``
   or the Jacobian of a considered cell, in any prediction the filter asks for, is an error for
   that robot alone. The filter always has a prediction at the safe action it returns: a model
@@ -106,9 +109,11 @@ Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
   stop action of a fallback). Such a robot's cells are dropped from every later step and it
   gets the stop action of step 5 with status ``"fallback"`` (never ``"unchanged"``), ``slack``
   0, no solver, rows, duals or residuals; its ``r_c`` lacks the cell terms when the prediction
-  at the nominal action was the non-finite one (they are unknown). The other robots are
-  filtered as usual. Any non-finite entry of the dense ``h`` / ``h_next`` is reported as
-  ``r_max`` (the value that carries no obstacle information, as for free space) and ``margin``
+  at the nominal action was the non-finite one (they are unknown). A dense prediction (a
+  model without ``predict_cells``) with a NaN or inf on ANY cell, considered or not, is the
+  same error: a model that fails is danger, not free space. The other robots are
+  filtered as usual. In the reported dense ``h`` / ``h_next`` a non-finite entry reads
+  ``r_max`` (the result is never NaN; ``status`` says the prediction failed) and ``margin``
   is computed from those. A model whose class attribute ``finite_predictions`` is True
   (:class:`~cbfqp.world_model.QuasiStaticModel`, not its subclasses unless they set it)
   promises finite predictions for finite inputs in the box, and none of these checks runs.
@@ -160,8 +165,11 @@ from cbfqp.world_model import (
 if TYPE_CHECKING:
     from cbfqp.solvers import ProblemArrays, Solution
 
-#: Filter statuses: nominal kept; QP solution without / with slack; no solver succeeded (stop
-#: action); stop action, or QP solution scaled back towards it, chosen by the stop check.
+#: Filter statuses: nominal kept (every condition holds); QP solution that holds every
+#: nonlinear condition within feasibility_tol; the least bad action found, which violates a
+#: condition (slack or nonlinear violation above feasibility_tol); no solver succeeded or the
+#: prediction was non-finite (stop action); stop action, or QP solution scaled back towards
+#: it, chosen by the stop check (holds within feasibility_tol).
 STATUSES = ("unchanged", "optimal", "relaxed", "fallback", "stop", "scaled")
 
 
@@ -261,16 +269,38 @@ class FilterResult:
 lazy_fields(FilterResult, _DENSE_FIELDS)
 
 
-def _as_numeric(name: str, value: Any, *, check_finite: bool = True) -> np.ndarray:
-    """``value`` as a numeric array; :class:`InputError` if it is not one or, with
-    ``check_finite``, if it has a NaN or an infinity (the filter checks its main inputs in
-    ``kernels.box_inputs`` instead, in the pass that reads them)."""
+def _as_numeric(
+    name: str, value: Any, *, check_finite: bool = True, exact: bool = False
+) -> np.ndarray:
+    """``value`` (an array, a nested list, a tensor, a memoryview, ...) as a numeric array of a
+    dtype the kernels take: bool, int, uint, or float up to 64 bits. A float wider than 64 bits
+    (``np.longdouble``) is converted to float64; with ``exact``, only if every value is kept
+    exactly (NaN and inf included). :class:`InputError` naming ``name`` for anything else: a
+    conversion that raises (a ragged list, a tensor that requires grad), a masked array with
+    masked entries (their meaning is unknown), another dtype (complex, object, str, datetime,
+    structured), an inexact conversion with ``exact`` or, with ``check_finite``, a NaN or an
+    infinity (the filter checks its main inputs in ``kernels.box_inputs`` instead, in the pass
+    that reads them)."""
+    if isinstance(value, np.ma.MaskedArray) and np.ma.is_masked(value):
+        raise InputError(
+            f"{name} is a masked array with masked entries; fill them with the value they "
+            "stand for first (e.g. .filled(1.0): occupied)"
+        )
     try:
         array = np.asarray(value)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} is not an array of numbers: {exc}") from exc
+    except Exception as exc:  # whatever the object's own conversion raises
+        raise InputError(f"{name} is not an array of numbers: {type(exc).__name__}: {exc}") from exc
     if array.dtype.kind not in "biuf":
         raise InputError(f"{name} must be numeric (bool, int or float), got dtype {array.dtype}")
+    if array.dtype.kind == "f" and array.dtype.itemsize > 8:  # numba has no long double
+        with np.errstate(over="ignore"):  # beyond the float64 range: inf
+            wide, array = array, array.astype(np.float64)
+        if exact and not np.array_equal(array, wide, equal_nan=True):
+            raise InputError(
+                f"{name} has dtype {wide.dtype}, and some of its values are not float64 "
+                "numbers (the filter computes in float64); convert it with "
+                ".astype(np.float64) if the rounded values mean the same"
+            )
     if check_finite and array.dtype.kind == "f" and not _all_finite(array):  # ints are finite
         raise InputError(f"{name} contains NaN or inf")
     return array
@@ -282,9 +312,35 @@ def _all_finite(array: np.ndarray) -> bool:
 
 
 def _check_shape(name: str, array: np.ndarray, expected: tuple[int, ...], what: str) -> None:
+    """:class:`InputError` unless ``array`` has the shape ``expected``; ``what`` says why (which
+    costmap shape asks for it)."""
     if array.shape != expected:
         raise InputError(
             f"{name} has the wrong shape: expected {expected} {what}, got {array.shape}"
+        )
+
+
+def _check_arguments(config: Any, world_model: Any, solver: Any) -> None:
+    """:class:`InputError` naming the argument unless ``config`` is a :class:`FilterConfig`,
+    ``world_model`` has the methods of :class:`~cbfqp.world_model.WorldModel` (``prepare`` and
+    ``predict``) and ``solver`` is a non-empty str; each may be None (the default)."""
+    if config is not None and not isinstance(config, FilterConfig):
+        raise InputError(
+            f"config must be a cbfqp.FilterConfig or None, got {type(config).__name__} "
+            f"{config!r:.80}"
+        )
+    if world_model is not None:
+        missing = [m for m in ("prepare", "predict") if not callable(getattr(world_model, m, None))]
+        if missing:
+            raise InputError(
+                "world_model must be a cbfqp.world_model.WorldModel (methods prepare and "
+                f"predict) or None, got {type(world_model).__name__} without "
+                f"{' and '.join(missing)}"
+            )
+    if solver is not None and (not isinstance(solver, str) or solver == ""):
+        raise InputError(
+            f"solver must be a non-empty str naming a backend or None, got "
+            f"{type(solver).__name__} {solver!r:.80}"
         )
 
 
@@ -299,23 +355,34 @@ def _validate(
             f"obs must be a dict with 'costmap' and 'velocity', got {type(obs).__name__}"
         )
     for key in ("costmap", "velocity"):
-        if key not in obs:
-            raise InputError(f"obs is missing key {key!r} (has {sorted(obs)})")
-    costmap = _as_numeric("obs['costmap']", obs["costmap"], check_finite=False)
+        if key not in obs:  # (keys of mixed types do not sort: their reprs do)
+            keys = ", ".join(sorted(map(repr, obs))) or "none"
+            raise InputError(f"obs is missing key {key!r} (has {keys})")
+    costmap = _as_numeric("obs['costmap']", obs["costmap"], check_finite=False, exact=True)
     grid = config.grid.shape
-    if costmap.ndim not in (3, 4) or costmap.shape[-2:] != grid or costmap.shape[-3] < 1:
+    if costmap.ndim not in (3, 4) or costmap.shape[-2:] != grid:
         raise InputError(
             f"obs['costmap'] has the wrong shape: expected (K, {grid[0]}, {grid[1]}) or "
             f"(N, K, {grid[0]}, {grid[1]}), got {costmap.shape}"
         )
+    if costmap.shape[-3] < 1:
+        raise InputError(
+            f"obs['costmap'] has no frames: K = 0 in shape {costmap.shape}; it needs K >= 1 "
+            "(the last frame is the current one)"
+        )
     if not costmap.dtype.isnative:  # every world model gets native numbers (torch, numba)
         costmap = costmap.astype(costmap.dtype.newbyteorder("="))
     batched = costmap.ndim == 4
+    shape = costmap.shape
     if not batched:
         costmap = costmap[None]
     n = costmap.shape[0]
     lead = (n,) if batched else ()
-    what = "(N, 2)" if batched else "(2,)"
+    what = (
+        f"for a batch of N = {n} (obs['costmap'] has shape {shape})"
+        if batched
+        else f"for one robot (obs['costmap'] has shape {shape}, (K, H, W): unbatched)"
+    )
     velocity = _as_numeric("obs['velocity']", obs["velocity"], check_finite=False)
     _check_shape("obs['velocity']", velocity, (*lead, 2), what)
     if "goal" in obs:
@@ -423,6 +490,8 @@ class SafetyFilter:
         solver: backend name overriding ``config.solver`` (the fallbacks still follow).
 
     Raises:
+        InputError: (a ValueError) ``config`` is not a :class:`FilterConfig`, ``world_model``
+            lacks ``prepare`` or ``predict``, or ``solver`` is not a non-empty str.
         SolverNotFoundError: (a ValueError) a solver name is unknown; the message lists the
             available ones.
 
@@ -438,6 +507,7 @@ class SafetyFilter:
         world_model: WorldModel | None = None,
         solver: str | None = None,
     ) -> None:
+        _check_arguments(config, world_model, solver)
         self.config = config if config is not None else FilterConfig()
         if solver is not None:
             self.config = dataclasses.replace(self.config, solver=solver)
@@ -469,9 +539,8 @@ class SafetyFilter:
             dataclasses.replace(self.config, t_h=0.0, distance_floor="off")
         )
         self._floor: tuple[Any, np.ndarray] | None = None  # per call: (prepared, flat cells)
-        # [H * W] bool: cells whose centre is inside the robot's own disc (module doc, Contact)
-        self._inner = self.barrier.r.ravel() <= self.config.robot_radius
-        self._inner_cells = np.flatnonzero(self._inner)
+        # flat cells whose centre is inside the robot's own disc (module doc, Contact)
+        self._inner_cells = np.flatnonzero(self.barrier.r.ravel() <= self.config.robot_radius)
         # optional: finite_predictions = True promises finite predictions for finite inputs in
         # the box, and the non-finite checks are skipped
         self._finite = bool(getattr(self.world_model, "finite_predictions", False))
@@ -504,8 +573,9 @@ class SafetyFilter:
     ) -> tuple[CellPrediction, BarrierPrediction | None]:
         """The considered-cell prediction, and the dense one where the model only has that.
 
-        Sorted by robot, without the cells inside the robot's disc and those of robots with a
-        non-finite prediction (this one flags them in ``_nonfinite``)."""
+        Sorted by robot, without the cells of robots with a non-finite prediction (this one
+        flags them in ``_nonfinite``; a dense prediction with a non-finite value on any cell
+        flags its robot too)."""
         if self._sparse:
             cells = self.world_model.predict_cells(prepared, action, jacobian=jacobian)
             dense = None
@@ -534,10 +604,14 @@ class SafetyFilter:
             layout = self._layout = self._arrange(cells, action.shape[0])
         index, robot, cell, h = layout[3:]
         # a robot with a non-finite value on a considered cell is flagged for the fallback and
-        # loses its cells; cells inside the robot's own disc enter no condition (module doc)
+        # loses its cells (module doc)
         if not self._finite:
             jac = _NO_JACOBIAN if cells.jacobian is None else cells.jacobian
-            if kernels.flag_nonfinite(cells.robot, cells.h, cells.h_next, jac, self._nonfinite):
+            found = kernels.flag_nonfinite(cells.robot, cells.h, cells.h_next, jac, self._nonfinite)
+            if dense is not None:
+                _flag_dense_nonfinite(dense, self._nonfinite)
+                found = bool(self._nonfinite.any())
+            if found:
                 self._any_nonfinite = True
         if self._any_nonfinite:
             keep = ~self._nonfinite[cells.robot]
@@ -551,15 +625,11 @@ class SafetyFilter:
         }), dense  # fmt: skip
 
     def _arrange(self, cells: CellPrediction, n: int) -> tuple[Any, ...]:
-        """``_layout`` of ``cells`` for a batch of ``n``: the positions, in robot order, of the
-        cells outside the robot's disc (None: all, in their order) and the robot, cell and ``h``
-        at those positions."""
+        """``_layout`` of ``cells`` for a batch of ``n``: the positions of the cells in robot
+        order (None: their own order) and the robot, cell and ``h`` at those positions."""
         index = None
         if n > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
             index = np.argsort(cells.robot, kind="stable")
-        if kernels.any_at(self._inner, cells.cell):
-            inner = self._inner[cells.cell]
-            index = np.flatnonzero(~inner) if index is None else index[~inner[index]]
         key = (cells.robot, cells.cell, cells.h)
         picked = key if index is None else tuple(a[index] for a in key)
         return (*key, index, *picked)
@@ -677,9 +747,7 @@ class SafetyFilter:
         else:  # the dense one, reused when nothing changed and for the outputs
             if dense is None or todo or any_bad:
                 dense = self.world_model.predict(prepared, safe, jacobian=False)
-            considered = dense.considered & ~self._inner.reshape(dense.considered.shape[1:])
-            broken = ~(np.isfinite(dense.h) & np.isfinite(dense.h_next))
-            bad |= np.any(broken & considered, axis=(1, 2))
+            _flag_dense_nonfinite(dense, bad)
             any_bad = bool(bad.any())
         if any_bad:
             late = bad & ~known
@@ -743,7 +811,7 @@ class SafetyFilter:
             "h": h,
             "h_next": h_next,
             "margin": h_next - required_next(h, cfg),
-            "considered": dense.considered & ~self._inner.reshape(shape[1:]),
+            "considered": dense.considered,
             "active": active.reshape(shape),
             "duals": duals.reshape(shape),
         }
@@ -808,17 +876,18 @@ class SafetyFilter:
             if not todo:
                 break
             a_lin[todo] = trial[todo]
+        if rounds == 0 and kept:  # the nonlinear violation at the solutions (else known)
+            cells, _ = self._cells(prepared, safe, False)
+            worst = self._margins(cells, n)[1]
+            for k in kept:
+                best[k] = max(-float(worst[k]), 0.0)
+        # "optimal" promises the nonlinear condition within feasibility_tol (module doc)
+        for k in kept:
+            if best[k] > cfg.feasibility_tol:
+                out.status[k] = "relaxed"
         if cfg.stop_check and kept:
-            # the stop check reads the nonlinear violation of relaxed solutions and of stopped
-            # robots that turn less than asked (after 0 rounds: predicted here, else known)
-            relaxed = [k for k in kept if out.status[k] == "relaxed"]
-            if rounds == 0 and (relaxed or self._turning(kept, nominal, safe)):
-                cells, _ = self._cells(prepared, safe, False)
-                worst = self._margins(cells, n)[1]
-                for k in kept:
-                    best[k] = max(-float(worst[k]), 0.0)
-            # a relaxed QP solution that violates the nonlinear condition vs the stop actions
-            candidates = [k for k in relaxed if best[k] > cfg.feasibility_tol]
+            # a QP solution that violates the nonlinear condition vs the stop actions
+            candidates = [k for k in kept if best[k] > cfg.feasibility_tol]
             if candidates:
                 self._compare_stop(prepared, nominal, candidates, best, out)
             turning = self._turning(kept, nominal, safe)
@@ -929,9 +998,10 @@ class SafetyFilter:
         lo_t = self._largest_step(prepared, safe, idx, start, end, limit, try_full=False)
         for j, i in enumerate(moved):
             k = unsafe[i]
-            out.stop(
-                k, start[j] + lo_t[j] * (end[j] - start[j]), "stop" if lo_t[j] == 0.0 else "scaled"
-            )
+            status = "stop" if lo_t[j] == 0.0 else "scaled"
+            if choices[i][1] > cfg.feasibility_tol:  # the least bad, still violating
+                status = "relaxed"
+            out.stop(k, start[j] + lo_t[j] * (end[j] - start[j]), status)
             best[k] = choices[i][1]
 
     def _turn_towards_nominal(
@@ -954,9 +1024,11 @@ class SafetyFilter:
         end[:, 1] = nominal[idx, 1]
         limit = np.maximum(np.array([best[k] for k in robots]), self.config.feasibility_tol)
         step = self._largest_step(prepared, safe, idx, start, end, limit, try_full=True)
+        tol = self.config.feasibility_tol
         for j, k in enumerate(robots):
             if step[j] > 0.0:
-                out.stop(k, start[j] + step[j] * (end[j] - start[j]), "scaled")
+                status = "scaled" if best[k] <= tol else "relaxed"
+                out.stop(k, start[j] + step[j] * (end[j] - start[j]), status)
 
     def _largest_step(
         self,
@@ -996,6 +1068,15 @@ class SafetyFilter:
             lo_t = np.where(open_ & ok, mid, lo_t)
             hi_t = np.where(open_ & ~ok, mid, hi_t)
         return lo_t
+
+
+def _flag_dense_nonfinite(dense: BarrierPrediction, flags: np.ndarray) -> None:
+    """Set ``flags [N]`` (in place) for the robots of ``dense`` with a NaN or inf anywhere in
+    ``h`` or ``h_next``, considered or not: a model that fails is danger, not free space."""
+    n = flags.shape[0]
+    finite = np.isfinite(dense.h.reshape(n, -1)).all(axis=1)
+    finite &= np.isfinite(dense.h_next.reshape(n, -1)).all(axis=1)
+    flags |= ~finite
 
 
 def _take(cells: CellPrediction, index: np.ndarray) -> CellPrediction:
@@ -1055,8 +1136,10 @@ def filter(
     ``goal`` and ``scan`` are optional and not used). A :class:`SafetyFilter` is cached per (config,
     solver, world model). See :class:`SafetyFilter` and the module docstring for the algorithm and
     :class:`FilterResult` for the output. Raises :class:`~cbfqp.exceptions.InputError` on
-    malformed input and :class:`~cbfqp.exceptions.SolverNotFoundError` on an unknown
-    ``solver`` (both ValueErrors).
+    malformed input or an argument of the wrong type (``config`` not a :class:`FilterConfig`,
+    ``world_model`` without ``prepare`` / ``predict``, ``solver`` not a str) and
+    :class:`~cbfqp.exceptions.SolverNotFoundError` on an unknown ``solver`` (both
+    ValueErrors).
 
     Example: a wall 0.85 m ahead (costmap row 0 is the front), driving at 1 m/s. The nominal
     ``(v, w) = (1.0, 0.3)`` (m/s, rad/s) would close in too fast; the filter brakes and turns a
@@ -1073,6 +1156,7 @@ def filter(
     >>> cbfqp.filter(obs, np.array([0.2, 0.0])).status
     'unchanged'
     """
+    _check_arguments(config, world_model, solver)  # before they are hashed
     cfg = config if config is not None else FilterConfig()
     key = (cfg, solver, id(world_model))
     flt = _DEFAULT_FILTERS.get(key)

@@ -259,13 +259,20 @@ def floor_cells(costmap: np.ndarray, barrier: CostmapBarrier, dt: float) -> Floo
     another robot doing the same (both close in; docs/design.md, crowd safety). ``h0`` cannot
     be traded, and its condition bounds each robot's own approach to ``alpha h0`` per step, so two
     robots that both hold it close in by at most ``2 alpha h0`` (``alpha <= 0.5`` keeps ``h0 >=
-    0``). ``config.distance_floor``: ``"all"`` occupied cells of the last frame, ``"moving"`` only
-    those not occupied in every earlier frame of the stack (static obstacles keep their cells in the
-    ego-motion-compensated stack, so they are left to eq. 6 alone), ``"off"``. Cells whose floor
-    holds for every action in the box (``r - v_abs_max dt - r_min >= required``) are left out,
-    and so are cells inside the robot's own disc (``r <= config.robot_radius``, see
-    :class:`QuasiStaticModel`). Indices and ``x``, ``y`` (m) of the returned :class:`FloorCells`
-    are flat lists sorted by robot, then cell.
+    0``). ``config.distance_floor``: ``"all"`` occupied cells of the last frame, ``"moving"``
+    those not occupied in every earlier frame of the stack (static obstacles keep their cells in
+    the ego-motion-compensated stack, so they are left to eq. 6 alone) and every cell inside
+    ``r_min``, ``"off"`` none.
+
+    The contact rule: every occupied cell inside ``r_min`` (``h0 < 0``), static or moving, the
+    robot's own disc included, gets a floor row. Under ``unsafe_cells = "no_worse"`` its
+    condition is ``h0_next >= h0``: the cell's next-step distance may not shrink. Eq. 6 alone
+    would let it shrink: a cell beside the robot loses its velocity term as the robot passes
+    it, so ``h`` "improves" while the distance falls (a cell 0.21 m away at 45 degrees ended
+    0.16 m away under ``a = (1, 0)``). The stop action keeps every distance, so the rule is
+    always satisfiable when ``v = 0`` is in the box. Cells whose floor holds for every action
+    in the box (``r - v_abs_max dt - r_min >= required``) are left out. Indices and ``x``,
+    ``y`` (m) of the returned :class:`FloorCells` are flat lists sorted by robot, then cell.
     """
     c = barrier.config
     if c.distance_floor == "off":
@@ -276,8 +283,7 @@ def floor_cells(costmap: np.ndarray, barrier: CostmapBarrier, dt: float) -> Floo
     x, y, r, _ = barrier.cell_table[cell].T
     h0 = np.minimum(r - c.r_min, c.r_max)
     violable = r - c.bounds.v_abs_max * dt - c.r_min < required_next(h0, c)
-    candidate = violable & (r > c.robot_radius)  # not inside the robot's own disc
-    return _floor_rows(costmap, robot, cell, x, y, r, candidate, c)
+    return _floor_rows(costmap, robot, cell, x, y, r, violable, c)
 
 
 def _floor_rows(
@@ -292,13 +298,14 @@ def _floor_rows(
 ) -> FloorCells:
     """:func:`floor_cells` from the occupied cells of the last frame (flat lists ``[P]`` sorted
     by robot then cell; ``x``, ``y``, ``r`` their robot-frame centre and range, m) and
-    ``candidate [P]``, the cells whose floor can fail outside the robot's disc; the ``"moving"``
-    test is applied here."""
+    ``candidate [P]``, the cells whose floor can fail; the ``"moving"`` test is applied here
+    (cells inside ``r_min`` pass it)."""
     keep = np.flatnonzero(candidate)
     if config.distance_floor == "moving" and keep.size:  # not occupied in every earlier frame
         n, frames, height, width = costmap.shape
         earlier = costmap.reshape(n, frames, height * width)[robot[keep], :-1, cell[keep]]
-        keep = keep[~(earlier > config.occupancy_threshold).all(axis=1)]
+        static = (earlier > config.occupancy_threshold).all(axis=1)
+        keep = keep[~static | (r[keep] < config.r_min)]
     h0 = np.minimum(r[keep] - config.r_min, config.r_max)
     return FloorCells(robot[keep], cell[keep], x[keep], y[keep], h0)
 
@@ -309,10 +316,11 @@ class QuasiStaticModel:
     ``considered`` marks the occupied cells whose condition can fail for SOME action in the
     box, by an exact bound: the robot moves at most ``|v| dt`` and the velocity term is at most
     ``|v| t_h``, so ``f >= r - v_abs_max (dt + t_h) - r_min``; a cell with that lower bound
-    ``>= required_next(h)`` holds for every admissible action and is left out. So is every cell
-    inside the robot's own disc (``r <= config.robot_radius``; no distance-floor row either):
-    no action moves the robot off it. Such a cell keeps its ``h`` and ``h_next`` in the dense
-    arrays (it is still an occupied cell) but enters no condition.
+    ``>= required_next(h)`` holds for every admissible action and is left out. A cell inside
+    the robot's own disc (``r <= config.robot_radius``) is an obstacle like any other: with
+    the distance floor on it gets the contact rule's row (:func:`floor_cells`), so the robot
+    may not move closer to it. Returns from the robot's own body are the sensor's to remove
+    (a minimum range, or a footprint mask), not the filter's.
     """
 
     #: The Jacobian is a few multiplications next to the values (see :mod:`cbfqp.safety_filter`).
@@ -382,19 +390,17 @@ class QuasiStaticModel:
         """Action- and velocity-independent constants per flat cell, cached per barrier.
 
         ``[H * W, 5]``: x, y, r (m), the velocity factor of eq. 6, and the lower bound
-        ``r - v_abs_max (dt + t_h) - r_min`` of ``f`` over the box (``+inf`` inside the robot's
-        own disc: never considered); ``[H * W]`` bool: the cell gets a distance-floor row when
-        occupied (``r - v_abs_max dt - r_min < required_next(min(r - r_min, r_max))``, outside
-        the disc), before the ``"moving"`` test."""
+        ``r - v_abs_max (dt + t_h) - r_min`` of ``f`` over the box; ``[H * W]`` bool: the cell
+        gets a distance-floor row when occupied (``r - v_abs_max dt - r_min <
+        required_next(min(r - r_min, r_max))``), before the ``"moving"`` test."""
         cached = self._tables
         if cached is not None and cached[0] is barrier:
             return cached[1], cached[2]
         c = barrier.config
         x, y, r, factor = barrier.cell_table.T
-        inside = r <= c.robot_radius
-        lower = np.where(inside, np.inf, r - c.bounds.v_abs_max * (self.dt + c.t_h) - c.r_min)
+        lower = r - c.bounds.v_abs_max * (self.dt + c.t_h) - c.r_min
         h0 = np.minimum(r - c.r_min, c.r_max)
-        floor = (r - c.bounds.v_abs_max * self.dt - c.r_min < required_next(h0, c)) & ~inside
+        floor = r - c.bounds.v_abs_max * self.dt - c.r_min < required_next(h0, c)
         # cell-major: the kernel reads the five constants of one cell together (one cache line)
         table = np.stack([x, y, r, factor, lower], axis=1)
         self._tables = (barrier, table, floor)

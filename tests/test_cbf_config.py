@@ -79,9 +79,9 @@ def test_every_field_has_a_spec() -> None:
 
 def test_valid_values_are_normalised() -> None:
     cfg = FilterConfig(
-        r_min=0, r_max=np.float32(2), action_weights=[1, 2], fallback_solvers=["piqp"]
+        r_min=1, r_max=np.float32(2), action_weights=[1, 2], fallback_solvers=["piqp"]
     )
-    assert cfg.r_min == 0.0 and type(cfg.r_min) is float
+    assert cfg.r_min == 1.0 and type(cfg.r_min) is float
     assert type(cfg.r_max) is float
     assert cfg.action_weights == (1.0, 2.0) and all(type(x) is float for x in cfg.action_weights)
     assert cfg.fallback_solvers == ("piqp",)

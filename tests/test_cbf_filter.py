@@ -153,12 +153,15 @@ def test_r_c_is_minus_the_initial_augmented_lagrangian() -> None:
 
 def test_relinearisation_does_not_hurt_the_nonlinear_margin() -> None:
     obs, action = random_obs(14, 8)
-    base = cbfqp.filter(obs, action, config=FilterConfig(relinearize_rounds=0))
+    # without the stop check, a single linearisation's QP solution is returned as it is:
+    # "relaxed" where it violates the nonlinear condition, although its slack is 0
+    base = cbfqp.filter(obs, action, config=FilterConfig(relinearize_rounds=0, stop_check=False))
     relin = cbfqp.filter(obs, action)  # the default: 2 rounds
     assert CFG.relinearize_rounds == 2
     repaired = 0
     for k in range(8):
-        if base.status[k] == "optimal" and relin.status[k] == "optimal":
+        solved = base.status[k] in ("optimal", "relaxed") and base.slack[k] <= CFG.feasibility_tol
+        if solved and relin.status[k] == "optimal":
             worst_base = base.margin[k][base.considered[k]].min()
             worst_relin = relin.margin[k][relin.considered[k]].min()
             assert worst_relin >= min(worst_base, 0.0) - 1e-9
@@ -342,7 +345,10 @@ def test_failed_relinearisation_round_keeps_the_first_solution(route_solves) -> 
 
     route_solves(only_first_call_works)
     result = SafetyFilter(FilterConfig.paper(relinearize_rounds=1))(obs, nominal)
-    assert result.status == "optimal" and len(calls) == 4  # round 1 tried the whole chain
+    # round 1 tried the whole chain; round 0's solution, kept, violates the nonlinear condition
+    # by more than feasibility_tol, so it is not "optimal"
+    assert result.status == "relaxed" and result.slack <= CFG.feasibility_tol
+    assert len(calls) == 4
     np.testing.assert_allclose(result.action, first.action)
 
 

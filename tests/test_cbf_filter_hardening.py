@@ -1,5 +1,6 @@
 """Filter hardening: non-finite predictions, measured velocity outside the box, empty batches,
-finite ``r_c`` for huge nominal actions, and occupied cells inside the robot's own disc."""
+finite ``r_c`` for huge nominal actions, and occupied cells inside the robot's own disc (the
+contact rule)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 import cbfqp
 from cbfqp import CostmapBarrier, FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
 from cbfqp.alm import cbf_reward_cells
-from cbfqp.world_model import BarrierPrediction
+from cbfqp.world_model import BarrierPrediction, unicycle_arc
 
 CFG = FilterConfig()
 WALL_ROW = 27  # cell centres at x = (32 - 27 - 0.5) * 0.1 = 0.45 m ahead (cbfqp.grid)
@@ -115,10 +116,11 @@ def test_nonfinite_prediction_falls_back_for_that_robot_only(
     np.testing.assert_allclose(result.action[1], alone.action, atol=1e-9)
 
 
-def test_nonfinite_dense_entries_off_the_considered_cells_read_r_max() -> None:
+def test_nonfinite_dense_entries_off_the_considered_cells_are_danger() -> None:
     model = CorruptModel(0)  # NaN everywhere in h_next, but the map is empty: nothing considered
     result = SafetyFilter(world_model=model)(obs_for(np.zeros((4, 64, 64)), [0.5, 0.0]), [1, 0])
-    assert result.status == "unchanged"
+    assert result.status == "fallback"  # a model that fails is not free space
+    np.testing.assert_array_equal(result.action, [0.0, 0.0])
     np.testing.assert_array_equal(result.h_next, CFG.r_max)
     assert_no_nan(result)
 
@@ -211,34 +213,39 @@ def test_robot_radius_is_validated() -> None:
             FilterConfig(robot_radius=bad)
 
 
-def test_cell_inside_the_robot_is_reported_and_excluded() -> None:
+def _distance_after(cell: tuple[int, int], action: np.ndarray) -> tuple[float, float]:
+    """(now, after one step of ``action``) robot-centre distance (m) of ``cell``'s centre."""
+    x, y = CFG.grid.cell_centers()
+    px, py, *_ = unicycle_arc(action[0], action[1], CFG.dt)
+    d = np.array([x[cell], y[cell]])
+    return float(np.hypot(*d)), float(np.hypot(*(d - [float(px), float(py)])))
+
+
+def test_cell_inside_the_robot_is_reported_and_may_not_come_closer() -> None:
     flt = SafetyFilter()
-    clean = flt(obs_for(wall(), [1.0, 0.0]), [1.0, 0.0])
     touching = flt(obs_for(wall(inner_cell=True), [1.0, 0.0]), [1.0, 0.0])
-    assert touching.contact and not clean.contact
-    assert touching.status != "fallback" and touching.status == clean.status
-    np.testing.assert_array_equal(touching.action, clean.action)
-    assert not touching.considered[INNER] and touching.h[INNER] < 0.0  # shown, not used
+    assert touching.contact and touching.status != "fallback"
+    assert touching.considered[INNER] and touching.h[INNER] < 0.0
+    now, after = _distance_after(INNER, touching.action)
+    assert after >= now - CFG.feasibility_tol  # the contact rule: no closer than it is
 
 
-def test_quasi_static_model_never_considers_cells_inside_the_robot() -> None:
+def test_quasi_static_model_gives_cells_inside_the_robot_a_floor_row() -> None:
     costmap = wall(inner_cell=True)[None]
     prepared = QuasiStaticModel().prepare(costmap, np.array([[1.0, 0.0]]), CostmapBarrier())
     inner = INNER[0] * 64 + INNER[1]
-    assert not prepared.considered[0][INNER] and prepared.considered[0, WALL_ROW].any()
-    assert prepared.floor is not None and prepared.floor.cell.size > 0  # the wall's floor rows
-    assert inner not in prepared.floor.cell.tolist()
+    assert prepared.considered[0][INNER] and prepared.considered[0, WALL_ROW].any()
+    assert prepared.floor is not None and inner in prepared.floor.cell.tolist()
 
 
-class NoDiscModel:
-    """A dense-only model that considers the cells inside the robot (a tiny robot radius)."""
+class DenseOnlyModel:
+    """The quasi-static model through the dense protocol alone (no ``predict_cells``)."""
 
     def __init__(self) -> None:
         self.inner = QuasiStaticModel(CFG.dt)
 
     def prepare(self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier) -> Any:
-        tiny = CostmapBarrier(dataclasses.replace(barrier.config, robot_radius=1e-3))
-        return self.inner.prepare(costmap, velocity, tiny)
+        return self.inner.prepare(costmap, velocity, barrier)
 
     def predict(
         self, prepared: Any, action: np.ndarray, *, jacobian: bool = True
@@ -246,14 +253,10 @@ class NoDiscModel:
         return self.inner.predict(prepared, action, jacobian=jacobian)
 
 
-def test_filter_drops_inner_cells_of_other_models() -> None:
-    model = NoDiscModel()
-    costmap = wall(inner_cell=True)[None]
-    prepared = model.prepare(costmap, np.array([[1.0, 0.0]]), CostmapBarrier())
-    assert prepared.considered[0][INNER]  # the model itself would use the cell
-    flt = SafetyFilter(world_model=model)
-    touching = flt(obs_for(wall(inner_cell=True), [1.0, 0.0]), [1.0, 0.0])
-    clean = flt(obs_for(wall(), [1.0, 0.0]), [1.0, 0.0])
-    assert touching.contact and touching.status == clean.status != "fallback"
-    np.testing.assert_array_equal(touching.action, clean.action)
-    assert not touching.considered[INNER]
+def test_dense_only_models_get_the_contact_rule_too() -> None:
+    obs = obs_for(wall(inner_cell=True), [1.0, 0.0])
+    fast = SafetyFilter()(obs, [1.0, 0.0])
+    dense = SafetyFilter(world_model=DenseOnlyModel())(obs, [1.0, 0.0])
+    assert dense.contact and dense.considered[INNER]
+    assert dense.status == fast.status
+    np.testing.assert_allclose(dense.action, fast.action, atol=1e-9)

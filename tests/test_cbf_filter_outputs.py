@@ -101,9 +101,8 @@ def eager(
     pred = model.predict(prepared, np.asarray(result.action), jacobian=False)
     h = np.where(np.isfinite(pred.h), pred.h, config.r_max)
     h_next = np.where(np.isfinite(pred.h_next), pred.h_next, config.r_max)
-    considered = pred.considered & ~(barrier.r <= config.robot_radius)
     return {"h": h, "h_next": h_next, "margin": h_next - required_next(h, config),
-            "considered": considered}  # fmt: skip
+            "considered": pred.considered}  # fmt: skip
 
 
 def read_now_and_later(

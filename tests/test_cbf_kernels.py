@@ -42,7 +42,7 @@ def test_prepare_matches_numpy(distance_floor: str, unsafe_cells: str, n: int, f
     np.testing.assert_array_equal(prepared.x, x)
     np.testing.assert_array_equal(prepared.y, y)
     lower = r - config.bounds.v_abs_max * (config.dt + config.t_h) - config.r_min
-    considered = (lower < required_next(h[robot, i, j], config)) & (r > config.robot_radius)
+    considered = lower < required_next(h[robot, i, j], config)  # the robot's disc included
     np.testing.assert_array_equal(prepared.considered[robot, i, j], considered)
     assert prepared.considered.sum() == considered.sum()
     floor = floor_cells(costmap, barrier, config.dt)
