@@ -147,12 +147,10 @@ class FilterConfig:
     (robot radius 0.2 m + 0.15 m margin for the 0.1 m cells and for obstacles that move, which
     the quasi-static model does not foresee), ``r_max`` (m) the maximum considered distance,
     ``t_h`` (s) the look-ahead time of the velocity term (the paper's ``Delta t`` in eq. 6).
-    ``robot_radius`` (m, ``0 < robot_radius <= r_min``; a larger one would treat every cell
-    inside it, e.g. a wall 0.65 m ahead of a 1 m robot, as contact and leave it out of the
-    conditions): the robot is a disc of this radius; an occupied cell whose centre is
-    within it (``r_ij <= robot_radius``) is reported as ``FilterResult.contact`` and left out of
-    the conditions (no action can move the robot away from its own disc; see
-    ``cbfqp.safety_filter``). Sign convention: ``h >= 0`` is safe (:mod:`cbfqp.barrier`).
+    ``robot_radius`` (m, ``0 < robot_radius <= r_min``): the robot is a disc of this radius;
+    an occupied cell whose centre is within it (``r_ij <= robot_radius``) is reported as
+    ``FilterResult.contact``, and is an obstacle like any other (with the distance floor on,
+    the contact rule keeps it from coming closer; ``cbfqp.safety_filter``). Sign convention: ``h >= 0`` is safe (:mod:`cbfqp.barrier`).
     ``occupancy_threshold`` (dimensionless, in ``[0, 1)``): a costmap value above it is an
     occupied cell. ``grid`` (:class:`~cbfqp.grid.GridSpec`, cells of metres) is the costmap
     geometry, ``bounds`` (:class:`~cbfqp.actions.ActionBounds`, m/s and rad/s) the action box.
@@ -187,9 +185,10 @@ class FilterConfig:
     a robot whose solution still violates the nonlinear condition is re-linearised there and
     re-solved inside a trust region, keeping its round of lowest violation (``cbfqp.safety_filter``
     module doc); each round costs model predictions and solves (docs/design.md for the default
-    2); the paper's formulation has no such rounds. ``feasibility_tol`` (m): a slack above it
-    gives status ``"relaxed"``; a nominal action is kept unchanged only if every nonlinear
-    condition holds with margin ``>= 0``.
+    2); the paper's formulation has no such rounds. ``feasibility_tol`` (m) is what
+    ``"optimal"`` means: the slack is at most this and every nonlinear condition holds within
+    it at the returned action (else ``"relaxed"``); a nominal action is kept unchanged only if
+    every nonlinear condition holds with margin ``>= 0``.
 
     Tuned defaults: ``r_min = 0.35`` and ``action_weights = (1, 0.1)`` depart from the starting
     values ``r_min = 0.3`` and equal weights (``docs/conventions.md``). With equal weights the
@@ -206,10 +205,11 @@ class FilterConfig:
       (``h_next >= h``); ``"paper"`` asks it to grow by ``alpha |h|``, which a robot at rest
       cannot do, so its QP turns infeasible and the relaxed optimum drove on.
     - ``distance_floor``: an extra row per cell on ``h0 = r - r_min`` (eq. 6 without the velocity
-      term), on ``"moving"`` cells (occupied now but not in every earlier frame), ``"all"``
-      cells, or ``"off"``; see :func:`cbfqp.world_model.floor_cells` for why two robots that
-      both trade distance for braking collide without it.
-    - ``stop_check``: compare a relaxed, violating solution with the stop actions under the
+      term), on ``"moving"`` cells (occupied now but not in every earlier frame) and every cell
+      inside ``r_min`` (the contact rule: such a cell may not come closer), ``"all"`` cells, or
+      ``"off"``; see :func:`cbfqp.world_model.floor_cells` for why two robots that both trade
+      distance for braking collide without it.
+    - ``stop_check``: compare a violating solution with the stop actions under the
       nonlinear condition, and turn a stopped robot towards ``w_nom`` (:mod:`cbfqp.safety_filter`,
       step 4).
 
