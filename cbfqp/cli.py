@@ -20,7 +20,14 @@ under ``results/``:
 * a GIF and a trajectory plot (paper Fig. 4 style) of go-to-goal + filter on dense_4, seed 0.
 
 ``--seeds`` takes a count ``20`` (seeds 0..19), a half-open range ``100:120`` (seeds 100..119)
-or a comma list ``1,5,9``.
+or a comma list ``1,5,9``; at most :data:`models.experiments.evaluation.MAX_ROUNDS`.
+
+Bad input fails before anything is written: ``cbfqp evaluate`` and ``cbfqp demo`` check their
+options, the output location (by a probe write, removed again), every policy file and every
+scenario (loaded, its env built and reset once with the first seed) first. An error prints one
+line on stderr, ``cbfqp <command>: <the option and value>: <the problem>``, and exits with
+status 2, leaving ``--out`` as it was; so do the parser's own errors. ``cbfqp train`` does the
+same (:func:`models.rl.train.main`). An error during a run is a bug and keeps its traceback.
 
 This module imports only the standard library at import time: ``envs`` and ``models`` (which
 need the simulator) are imported inside the commands and the parser (the method registry,
@@ -33,11 +40,12 @@ import argparse
 import csv
 import io
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 __all__ = ["DEFAULT_SCENARIOS", "main", "parse_seeds"]
 
@@ -46,6 +54,43 @@ DEFAULT_SCENARIOS = ("sparse_4", "dense_4", "empty_8", "circle_crossing", "circl
 
 _GIF_SETUP = ("goal+cbf", "dense_4", 0)
 """(method, scenario, seed) of the episode recorded as a GIF and a trajectory plot."""
+
+_INPUT_ERRORS = (OSError, ValueError, RuntimeError)
+"""What the checks before a run raise on bad input: OSError (a file), ValueError (a value, a
+scenario file, a policy file's ``CheckpointError``) and RuntimeError (a scenario whose reset
+cannot place its obstacles or robots)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line on stderr and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print ``<prog>: <message> (see <prog> --help)`` on stderr and exit with status 2."""
+        self.exit(2, f"{self.prog}: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
+def _fail(command: str, message: object) -> int:
+    """Print ``cbfqp <command>: <message>`` on stderr as one line (line breaks in the message
+    become spaces); returns the exit status 2."""
+    print(f"cbfqp {command}: {' '.join(str(message).split())}", file=sys.stderr)
+    return 2
+
+
+def _check_scenario(scenario: str, seed: int) -> None:
+    """Load ``scenario``, build its env and reset it with ``seed``, so that a bad scenario
+    fails before a run writes anything (some fail only at the reset: an arena too full).
+
+    Raises:
+        ValueError: an unknown name or a bad file (the message names the field).
+        RuntimeError: the reset cannot place the obstacles or the robots.
+    """
+    from models.experiments.evaluation import make_env
+
+    env = make_env(scenario)
+    try:
+        env.reset(seed=seed)
+    finally:
+        env.close()
 
 
 def _results_csv(summaries: Sequence[dict[str, Any]]) -> str:
@@ -88,11 +133,15 @@ def method_names(requested: Sequence[str] | None, with_policy: bool) -> list[str
 
 
 def parse_seeds(text: str) -> range | list[int]:
-    """Seeds of ``--seeds``: ``"20"`` -> 0..19, ``"100:120"`` -> 100..119, ``"1,5,9"``.
+    """Seeds of ``--seeds``: ``"20"`` -> 0..19, ``"100:120"`` -> 100..119, ``"1,5,9"``; the
+    count and the range are lazy ``range`` objects.
 
     Raises:
-        argparse.ArgumentTypeError: anything else (negative, empty range, repeated seed).
+        argparse.ArgumentTypeError: anything else (negative, empty range, repeated seed), or
+            more than :data:`models.experiments.evaluation.MAX_ROUNDS` seeds.
     """
+    from models.experiments.evaluation import MAX_ROUNDS
+
     usage = (
         "expected a count N (seeds 0..N-1), a range A:B (seeds A..B-1) or a comma list A,B,C "
         "of integers >= 0"
@@ -109,6 +158,13 @@ def parse_seeds(text: str) -> range | list[int]:
             raise argparse.ArgumentTypeError(f"{text!r}: {value} is negative; {usage}")
         return value
 
+    def bounded(seeds: range | list[int]) -> range | list[int]:
+        if len(seeds) > MAX_ROUNDS:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {len(seeds)} seeds; at most {MAX_ROUNDS} rounds per evaluation"
+            )
+        return seeds
+
     if ":" in text:
         parts = text.split(":")
         if len(parts) != 2:
@@ -118,21 +174,51 @@ def parse_seeds(text: str) -> range | list[int]:
             raise argparse.ArgumentTypeError(
                 f"{text!r}: the range A:B is empty (B must be > A; B itself is not included)"
             )
-        return range(first, stop)
+        return bounded(range(first, stop))
     if "," in text:
         seeds = [integer(p) for p in text.split(",")]
         repeated = sorted({s for s in seeds if seeds.count(s) > 1})
         if repeated:
             raise argparse.ArgumentTypeError(f"{text!r}: seed(s) {repeated} given twice")
-        return seeds
+        return bounded(seeds)
     count = integer(text)
     if count < 1:
         raise argparse.ArgumentTypeError(f"{text!r}: the count must be >= 1")
-    return range(count)
+    return bounded(range(count))
+
+
+def _positive_number(text: str) -> float:
+    """A finite number > 0 (``--fps``).
+
+    Raises:
+        argparse.ArgumentTypeError: anything else.
+    """
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
+    return value
+
+
+def _seed(text: str) -> int:
+    """A reset seed: an integer >= 0 (``--seed``).
+
+    Raises:
+        argparse.ArgumentTypeError: anything else.
+    """
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 0")
+    return value
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from envs.files import write_text_atomic
+    from envs.files import check_output_dir, write_text_atomic
     from models.experiments.evaluation import (
         EvaluationResult,
         evaluate,
@@ -147,12 +233,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     for k, label in enumerate(labels):
         if label in labels[:k]:
             first = args.scenarios[labels.index(label)]
-            print(
-                f"cbfqp evaluate: --scenarios {first} and {args.scenarios[k]} would both write "
-                f"to {out}/<method>/{label}/; give one of them another file name",
-                file=sys.stderr,
+            return _fail(
+                "evaluate",
+                f"--scenarios {first} and {args.scenarios[k]} would both write to "
+                f"{out}/<method>/{label}/; give one of them another file name",
             )
-            return 2
+    try:
+        check_output_dir(out)
+    except ValueError as exc:
+        return _fail("evaluate", f"--out {out}: {exc}")
     results: dict[str, list[EvaluationResult]] = {}
     skipped: list[str] = []
     builds = []
@@ -162,16 +251,21 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         except ImportError as exc:
             print(f"cbfqp evaluate: skipping {name}: {exc}", file=sys.stderr)
             skipped.append(name)
+        except _INPUT_ERRORS as exc:
+            return _fail("evaluate", f"--methods {name}: {exc}")
     for path in args.policy:
         try:
             builds.append(policy_method(path, args.policy_layer))
-        except (OSError, ValueError) as exc:
-            print(f"cbfqp evaluate: --policy {path}: {exc}", file=sys.stderr)
-            return 2
+        except _INPUT_ERRORS as exc:
+            return _fail("evaluate", f"--policy {path}: {exc}")
     names = [b.name for b in builds]
     if len(set(names)) != len(names):
-        print(f"cbfqp evaluate: two methods share a name in {names}", file=sys.stderr)
-        return 2
+        return _fail("evaluate", f"two methods share a name in {names}")
+    for scenario in args.scenarios:
+        try:
+            _check_scenario(scenario, seeds[0])
+        except _INPUT_ERRORS as exc:
+            return _fail("evaluate", f"--scenarios {scenario}: {exc}")
     start = time.perf_counter()
     for built in builds:
         name = built.name
@@ -228,16 +322,35 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    from envs.files import check_output_dir
     from envs.render import plot_core, save_episode
     from models.experiments.evaluation import make_env, run_episode
     from models.experiments.methods import build_method
 
-    built = build_method(args.method)
-    env = make_env(args.scenario, built.env_wrapper, **built.env_kwargs)
+    out = Path(args.out)
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        return _fail("demo", f"--out {out}: expected a .gif or .mp4 path")
+    if out.is_dir():
+        return _fail("demo", f"--out {out}: is a directory; give a .gif or .mp4 file path")
+    try:
+        check_output_dir(out.parent)
+    except ValueError as exc:
+        return _fail("demo", f"--out {out}: {exc}")
+    try:
+        built = build_method(args.method)
+    except (ImportError, *_INPUT_ERRORS) as exc:
+        return _fail("demo", f"--method {args.method}: {exc}")
+    try:
+        env = make_env(args.scenario, built.env_wrapper, **built.env_kwargs)
+    except _INPUT_ERRORS as exc:
+        return _fail("demo", f"--scenario {args.scenario}: {exc}")
     frames: list[Any] = []
     try:
+        try:
+            env.reset(seed=args.seed)
+        except _INPUT_ERRORS as exc:
+            return _fail("demo", f"--scenario {args.scenario}: {exc}")
         episode = run_episode(env, built.policy, args.seed, frames=frames)
-        out = Path(args.out)
         save_episode(frames, out, fps=args.fps)
         plot_core(
             env.unwrapped.core,
@@ -259,9 +372,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _parser() -> argparse.ArgumentParser:
     from models.experiments.methods import DEFAULT_METHODS, METHODS, POLICY_LAYERS
 
-    parser = argparse.ArgumentParser(
-        prog="cbfqp", description="CBF-QP safety filter for multi-robot navigation"
-    )
+    parser = _Parser(prog="cbfqp", description="CBF-QP safety filter for multi-robot navigation")
     sub = parser.add_subparsers(dest="command", required=True)
 
     ev = sub.add_parser(
@@ -340,9 +451,9 @@ def _parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="record one episode as a GIF (or .mp4) and a plot")
     demo.add_argument("--scenario", default="dense_4")
     demo.add_argument("--method", default="goal+cbf", choices=list(METHODS))
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=_seed, default=0, help="reset seed, >= 0 (default: 0)")
     demo.add_argument("--out", default="results/demo.gif", help=".gif or .mp4 path")
-    demo.add_argument("--fps", type=float, default=10.0, help="frames per second")
+    demo.add_argument("--fps", type=_positive_number, default=10.0, help="frames per second")
     demo.set_defaults(func=_cmd_demo)
     return parser
 

@@ -150,7 +150,8 @@ class FilterConfig:
     ``robot_radius`` (m, ``0 < robot_radius <= r_min``): the robot is a disc of this radius;
     an occupied cell whose centre is within it (``r_ij <= robot_radius``) is reported as
     ``FilterResult.contact``, and is an obstacle like any other (with the distance floor on,
-    the contact rule keeps it from coming closer; ``cbfqp.safety_filter``). Sign convention: ``h >= 0`` is safe (:mod:`cbfqp.barrier`).
+    the contact rule keeps it from coming closer; ``cbfqp.safety_filter``). Sign convention:
+    ``h >= 0`` is safe (:mod:`cbfqp.barrier`).
     ``occupancy_threshold`` (dimensionless, in ``[0, 1)``): a costmap value above it is an
     occupied cell. ``grid`` (:class:`~cbfqp.grid.GridSpec`, cells of metres) is the costmap
     geometry, ``bounds`` (:class:`~cbfqp.actions.ActionBounds`, m/s and rad/s) the action box.

@@ -42,3 +42,28 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as handle:
         handle.write(text)
     return Path(path)
+
+
+def check_output_dir(path: str | os.PathLike) -> None:
+    """Check that ``path`` can be an output directory, creating nothing: it is a directory, or
+    it does not exist and its nearest existing ancestor is one; either way that directory must
+    take a new file, which is probed by creating and removing a temporary file in it
+    (permission bits do not tell: root writes to a read-only folder, ACLs and read-only mounts
+    are not in them).
+
+    Raises:
+        ValueError: ``path`` or an ancestor is not a directory, or the directory cannot be
+            written to (the message names the path and the problem).
+    """
+    path = Path(path)
+    existing = path
+    while not existing.exists() and existing.parent != existing:
+        existing = existing.parent
+    if not existing.is_dir():
+        where = "" if existing == path else f" (in {path})"
+        raise ValueError(f"{existing}{where} is not a directory")
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{existing} cannot be written to: {exc.strerror or exc}") from None

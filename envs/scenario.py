@@ -5,7 +5,7 @@ the world frame (x east, y north, metres), the arena spans ``[0, w] x [0, h]`` w
 border:
 
 - ``name`` (str), ``description`` (str, optional)
-- ``num_robots`` (int >= 1), ``robot_radius`` (m, optional, default 0.2)
+- ``num_robots`` (int, 1 to :data:`MAX_ROBOTS`), ``robot_radius`` (m, optional, default 0.2)
 - ``arena_size = [w, h]`` (m)
 - ``time_limit_s`` (s): the episode is truncated when the time reaches it
 - ``goal_tolerance_m`` (m, default 0.2): a robot has arrived when the distance from its centre to
@@ -50,6 +50,11 @@ border:
   ``heading`` is ``"random"`` (uniform in [-pi, pi), drawn from the reset generator; the
   default) or ``"goal"`` (initial heading towards the goal).
 - ``[reward]``: overrides of :class:`envs.reward.RewardConfig`.
+
+A scenario file is written and edited by people, so it carries no checksum or version (a
+checksum would have to be recomputed after every hand edit, and would then prove nothing): it
+is parsed as TOML only (no code runs), and every field is validated on loading, unknown keys
+included; a problem raises a ``ValueError`` that names the field.
 """
 
 from __future__ import annotations
@@ -105,6 +110,9 @@ _SAMPLING_DEFAULTS: dict[str, Any] = {
     "headings": None,
 }
 _FIXED_KEYS = ("starts", "goals", "headings")
+MAX_ROBOTS = 1024
+"""The most robots a scenario may have: four times ``swarm_256``, the largest scene measured
+(``docs/scale.md``). Far more would take minutes to build and reset, and an episode hours."""
 RANDOM_OBSTACLE_TYPES = ("circle", "box")
 _RANDOM_OBSTACLE_DEFAULTS: dict[str, Any] = {
     "types": list(RANDOM_OBSTACLE_TYPES),
@@ -266,9 +274,14 @@ def _read(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     is_path = isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text
     if is_path:
         path = Path(name_or_path)
+        if path.is_dir():
+            raise ValueError(f"scenario file {path} is a directory")
         if not path.is_file():
             raise ValueError(f"scenario file {path} does not exist")
-        data = path.read_bytes()
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise ValueError(f"scenario file {path}: cannot be read: {exc}") from None
         source = str(path)
     else:
         names = available_scenarios()
@@ -317,8 +330,10 @@ def _validate(raw: dict[str, Any]) -> Scenario:
     if not isinstance(description, str):
         raise ValueError(f"field 'description': expected a string, got {description!r}")
     num = raw["num_robots"]
-    if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-        raise ValueError(f"field 'num_robots': expected an integer >= 1, got {num!r}")
+    if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= MAX_ROBOTS:
+        raise ValueError(
+            f"field 'num_robots': expected an integer from 1 to {MAX_ROBOTS}, got {num!r}"
+        )
     radius = _number({"robot_radius": 0.2, **raw}, "robot_radius", "")
     arena = _point(raw["arena_size"], "'arena_size'")
     if min(arena) <= 0:

@@ -55,7 +55,6 @@ Cells free now but predicted occupied (``docs/conventions.md``), option ``refere
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -79,6 +78,14 @@ from cbfqp.world_model import (
     floor_cells,
 )
 from envs.files import atomic_path, write_text_atomic
+from models.checkpoint import (
+    CheckpointError,
+    check_checksum,
+    check_finite,
+    check_header,
+    read_torch,
+    tree_checksum,
+)
 from models.geometry import bilinear_sample, ego_motion_torch, smooth_barrier_torch
 
 #: Checkpoint header written by :func:`save_checkpoint` and checked by :func:`load_checkpoint`.
@@ -88,11 +95,6 @@ CHECKPOINT_VERSION = 3
 #: Shipped checkpoint (``DeepWorldModel.load()`` with no path).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "world_model.pt"
 REFERENCES = ("nearest", "raw", "softmin")
-
-
-class CheckpointError(ValueError):
-    """A file is not a readable world-model checkpoint of this version, its weights are corrupted
-    (checksum mismatch) or non-finite, or they do not fit the network."""
 
 
 @dataclass(frozen=True)
@@ -165,18 +167,6 @@ class WorldNet(nn.Module):
 
 
 # --------------------------------------------------------------------------- checkpoints
-def _weights_checksum(state_dict: dict[str, torch.Tensor]) -> str:
-    """SHA-256 hex digest of a state dict: names sorted, each name, dtype, shape and raw bytes."""
-    digest = hashlib.sha256()
-    for name in sorted(state_dict):
-        tensor = state_dict[name].detach().cpu().contiguous()
-        raw = tensor.reshape(-1).view(torch.uint8).numpy().tobytes()
-        header = f"{name}\0{tensor.dtype}\0{tuple(tensor.shape)}\0{len(raw)}\0"
-        digest.update(header.encode())
-        digest.update(raw)
-    return digest.hexdigest()
-
-
 def save_checkpoint(
     path: str | Path,
     net: WorldNet,
@@ -185,7 +175,7 @@ def save_checkpoint(
 ) -> None:
     """Write ``{format, version, config, state_dict, checksum, meta, extra}`` atomically.
 
-    ``checksum`` is the SHA-256 of the weights (:func:`_weights_checksum`), checked by
+    ``checksum`` is the SHA-256 of the weights (:func:`models.checkpoint.tree_checksum`), checked by
     :func:`load_checkpoint`. Both files go through :func:`envs.files.atomic_path`. ``meta``
     (JSON-able: training config, metrics) is also written next to it as ``<path>.json`` when
     ``extra`` is None (``extra`` holds optimiser state etc. for resuming).
@@ -197,7 +187,7 @@ def save_checkpoint(
         "version": CHECKPOINT_VERSION,
         "config": asdict(net.config),
         "state_dict": state_dict,
-        "checksum": _weights_checksum(state_dict),
+        "checksum": tree_checksum(state_dict),
         "meta": meta or {},
         "extra": extra or {},
     }
@@ -208,11 +198,6 @@ def save_checkpoint(
         write_text_atomic(path.with_suffix(".json"), side)
 
 
-def _is(value: object, kind: type, expected: object) -> bool:
-    """``value == expected`` for a ``value`` of type ``kind`` (a tensor never compares)."""
-    return isinstance(value, kind) and value == expected
-
-
 def _checked_state_dict(path: Path, blob: dict[Any, Any]) -> dict[str, torch.Tensor]:
     """The blob's state dict after the checksum and finiteness checks (else CheckpointError)."""
     state_dict = blob.get("state_dict")
@@ -221,14 +206,8 @@ def _checked_state_dict(path: Path, blob: dict[Any, Any]) -> dict[str, torch.Ten
         and all(isinstance(k, str) and isinstance(t, torch.Tensor) for k, t in state_dict.items())
     ):
         raise CheckpointError(f"{path}: state_dict is not a dict of named tensors")
-    if not _is(blob.get("checksum"), str, _weights_checksum(state_dict)):
-        raise CheckpointError(
-            f"{path}: weights checksum mismatch: the weights are corrupted (stored SHA-256 "
-            f"{blob.get('checksum')!r}); restore the file or retrain"
-        )
-    for name, tensor in state_dict.items():
-        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
-            raise CheckpointError(f"{path}: tensor {name!r} has non-finite values (NaN or inf)")
+    check_checksum(path, blob.get("checksum"), state_dict, "the weights")
+    check_finite(path, state_dict)
     return state_dict
 
 
@@ -241,19 +220,11 @@ def load_checkpoint(path: str | Path) -> tuple[WorldNet, dict[str, Any]]:
     stored config.
     """
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"world-model checkpoint not found: {path}")
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many types for garbage files
-        raise CheckpointError(f"{path} is not a readable torch checkpoint: {exc}") from exc
-    if not (isinstance(blob, dict) and _is(blob.get("format"), str, CHECKPOINT_FORMAT)):
-        raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT!r} checkpoint")
-    if not _is(blob.get("version"), int, CHECKPOINT_VERSION):
-        raise CheckpointError(
-            f"{path} has checkpoint version {blob.get('version')}, this code reads "
-            f"{CHECKPOINT_VERSION}; retrain with `python -m models.train_world_model`"
-        )
+    blob = read_torch(path, "world-model checkpoint")
+    check_header(
+        path, blob, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, f"{CHECKPOINT_FORMAT!r} checkpoint",
+        "retrain with `python -m models.train_world_model`",
+    )  # fmt: skip
     state_dict = _checked_state_dict(path, blob)
     try:
         net = WorldNet(NetConfig(**blob["config"]))
@@ -362,9 +333,13 @@ class DeepWorldModel:
     def prepare(
         self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier | None = None
     ) -> ActionFreePrepared | ActionInputPrepared:
-        """Network inputs or pass and the reference barrier for costmap [N, K, H, W]."""
+        """Network inputs or pass and the reference barrier for costmap [N, K, H, W].
+
+        The network reads the costmap clipped into ``[0, 1]`` (what it was trained on; a value
+        above 1, e.g. 1e300, is as occupied as 1, and would overflow float32 to inf and the
+        network's output to NaN)."""
         barrier = barrier if barrier is not None else CostmapBarrier()
-        costmap = np.asarray(costmap, dtype=np.float32)
+        costmap = np.clip(np.asarray(costmap, dtype=np.float64), 0.0, 1.0).astype(np.float32)
         velocity = np.asarray(velocity, dtype=np.float32).reshape(-1, 2)
         if costmap.ndim != 4 or costmap.shape[1] != self.net.config.frames:
             raise ValueError(
@@ -470,7 +445,7 @@ class DeepWorldModel:
         considered = np.zeros((n, height * width), dtype=bool)
         rows = np.arange(n)
         out_h[rows, cell], out_hn[rows, cell] = h_s, hn_s
-        considered[rows, cell] = h_s < cfg.r_max
+        considered[rows, cell] = ~(h_s >= cfg.r_max)  # NaN is considered: danger
         out_jac = None
         if jac is not None:
             out_jac = np.zeros((n, height * width, 2))
@@ -512,7 +487,10 @@ class ActionFreeWorldModel(DeepWorldModel):
                 torch.from_numpy(velocity).to(dtype),
             )
             p = torch.sigmoid(logits).numpy()
-        predicted = p > self.p_min
+        # a non-finite output is unknown, i.e. danger: such a cell is considered with a NaN
+        # occupancy, so its h_next is NaN and the filter falls back for that robot
+        unknown = ~np.isfinite(p)
+        predicted = (p > self.p_min) | unknown
         h_ref = self._reference(h_now, occupied, predicted & ~occupied, cfg)
         n, _, height, width = costmap.shape
         flat = np.flatnonzero(predicted)
@@ -522,7 +500,7 @@ class ActionFreeWorldModel(DeepWorldModel):
         # exact action-independent bound (QuasiStaticModel docstring), weighted like g below
         lower = q * (r - cfg.bounds.v_abs_max * (cfg.dt + cfg.t_h) - cfg.r_min)
         lower += (1.0 - q) * cfg.r_max
-        selected = np.flatnonzero(lower < required_next(h_ref.ravel()[flat], cfg))
+        selected = np.flatnonzero(~(lower >= required_next(h_ref.ravel()[flat], cfg)))
         considered = np.zeros((n, height, width), dtype=bool)
         considered.ravel()[flat[selected]] = True
         cells = QuasiStaticPrepared(
@@ -607,9 +585,10 @@ class ActionInputWorldModel(DeepWorldModel):
     def _predict_dense(
         self, prepared: ActionInputPrepared, action: np.ndarray, jacobian: bool
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
-        """The network at ``action``; considered: the cells below ``r_max``."""
+        """The network at ``action``; considered: the cells below ``r_max``, and the non-finite
+        ones (a failed prediction is danger: the filter falls back)."""
         h_next, jac = self._h_next(prepared, action, jacobian)
-        return h_next, jac, h_next < prepared.config.r_max - 1e-9
+        return h_next, jac, ~(h_next >= prepared.config.r_max - 1e-9)
 
     def _grid(self, cfg: FilterConfig) -> tuple[torch.Tensor, torch.Tensor]:
         key = cfg.grid.shape

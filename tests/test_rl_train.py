@@ -14,6 +14,7 @@ import models.rl.train as train_module
 from cbfqp.actions import ActionBounds
 from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
+from models.checkpoint import tree_checksum
 from models.data import next_scan_in_frame
 from models.experiments.methods import policy_method
 from models.policies.td3 import TD3Policy
@@ -51,7 +52,7 @@ def _buffer(out) -> ReplayBuffer:
 def test_every_method_trains_on_a_tiny_budget(tmp_path, method):
     progress = train(_tiny(tmp_path, method=method))
     assert progress["episode"] == 2 and len(_rows(tmp_path / "episodes.csv")) == 2
-    policy = torch.load(tmp_path / "policy.pt", weights_only=False)
+    policy = torch.load(tmp_path / "policy.pt", weights_only=True)
     assert policy["method"] == method and policy["format"] == "cbfqp-td3-policy"
     assert (tmp_path / "config.json").exists() and any((tmp_path / "tb").iterdir())
     assert 0 < len(_buffer(tmp_path)) <= 4 * progress["global_step"]  # active robots only
@@ -63,8 +64,8 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path):
     train(_tiny(resumed, episodes=2))  # stops after episode 2 (the "kill")
     train(_tiny(resumed, episodes=3))  # picks up from the checkpoint
     assert _rows(straight / "episodes.csv") == _rows(resumed / "episodes.csv")
-    a = torch.load(straight / "policy.pt", weights_only=False)["actor"]
-    b = torch.load(resumed / "policy.pt", weights_only=False)["actor"]
+    a = torch.load(straight / "policy.pt", weights_only=True)["actor"]
+    b = torch.load(resumed / "policy.pt", weights_only=True)["actor"]
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     x, y = _buffer(straight), _buffer(resumed)
     assert x.added == y.added
@@ -273,9 +274,10 @@ def test_baseline_policy_acts_in_its_env_and_round_trips(tmp_path, method):
 def test_policy_file_of_an_older_net_config_still_loads(tmp_path):
     net = NetConfig()
     TD3Policy(Actor(net), net, {"method": "rl"}).save(tmp_path / "new.pt")
-    blob = torch.load(tmp_path / "new.pt", weights_only=False)
+    blob = torch.load(tmp_path / "new.pt", weights_only=True)
     new_fields = ("inputs", "beams", "max_range", "scan_channels", "scan_kernels", "scan_hidden")
     blob["net"] = {k: v for k, v in blob["net"].items() if k not in new_fields}
+    blob["checksum"] = tree_checksum({k: v for k, v in blob.items() if k != "checksum"})
     torch.save(blob, tmp_path / "old.pt")
     assert TD3Policy.load(tmp_path / "old.pt").net == net
 
@@ -297,15 +299,16 @@ def test_trained_policy_loads_acts_in_the_box_and_round_trips(tmp_path):
     with pytest.raises(ValueError, match="not a cbfqp TD3 policy"):
         torch.save({"format": "other"}, tmp_path / "bad.pt")
         TD3Policy.load(tmp_path / "bad.pt")
-    blob = torch.load(tmp_path / "policy.pt", weights_only=False)
+    blob = torch.load(tmp_path / "policy.pt", weights_only=True)
     name = next(iter(blob["actor"]))
     blob["actor"][name].view(-1)[0] = float("nan")
+    blob["checksum"] = tree_checksum({k: v for k, v in blob.items() if k != "checksum"})
     torch.save(blob, tmp_path / "nan.pt")
     with pytest.raises(ValueError, match="non-finite"):
         TD3Policy.load(tmp_path / "nan.pt")
     raw = (tmp_path / "policy.pt").read_bytes()
     (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
-    with pytest.raises(ValueError, match="cannot be read"):
+    with pytest.raises(ValueError, match="not a readable torch checkpoint"):
         TD3Policy.load(tmp_path / "cut.pt")
 
 

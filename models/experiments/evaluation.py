@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 import math
 import os
@@ -67,6 +68,7 @@ __all__ = [
     "ENV_ID",
     "LOG_DIGITS",
     "LOG_ZERO",
+    "MAX_ROUNDS",
     "EpisodeOutcome",
     "EvaluationResult",
     "RobotOutcome",
@@ -86,6 +88,11 @@ LOG_DIGITS = 4
 
 LOG_ZERO = 1e-9
 """Floats in the per-step log smaller than this in magnitude are stored as 0 (solver noise)."""
+
+MAX_ROUNDS = 100_000
+"""The most rounds (seeds) one :func:`evaluate` call runs: the protocol is 20, and 100,000
+rounds of a 4-robot scene take a day or more. The seeds are read lazily up to this bound, so an
+absurd count fails at once instead of filling the memory."""
 
 EnvWrapper = Callable[[Any], Any]
 
@@ -569,10 +576,16 @@ def evaluate(
 
     Returns:
         The evaluation result (rounds in the order of ``seeds``).
+
+    Raises:
+        ValueError: more than :data:`MAX_ROUNDS` seeds, or ``record_gif_seed`` without
+            ``out_dir``.
     """
     from tqdm.auto import tqdm
 
-    seeds = [int(s) for s in seeds]
+    seeds = [int(s) for s in itertools.islice(seeds, MAX_ROUNDS + 1)]
+    if len(seeds) > MAX_ROUNDS:
+        raise ValueError(f"more than {MAX_ROUNDS} seeds (rounds) in one evaluation")
     method = method or type(policy).__name__
     scenario_name = scenario_label(scenario)
     if record_gif_seed is not None and out_dir is None:

@@ -311,8 +311,13 @@ def policy_method(path: str | Path, layer: str = TRAINED_LAYER) -> Method:
     ``<training method>+<layer>``, so its results never mix with the trained layer's.
 
     Raises:
-        ValueError: the file is not a TD3 policy, ``layer`` is not one of
-            :data:`POLICY_LAYERS`, or a deep-world-model run's ``world_model.pt`` is missing.
+        ValueError: ``layer`` is not one of :data:`POLICY_LAYERS`, or a deep-world-model run's
+            ``world_model.pt`` is missing; a :class:`models.checkpoint.CheckpointError` (one
+            line naming the file) when the file is not a valid TD3 policy
+            (:meth:`models.policies.td3.TD3Policy.load`): among others, a ``method`` that is
+            not a known training method is refused, so a policy never runs unfiltered
+            because its method was misread; only ``layer = "none"`` runs a filtered method's
+            policy without its filter.
     """
     from models.policies.td3 import TD3Policy
     from models.rl.train import FILTERED, make_layer

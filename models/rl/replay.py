@@ -13,6 +13,10 @@ Use, per episode of ``N`` robots: ``slots = buffer.start(obs)`` with the first o
 then each step ``slots[active] = buffer.add(slots[active], next_obs, action=..., reward=...,
 done=...)`` with the robots that acted. :meth:`sample` returns numpy arrays, unpacked, with
 ``obs/<name>`` and ``next_obs/<name>`` keys next to the transition fields.
+
+:meth:`ReplayBuffer.save` writes an ``.npz`` with a format, a version and a SHA-256 of every
+array; :meth:`ReplayBuffer.load` reads it without pickle and refuses (one-line
+:class:`models.checkpoint.CheckpointError`) a corrupted, truncated or malformed file.
 """
 
 from __future__ import annotations
@@ -27,6 +31,13 @@ from typing import Any
 import numpy as np
 
 from envs.files import atomic_path
+from models.checkpoint import CheckpointError, check_checksum, check_header, tree_checksum
+
+REPLAY_FORMAT = "cbfqp-replay"
+#: 1: the first version with a format, a version and a checksum (older files are refused).
+REPLAY_VERSION = 1
+_DTYPES = ("bool", "uint8", "int8", "int16", "int32", "int64", "float16", "float32", "float64")
+"""The dtypes a replay field may have."""
 
 
 @dataclass(frozen=True)
@@ -176,15 +187,19 @@ class ReplayBuffer:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the filled part of the buffer, its counters and the sampling RNG state
-        atomically (``.npz``, uncompressed: the maps are bit-packed already)."""
+        atomically (``.npz``, uncompressed: the maps are bit-packed already).
+
+        The archive holds ``meta`` (JSON: :data:`REPLAY_FORMAT`, :data:`REPLAY_VERSION`, the
+        capacity, counters, RNG state and field specs), the arrays, and ``checksum``, the
+        SHA-256 of every other array (:func:`models.checkpoint.tree_checksum`)."""
 
         def spec(fields: dict[str, Field]) -> dict[str, list[Any]]:
             return {k: [list(f.shape), f.dtype, f.binary] for k, f in fields.items()}
 
         slots, rows = min(self.obs_written, self.slots), len(self)
-        arrays = {f"obs/{k}": v[:slots] for k, v in self._obs.items()}
-        arrays |= {f"data/{k}": v[:rows] for k, v in self._data.items()}
         meta = {
+            "format": REPLAY_FORMAT,
+            "version": REPLAY_VERSION,
             "capacity": self.capacity,
             "slots": self.slots,
             "obs_written": self.obs_written,
@@ -193,35 +208,108 @@ class ReplayBuffer:
             "obs_fields": spec(self.obs_fields),
             "fields": spec(self.fields),
         }
+        arrays = {
+            "meta": np.array(json.dumps(meta)), "slot_stamp": self._slot_stamp[:slots],
+            "ends": self._ends[:rows], "stamps": self._stamps[:rows],
+        }  # fmt: skip
+        arrays |= {f"obs/{k}": v[:slots] for k, v in self._obs.items()}
+        arrays |= {f"data/{k}": v[:rows] for k, v in self._data.items()}
+        arrays["checksum"] = np.array(tree_checksum(arrays))
         with atomic_path(Path(path)) as tmp, open(tmp, "wb") as handle:
-            np.savez(
-                handle, meta=np.array(json.dumps(meta)), slot_stamp=self._slot_stamp[:slots],
-                ends=self._ends[:rows], stamps=self._stamps[:rows], **arrays,
-            )  # fmt: skip
+            np.savez(handle, **arrays)
         return Path(path)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> ReplayBuffer:
-        """Read a buffer written by :meth:`save` (same fields, counters and RNG state)."""
-        with np.load(path, allow_pickle=False) as blob:
-            meta: dict[str, Any] = json.loads(str(blob["meta"]))
+        """Read a buffer written by :meth:`save` (same fields, counters and RNG state), with
+        ``allow_pickle=False``.
 
-            def fields(spec: dict[str, Any]) -> dict[str, Field]:
-                return {k: Field(tuple(s), d, b) for k, (s, d, b) in spec.items()}
+        Raises:
+            CheckpointError: (one line naming the file) no file; not a readable ``.npz``
+                (truncated, garbage); another format or version (files of the code before
+                version 1 had no checksum and are refused); a checksum mismatch (a corrupted
+                byte anywhere); a counter, field spec or RNG state of the wrong type or out of
+                range; an array missing, extra, of the wrong shape or dtype, a non-finite
+                float, or a slot index out of range.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise CheckpointError(f"replay memory not found: {path}")
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                arrays = {name: archive[name] for name in archive.files}
+        except Exception as exc:  # zipfile, numpy and OS errors alike for a damaged file
+            raise CheckpointError(f"{path} is not a readable replay memory (.npz): {exc}") from None
+        try:
+            meta = json.loads(str(arrays["meta"][()]))
+        except (KeyError, IndexError, ValueError) as exc:
+            raise CheckpointError(f"{path}: no readable 'meta' record: {exc}") from None
+        if not isinstance(meta, dict):
+            raise CheckpointError(f"{path}: 'meta' is not a JSON object")
+        check_header(
+            path, meta, REPLAY_FORMAT, REPLAY_VERSION, f"{REPLAY_FORMAT!r} file",
+            "it was written by older code: start the run again",
+        )  # fmt: skip
+        stored = arrays.pop("checksum", None)
+        stored = str(stored[()]) if stored is not None and stored.shape == () else stored
+        check_checksum(path, stored, arrays, "the arrays")
+        try:
+            return cls._from_arrays(meta, arrays)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{path}: {exc}") from None
 
-            buffer = cls(
-                meta["capacity"], fields(meta["obs_fields"]), fields(meta["fields"]),
-                slack_slots=meta["slots"] - meta["capacity"],
-            )  # fmt: skip
-            slots = min(int(meta["obs_written"]), buffer.slots)
-            rows = min(int(meta["added"]), buffer.capacity)
-            for k in buffer._obs:
-                buffer._obs[k][:slots] = blob[f"obs/{k}"]
-            for k in buffer._data:
-                buffer._data[k][:rows] = blob[f"data/{k}"]
-            buffer._slot_stamp[:slots] = blob["slot_stamp"]
-            buffer._ends[:rows] = blob["ends"]
-            buffer._stamps[:rows] = blob["stamps"]
-        buffer.obs_written, buffer.added = int(meta["obs_written"]), int(meta["added"])
-        buffer.rng.bit_generator.state = meta["rng"]
+    @classmethod
+    def _from_arrays(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> ReplayBuffer:
+        """The buffer of a checked ``meta`` record and its arrays (:meth:`load`); raises
+        ``ValueError`` (or ``KeyError``, ``TypeError``) naming the first wrong entry."""
+        counts = {k: meta.get(k) for k in ("capacity", "slots", "obs_written", "added")}
+        for name, value in counts.items():
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"meta.{name} must be an integer >= 0, got {value!r}")
+        if counts["slots"] < counts["capacity"]:
+            raise ValueError(f"meta.slots {counts['slots']} < capacity {counts['capacity']}")
+
+        def fields(key: str) -> dict[str, Field]:
+            spec = meta.get(key)
+            if not isinstance(spec, dict):
+                raise ValueError(f"meta.{key} must be a mapping of field specs, got {spec!r}")
+            out = {}
+            for name, entry in spec.items():
+                ok = isinstance(entry, list) and len(entry) == 3
+                shape, dtype, binary = entry if ok else ((), "", False)
+                ok = ok and isinstance(shape, list) and isinstance(binary, bool)
+                ok = ok and all(isinstance(n, int) and not isinstance(n, bool) for n in shape)
+                ok = ok and dtype in _DTYPES and all(n >= 0 for n in shape)
+                if not ok or (binary and not shape):
+                    raise ValueError(f"meta.{key}.{name}: not [shape, numeric dtype, binary]")
+                out[name] = Field(tuple(shape), dtype, binary)
+            return out
+
+        buffer = cls(
+            counts["capacity"], fields("obs_fields"), fields("fields"),
+            slack_slots=counts["slots"] - counts["capacity"],
+        )  # fmt: skip
+        slots = min(counts["obs_written"], buffer.slots)
+        rows = min(counts["added"], buffer.capacity)
+        targets = {"slot_stamp": buffer._slot_stamp[:slots], "ends": buffer._ends[:rows],
+                   "stamps": buffer._stamps[:rows]}  # fmt: skip
+        targets |= {f"obs/{k}": v[:slots] for k, v in buffer._obs.items()}
+        targets |= {f"data/{k}": v[:rows] for k, v in buffer._data.items()}
+        extra = sorted(set(arrays) - set(targets) - {"meta"})
+        if extra:
+            raise ValueError(f"unknown array(s) {extra}")
+        for name, target in targets.items():
+            array = arrays[name]
+            if array.shape != target.shape or array.dtype != target.dtype:
+                raise ValueError(
+                    f"array {name!r} is {array.dtype} {list(array.shape)}, expected "
+                    f"{target.dtype} {list(target.shape)}"
+                )
+            if array.dtype.kind == "f" and not np.isfinite(array).all():
+                raise ValueError(f"array {name!r} has non-finite values (NaN or inf)")
+            target[...] = array
+        if ((buffer._ends < 0) | (buffer._ends >= buffer.slots)).any():
+            raise ValueError(f"array 'ends' holds a slot outside [0, {buffer.slots})")
+        buffer.obs_written, buffer.added = counts["obs_written"], counts["added"]
+        buffer.rng.bit_generator.state = meta.get("rng")
         return buffer

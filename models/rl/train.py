@@ -62,11 +62,12 @@ import dataclasses
 import io
 import json
 import math
+import re
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NoReturn
 
 import numpy as np
 import torch
@@ -78,7 +79,15 @@ from cbfqp.actions import ActionBounds
 from cbfqp.world_model import QuasiStaticModel
 from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
-from envs.files import atomic_path, write_text_atomic
+from envs.files import atomic_path, check_output_dir, write_text_atomic
+from models.checkpoint import (
+    CheckpointError,
+    check_checksum,
+    check_finite,
+    check_header,
+    read_torch,
+    tree_checksum,
+)
 from models.data import next_scan_in_frame
 from models.policies.td3 import TD3Policy
 from models.rl.networks import (
@@ -113,11 +122,45 @@ METHOD_NETS: dict[str, dict[str, Any]] = {
     "mnds": {"inputs": "costmap", "frames": 10},
 }
 """Method -> the :class:`NetConfig` fields it fixes (the other fields are the user's)."""
+STATE_FORMAT = "cbfqp-train-state"
+#: 1: the first version with a format, a version and a checksum (older state.pt are refused).
+STATE_VERSION = 1
 EPISODE_COLUMNS = (
     "episode", "steps", "global_step", "success", "collision", "timeout", "mean_return",
     "mean_r_c", "interventions", "noise", "world_model", "world_loss", "env_s", "filter_s",
     "policy_s", "update_s", "world_s",
 )  # fmt: skip
+MAX_SEED = 2**32 - 1
+"""The largest ``TrainConfig.seed``."""
+_COUNTS = {
+    "episodes": 1, "max_episode_steps": 1, "random_steps": 0, "noise_decay_after": 0,
+    "batch_size": 1, "update_every": 1, "buffer_capacity": 1, "deep_from_episode": 0,
+    "world_update_every": 1, "checkpoint_every": 1, "threads": 1,
+}  # fmt: skip
+"""The integer fields of :class:`TrainConfig` and the least value each takes."""
+_WORLD_COUNTS = {"capacity": 1, "batch_size": 1, "channels": 1}
+"""The same for the fields of :class:`WorldLearnerConfig` (``TrainConfig.world``)."""
+
+
+def _check_count(name: str, value: Any, least: int) -> None:
+    """Raise a ValueError naming ``name`` unless ``value`` is an integer >= ``least``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < least:
+        raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+
+
+def _check_number(name: str, value: Any, *, high: float = math.inf, positive: bool = False) -> None:
+    """Raise a ValueError naming ``name`` unless ``value`` is a finite number >= 0 (> 0 when
+    ``positive``) and <= ``high``."""
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if (
+        not number
+        or not math.isfinite(value)
+        or not (value > 0 if positive else value >= 0)
+        or value > high
+    ):
+        least = "> 0" if positive else ">= 0"
+        limit = "" if high == math.inf else f" and <= {high:g}"
+        raise ValueError(f"{name} must be finite and {least}{limit}, got {value!r}")
 
 
 @dataclass
@@ -192,10 +235,37 @@ class TrainConfig:
     """show a progress bar"""
 
     def __post_init__(self) -> None:
-        for name in ("r_c_weight", "joint_proximity_weight"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value < 0:
-                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        """Check every field, resolve the method's networks (:func:`method_net`) and the
+        critic's action.
+
+        Raises:
+            ValueError: a field out of range (the message names it, ``TrainConfig.<field>``,
+                and the admissible range): the counts must be integers (``episodes``,
+                ``max_episode_steps``, ``batch_size``, ``update_every``, ``buffer_capacity``,
+                ``world_update_every``, ``checkpoint_every``, ``threads`` and ``world``'s
+                ``capacity``, ``batch_size`` and ``channels`` >= 1; ``random_steps``,
+                ``noise_decay_after`` and ``deep_from_episode`` >= 0), ``seed`` an integer
+                from 0 to :data:`MAX_SEED`, the noise, the weights and ``world.lr`` finite and
+                >= 0 (``noise_decay`` <= 1, ``world.lr`` > 0), ``world.init`` ``"scratch"`` or
+                ``"shipped"``; or a combination that does not
+                apply (``joint_proximity_weight`` or ``world_model = "deep"`` with a method
+                they do not apply to, a network field the method fixes).
+        """
+        _check_count("TrainConfig.seed", self.seed, 0)
+        if self.seed > MAX_SEED:
+            raise ValueError(f"TrainConfig.seed must be <= {MAX_SEED}, got {self.seed}")
+        for name, least in _COUNTS.items():
+            _check_count(f"TrainConfig.{name}", getattr(self, name), least)
+        for name in ("exploration_noise", "r_c_weight", "joint_proximity_weight"):
+            _check_number(f"TrainConfig.{name}", getattr(self, name))
+        _check_number("TrainConfig.noise_decay", self.noise_decay, high=1.0)
+        for name, least in _WORLD_COUNTS.items():
+            _check_count(f"TrainConfig.world.{name}", getattr(self.world, name), least)
+        _check_number("TrainConfig.world.lr", self.world.lr, positive=True)
+        if self.world.init not in ("scratch", "shipped"):
+            raise ValueError(
+                f"TrainConfig.world.init must be 'scratch' or 'shipped', got {self.world.init!r}"
+            )
         if self.joint_proximity_weight and self.method != "rl_cbf_joint":
             raise ValueError(
                 f"joint_proximity_weight applies to rl_cbf_joint only (method {self.method!r} "
@@ -255,6 +325,23 @@ def make_env(config: TrainConfig) -> Any:
     return env
 
 
+def prepare_env(config: TrainConfig) -> Any:
+    """:func:`make_env`, reset once with the first episode's seed: a scenario that is unknown,
+    malformed or cannot be laid out fails here, before a run writes anything.
+
+    Raises:
+        ValueError: an unknown scenario or a bad scenario file (the message names the field).
+        RuntimeError: the reset cannot place the obstacles or the robots (an arena too full).
+    """
+    env = make_env(config)
+    try:
+        env.reset(seed=config.seed * 100_000)
+    except BaseException:
+        env.close()
+        raise
+    return env
+
+
 def make_layer(
     kind: str, filter_config: FilterConfig | None = None, world_model: Any = None
 ) -> Any:
@@ -293,16 +380,26 @@ def save_checkpoint(
     progress: dict[str, Any],
     world: WorldModelLearner | None = None,
 ) -> None:
-    """Write ``checkpoint/ep<k>/`` (agent state, world-model learner, replay memory), then
-    point ``latest.json`` at it and drop the older one: a kill at any moment leaves one
-    complete checkpoint."""
+    """Write ``checkpoint/ep<k>/`` (``state.pt``: agent state, progress and world-model learner;
+    ``replay.npz``: the replay memory), then point ``latest.json`` at it and drop the older one:
+    a kill at any moment leaves one complete checkpoint.
+
+    ``state.pt`` is a ``torch.save`` dict of ``format`` (:data:`STATE_FORMAT`), ``version``
+    (:data:`STATE_VERSION`), ``agent``, ``progress``, ``world`` (None without a deep world
+    model) and ``checksum``, the SHA-256 of all the others
+    (:func:`models.checkpoint.tree_checksum`); the replay memory carries its own
+    (:meth:`ReplayBuffer.save`)."""
     root = out / "checkpoint"
     target = root / f"ep{progress['episode']:05d}"
     if target.exists():
         shutil.rmtree(target)
     with atomic_path(target / "state.pt") as tmp:
-        world_state = None if world is None else world.state_dict()
-        torch.save({"agent": agent.state_dict(), "progress": progress, "world": world_state}, tmp)
+        blob = {
+            "format": STATE_FORMAT, "version": STATE_VERSION, "agent": agent.state_dict(),
+            "progress": progress, "world": None if world is None else world.state_dict(),
+        }  # fmt: skip
+        blob["checksum"] = tree_checksum(blob)
+        torch.save(blob, tmp)
     buffer.save(target / "replay.npz")
     write_text_atomic(root / "latest.json", json.dumps({"dir": target.name}) + "\n")
     for old in root.glob("ep*"):
@@ -310,20 +407,98 @@ def save_checkpoint(
             shutil.rmtree(old)
 
 
+def _checked_progress(path: Path, progress: Any) -> dict[str, Any]:
+    """The ``progress`` record of a checkpoint after checking its fields (else
+    CheckpointError): ``episode`` and ``global_step`` integers >= 0, ``rows`` one mapping of
+    :data:`EPISODE_COLUMNS` per episode, ``rng`` a state of numpy's default generator."""
+    if not isinstance(progress, dict):
+        raise CheckpointError(f"{path}: progress is not a mapping")
+    for name in ("episode", "global_step"):
+        value = progress.get(name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise CheckpointError(f"{path}: progress.{name} must be an integer >= 0, got {value!r}")
+    rows = progress.get("rows")
+    if not (isinstance(rows, list) and len(rows) == progress["episode"]) or not all(
+        isinstance(row, dict) and tuple(row) == EPISODE_COLUMNS for row in rows
+    ):
+        raise CheckpointError(
+            f"{path}: progress.rows must hold one row of {len(EPISODE_COLUMNS)} columns per "
+            f"episode ({progress['episode']})"
+        )
+    try:
+        np.random.default_rng().bit_generator.state = progress.get("rng")
+    except (TypeError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"{path}: progress.rng is not a generator state: {exc}") from None
+    return progress
+
+
 def load_checkpoint(
     out: Path, agent: TD3, world: WorldModelLearner | None = None
 ) -> tuple[ReplayBuffer, dict[str, Any]] | None:
     """The replay memory and progress of the latest checkpoint (agent and world-model learner
-    restored in place)."""
+    restored in place), or None when ``out`` has no checkpoint.
+
+    Every file is checked (``torch.load(weights_only=True)``, format, version, checksum,
+    fields, finite weights) before anything is restored. A checkpoint written before
+    :data:`STATE_VERSION` 1 (no format, no checksum) is refused rather than migrated: the
+    message says to delete ``checkpoint/`` and train the run from scratch (a finished run's
+    ``policy.pt`` is what evaluation loads; it never needs the checkpoint).
+
+    Raises:
+        CheckpointError: (one line naming the file) ``latest.json`` unreadable or naming
+            anything but an ``ep<k>`` folder of ``checkpoint/``; ``state.pt`` or
+            ``replay.npz`` missing, unreadable, holding a pickled object, of another format or
+            version, corrupted (checksum mismatch), with a non-finite weight, a wrong field, or
+            state that does not fit ``agent`` (another network or TD3 config) or ``world``
+            (a deep-world-model state without a learner, or the reverse).
+    """
     latest = out / "checkpoint" / "latest.json"
     if not latest.exists():
         return None
-    target = out / "checkpoint" / json.loads(latest.read_text())["dir"]
-    state = torch.load(target / "state.pt", weights_only=False)
-    agent.load_state_dict(state["agent"])
-    if world is not None:
-        world.load_state_dict(state["world"])
-    return ReplayBuffer.load(target / "replay.npz"), state["progress"]
+    try:
+        name = json.loads(latest.read_text(encoding="utf-8"))["dir"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{latest}: not a checkpoint pointer: {exc!r}") from None
+    if not (isinstance(name, str) and re.fullmatch(r"ep\d{5,}", name)):
+        raise CheckpointError(f"{latest}: 'dir' must name an ep<k> folder, got {name!r}")
+    path = out / "checkpoint" / name / "state.pt"
+    state = read_torch(path, "training checkpoint")
+    if "format" not in state and "agent" in state:
+        raise CheckpointError(
+            f"{path}: a checkpoint of older code (no format, no checksum), refused: delete "
+            f"{out / 'checkpoint'} to train this run from scratch"
+        )
+    check_header(
+        path, state, STATE_FORMAT, STATE_VERSION, f"{STATE_FORMAT!r} checkpoint",
+        f"delete {out / 'checkpoint'} to train this run from scratch",
+    )  # fmt: skip
+    fields = {"format", "version", "agent", "progress", "world", "checksum"}
+    if set(state) != fields:
+        raise CheckpointError(
+            f"{path}: fields {sorted(map(str, state))}, expected {sorted(fields)}"
+        )
+    body = {k: v for k, v in state.items() if k != "checksum"}
+    check_checksum(path, state["checksum"], body, "the agent, progress or world-model state")
+    check_finite(path, {"agent": state["agent"], "world": state["world"]})
+    progress = _checked_progress(path, state["progress"])
+    if (state["world"] is None) != (world is None):
+        saved = "no" if state["world"] is None else "a"
+        raise CheckpointError(
+            f"{path}: holds {saved} deep-world-model learner state, the run's config "
+            f"{'has none' if world is None else 'has one'} (world_model)"
+        )
+    try:
+        agent.load_state_dict(state["agent"])
+        if world is not None:
+            world.load_state_dict(state["world"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: does not fit this run: {_one_line(exc)}") from None
+    return ReplayBuffer.load(path.with_name("replay.npz")), progress
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception's message on one line (torch's state-dict errors span several)."""
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def save_policy(path: Path, agent: TD3, config: TrainConfig, progress: dict[str, Any]) -> None:
@@ -349,15 +524,17 @@ def episodes_csv(rows: list[dict[str, Any]]) -> str:
 
 
 def train(config: TrainConfig) -> dict[str, Any]:
-    """Run (or resume) one training run; returns the final progress record."""
+    """Run (or resume) one training run; returns the final progress record.
+
+    The env is built and reset (:func:`prepare_env`), the networks and the world-model learner
+    are built and a checkpoint in the run directory is read before anything is written there,
+    so a run that cannot start leaves no ``config.json`` or ``tb/`` behind.
+    """
     torch.set_num_threads(config.threads)
     torch.set_flush_denormal(True)  # denormal Adam moments slow every op ~100x on this CPU
     torch.manual_seed(config.seed)
     out = run_dir(config)
-    out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out / "config.json", config_json(config))
-
-    env = make_env(config)
+    env = prepare_env(config)
     filtered = config.method in FILTERED
     bounds = ActionBounds()
     low, high = bounds.low, bounds.high
@@ -378,6 +555,8 @@ def train(config: TrainConfig) -> dict[str, Any]:
         buffer, progress = resumed
         rng = np.random.default_rng()
         rng.bit_generator.state = progress["rng"]
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "config.json", config_json(config))
     from torch.utils.tensorboard import SummaryWriter  # heavy import, only for a real run
 
     writer = SummaryWriter(out / "tb", purge_step=progress["global_step"])  # x axis: env steps
@@ -496,21 +675,53 @@ def train(config: TrainConfig) -> dict[str, Any]:
     return progress
 
 
+class _ParsedTrainConfig(TrainConfig):
+    # TrainConfig as tyro parses it, not yet checked: tyro shows a ValueError raised while it
+    # builds the config as a box of several lines, so main() checks it by building the
+    # TrainConfig itself and prints one line. (A comment, not a docstring: tyro would show it.)
+    def __post_init__(self) -> None:
+        pass
+
+
 def main(argv: list[str] | None = None, prog: str | None = None) -> None:
     """``python -m models.rl.train`` / ``cbfqp train``: parse the typed config, train, and print
-    one JSON line with the success and collision rates of the last 10 episodes. An unknown or
-    malformed training scenario exits with status 2 and a one-line message, before training."""
+    one JSON line with the success and collision rates of the last 10 episodes.
+
+    Bad input exits with status 2 and one line on stderr before anything is written: a field
+    out of range (:meth:`TrainConfig.__post_init__`; the line names ``TrainConfig.<field>``),
+    a run directory (``--out``) that cannot be written, a training scenario that is unknown,
+    malformed or cannot be laid out (:func:`prepare_env`), or a checkpoint in the run
+    directory that does not load (``CheckpointError``). tyro's own errors (an unknown
+    option, a value of the wrong type, a nested config's check) exit with status 2 too.
+    """
     import sys
 
-    from envs.scenario import load_scenario
+    name = prog or "models.rl.train"
 
-    config = tyro.cli(TrainConfig, args=argv, prog=prog)
+    def fail(message: object) -> NoReturn:
+        print(f"{name}: {' '.join(str(message).split())}", file=sys.stderr)
+        raise SystemExit(2)
+
+    parsed = tyro.cli(_ParsedTrainConfig, args=argv, prog=prog)
     try:
-        load_scenario(config.scenario)
-    except (OSError, ValueError) as exc:
-        print(f"{prog or 'models.rl.train'}: --scenario {config.scenario}: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
-    progress = train(config)
+        config = TrainConfig(
+            **{f.name: getattr(parsed, f.name) for f in dataclasses.fields(TrainConfig)}
+        )
+    except ValueError as exc:
+        fail(exc)
+    out = run_dir(config)
+    try:
+        check_output_dir(out)
+    except ValueError as exc:
+        fail(f"run directory {out}: {exc}")
+    try:
+        prepare_env(config).close()
+    except (OSError, ValueError, RuntimeError) as exc:
+        fail(f"--scenario {config.scenario}: {exc}")
+    try:
+        progress = train(config)
+    except CheckpointError as exc:  # a file train() reads before it writes anything
+        fail(exc)
     last = progress["rows"][-10:]
     summary = {k: float(np.mean([r[k] for r in last])) for k in ("success", "collision")}
     print(json.dumps({"episodes": progress["episode"], "last_10": summary}))

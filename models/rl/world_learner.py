@@ -126,10 +126,28 @@ class WorldModelLearner:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`state_dict` returned (same network shape and capacity)."""
+        """Restore what :meth:`state_dict` returned (same network shape and capacity).
+
+        Raises:
+            ValueError: (or ``KeyError``, ``RuntimeError`` from torch) the state does not fit:
+                another network, counters that are not integers >= 0, or replay arrays of
+                other names, dtypes or shapes than ``len(self)`` samples of this learner's.
+        """
+        counts = {"updates": state["updates"], "added": state["added"]}
+        for name, value in counts.items():
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"world.{name} must be an integer >= 0, got {value!r}")
+        size = min(counts["added"], self.config.capacity)
+        if not isinstance(state["data"], dict) or state["data"].keys() != self.data.keys():
+            raise ValueError(f"world.data must hold the arrays {sorted(self.data)}")
+        for name, values in state["data"].items():
+            want = self.data[name][:size]
+            ok = isinstance(values, torch.Tensor) and values.numpy().dtype == want.dtype
+            if not ok or tuple(values.shape) != want.shape:
+                raise ValueError(f"world.data.{name} does not hold {size} samples of {want.dtype}")
         self.net.load_state_dict(state["net"])
         self.optimizer.load_state_dict(state["optimizer"])
-        self.updates, self.added = int(state["updates"]), int(state["added"])
+        self.updates, self.added = counts["updates"], counts["added"]
         self.rng.bit_generator.state = state["rng"]
         for name, values in state["data"].items():
-            self.data[name][: len(values)] = values.numpy()
+            self.data[name][:size] = values.numpy()
