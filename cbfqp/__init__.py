@@ -3,13 +3,15 @@
 ``cbfqp.filter(obs, action)`` filters one robot's or a batch's nominal action; see
 :mod:`cbfqp.safety_filter`. :class:`SafetyLayer` is the protocol every safety layer follows
 (:mod:`cbfqp.safety_layer`); :class:`SafetyFilter` is one, :class:`CascadeFilter` (filters in
-series; its ``paper_with_backstop`` is what the evaluation runs as ``goal+cbf``) another.
+series) another. :mod:`cbfqp.presets` names the configurations (the paper's formulation, the
+cascade the evaluation runs as ``goal+cbf``, the lean one) and builds safety layers by name.
 Conventions (frames, units, array layouts) are in ``docs/conventions.md``.
 
 ``import cbfqp`` needs numpy and scipy; the filter's default solver chain needs qpsolvers,
-daqp, piqp and clarabel. It never imports the simulator (``envs``), the learned models
-(``models``), gymnasium or pettingzoo: those are for :mod:`cbfqp.wrappers`, :mod:`cbfqp.cli`
-and :mod:`cbfqp.bench`, which are imported on their own.
+daqp, piqp and clarabel (``pip install cbfqp`` installs these alone). It never imports the
+simulator (``envs``) or the application on top (``models``: the ``cbfqp`` command line, the
+learned models, the benchmarks); gymnasium and pettingzoo are for :mod:`cbfqp.wrappers`, and
+matplotlib for :func:`plot_barrier`, each imported on use.
 """
 
 from cbfqp.actions import ActionBounds

@@ -19,7 +19,7 @@ Sign convention for the dynamics terms. The paper writes them as ``+lam gamma ||
 ``lam_1`` would *reward* leaving the box. We write each dynamics constraint as the non-positive
 value ``D = -gamma ||C_dyn||`` (zero iff the bound holds), exactly like ``C_ij``; then every term
 is a penalty and every update is the same ``lam <- lam - sigma * constraint``. This is the
-convention of the filter's ``r_c`` as well (it is :func:`cbf_reward_cells`).
+convention of the filter's ``r_c`` as well (:func:`cbfqp.reward.cbf_reward_cells`).
 
 Inner optimiser (the paper leaves it open): ``inner_steps`` projected Gauss-Newton steps on
 ``L`` using the model Jacobian ``J_ij = d h_next_ij / d a``. With the violated cells
@@ -56,16 +56,8 @@ moved the action by ``<= step_tol`` (so a feasible point reached by an overshoot
 mistaken for the optimum). At a nominal action that is already safe the solver stops at once
 (no iterations, nominal returned).
 
-Reward feedback (paper IV-B): :func:`cbf_reward` returns ``r_c = -L(a_nom)`` with the initial
-multipliers and penalty. ``L(a_nom) >= 0`` with equality iff every considered cell is safe and
-the nominal is in the box, so ``r_c <= 0``: more violation means a lower reward. The cell terms
-use the prediction at the box-projected nominal action, the dynamics terms the raw one.
-:func:`cbf_reward_cells` is the one implementation (the filter's ``FilterResult.r_c`` is its
-compiled loop, run on the considered cells in the pass of their margins by
-:func:`cbf_reward_and_worst`); it is finite for every finite input: each constraint value is bounded
-below by ``-1e12`` before it is squared, the box norms are taken with ``hypot`` (no squared
-overflow) and ``L(a_nom)`` is capped at ``1e12``, so ``r_c >= -1e12``. Realistic inputs are far
-below the caps (``|C_ij| <= r_max + r_min + v_max t_h`` plus model error, box excess O(1)).
+Reward feedback (paper IV-B): the filter's ``r_c`` is ``-L(a_nom)`` with the initial multipliers
+and penalty, in :mod:`cbfqp.reward` (with the caps that keep it finite).
 """
 
 from __future__ import annotations
@@ -76,23 +68,17 @@ from typing import Any
 
 import numpy as np
 
-from cbfqp import kernels
 from cbfqp.actions import ActionBounds
-from cbfqp.barrier import required_next
 from cbfqp.config import FilterConfig
+from cbfqp.reward import LAGRANGIAN_CAP, condition_margin
 from cbfqp.world_model import BarrierPrediction, WorldModel
 
-_LAGRANGIAN_CAP = 1e12  # cap of L(a_nom) in r_c and of each |constraint| in it (module doc)
 _KINK_TOL = 1e-7  # m: a cell this close to C_ij = 0 is "at its kink" (see _slide_along_kinks)
 _FAR = 1e30  # m: margin of padding slots (finite, so that 0 * margin stays 0)
 
 __all__ = [
     "ALMResult",
     "ALMSettings",
-    "cbf_reward",
-    "cbf_reward_and_worst",
-    "cbf_reward_cells",
-    "condition_margin",
     "nonlinear_violation",
     "solve_alm",
 ]
@@ -170,13 +156,6 @@ class ALMResult:
     model_calls: int  # number of world_model.predict calls
 
 
-def condition_margin(prediction: BarrierPrediction, config: FilterConfig) -> np.ndarray:
-    """``h_next - required_next(h, config)`` [N, H, W] (m): >= 0 where the cell's condition
-    holds (:func:`cbfqp.barrier.required_next`, the condition the filter and :func:`solve_alm`
-    use; ``FilterConfig.paper()`` gives the paper's ``(1 - alpha) h`` on every cell)."""
-    return prediction.h_next - required_next(prediction.h, config)
-
-
 def nonlinear_violation(prediction: BarrierPrediction, config: FilterConfig) -> np.ndarray:
     """Worst violation per robot ``[N]`` (m): ``max(0, max over considered of -margin)``
     (the margin of :func:`condition_margin`)."""
@@ -189,10 +168,10 @@ def _box_excess(
     action: np.ndarray, bounds: ActionBounds, gamma: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """``gamma ||min(a_max - a, 0)||`` and ``gamma ||min(a - a_min, 0)||`` [N] (>= 0) of actions
-    ``[N, 2]``, each capped at ``_LAGRANGIAN_CAP``: ``-D_up`` and ``-D_low``."""
+    ``[N, 2]``, each capped at :data:`cbfqp.reward.LAGRANGIAN_CAP`: ``-D_up`` and ``-D_low``."""
     out = np.minimum(np.concatenate([bounds.high - action, action - bounds.low], axis=1), 0.0)
-    up = np.minimum(gamma * np.hypot(out[:, 0], out[:, 1]), _LAGRANGIAN_CAP)
-    low = np.minimum(gamma * np.hypot(out[:, 2], out[:, 3]), _LAGRANGIAN_CAP)
+    up = np.minimum(gamma * np.hypot(out[:, 0], out[:, 1]), LAGRANGIAN_CAP)
+    low = np.minimum(gamma * np.hypot(out[:, 2], out[:, 3]), LAGRANGIAN_CAP)
     return up, low
 
 
@@ -277,64 +256,6 @@ def _linearised_line_search(
         negative = derivative(mid) <= 0.0
         lo, hi = np.where(negative, mid, lo), np.where(negative, hi, mid)
     return np.where(whole, 1.0, hi)
-
-
-def cbf_reward(
-    prediction: BarrierPrediction, nominal: np.ndarray, config: FilterConfig
-) -> np.ndarray:
-    """CBF reward ``r_c = -L(a_nom)`` [N] of paper IV-B (dimensionless, ``<= 0``; 0 iff the
-    nominal is safe and inside the box).
-
-    ``prediction`` is the world model's prediction at the (box-projected) nominal action;
-    ``nominal`` [N, 2] (m/s, rad/s) is the raw nominal action, whose box violation enters the
-    dynamics terms.
-    :func:`cbf_reward_cells` on the considered cells of ``prediction``.
-    """
-    flat = np.flatnonzero(prediction.considered)
-    robot = flat // (prediction.h.shape[1] * prediction.h.shape[2])
-    margin = condition_margin(prediction, config).ravel()[flat]
-    nominal = np.asarray(nominal, dtype=np.float64).reshape(-1, 2)
-    return cbf_reward_cells(margin, robot, nominal, config)
-
-
-def cbf_reward_cells(
-    margin: np.ndarray, robot: np.ndarray, nominal: np.ndarray, config: FilterConfig
-) -> np.ndarray:
-    """CBF reward ``r_c = -L(a_nom)`` [N] (dimensionless, ``<= 0``, ``>= -1e12``) from the
-    condition margins ``h_next - required_next(h)`` ``[C]`` (m, ``>= 0`` holds) of the considered
-    cells of robots ``robot [C]`` (int, at the projected nominal action) and the raw nominal
-    actions ``[N, 2]`` (m/s, rad/s) (module docstring: multipliers
-    ``config.alm_lambda0``, penalty ``config.alm_sigma0``, ``gamma = config.alm_gamma``, caps)::
-
-        L(a_nom) = -lam (sum C_ij + D_up + D_low) + sigma / 2 (sum C_ij^2 + D_up^2 + D_low^2)
-    """
-    b = config.bounds
-    return kernels.cbf_reward(
-        np.ascontiguousarray(margin, dtype=np.float64), np.ascontiguousarray(robot, dtype=np.int64),
-        np.ascontiguousarray(nominal, dtype=np.float64).reshape(-1, 2), b.low, b.high,
-        config.alm_gamma, config.alm_lambda0, config.alm_sigma0, _LAGRANGIAN_CAP,
-    )  # fmt: skip
-
-
-def cbf_reward_and_worst(
-    robot: np.ndarray,
-    h: np.ndarray,
-    h_next: np.ndarray,
-    nominal: np.ndarray,
-    config: FilterConfig,
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`cbf_reward_cells` ``[N]`` of the considered cells of robots ``robot [C]`` (int,
-    sorted) with current ``h [C]`` and predicted ``h_next [C]`` (m, at the projected nominal
-    action), and each robot's worst margin ``h_next - required_next(h)`` ``[N]`` (m, ``inf``
-    without cells), in one compiled pass (the filter's first step). ``nominal [N, 2]`` is
-    float64 (m/s, rad/s), as given."""
-    b = config.bounds
-    worst, r_c = kernels.worst_and_reward(
-        robot, h, h_next, nominal.shape[0], config.alpha, config.unsafe_cells == "no_worse",
-        nominal, b.low, b.high, config.alm_gamma, config.alm_lambda0, config.alm_sigma0,
-        _LAGRANGIAN_CAP,
-    )  # fmt: skip
-    return r_c, worst
 
 
 class _Cells:

@@ -1,23 +1,7 @@
 """Safety filters in series: each stage filters the action the previous stage returned.
 
-:meth:`CascadeFilter.paper_with_backstop` is the configuration the evaluation runs as
-``goal+cbf``: the paper's formulation first (:meth:`FilterConfig.paper`: signed velocity term,
-``(1 - alpha) h`` on every cell, no distance floor, no stop check, ``r_min`` 0.35 m), then
-the crowd-safe rules of the default :class:`FilterConfig` with a smaller safe distance
-(``r_min`` 0.30 m) as a backstop. The first stage slides along static obstacles inside its
-margin when its QP turns infeasible, which is what gets robots around them; the backstop
-leaves such actions alone as long as they keep 0.30 m and the crowd-safe conditions, and stops
-the mutual closing-in of robots that the paper's formulation allows (``docs/design.md``, "Crowd
-safety with the paper's success", has the figures that decided it).
-
-:meth:`CascadeFilter.lean` is the least-intervening configuration, for a nominal policy that
-already avoids other robots and obstacles (ORCA, ``orca+cbf-lean``): both stages without the
-velocity term (``t_h = 0``) and at ``r_min`` 0.28 m; the paper stage at ``alpha = 1`` (each
-step only has to end outside ``r_min``), the crowd-safe backstop at ``alpha = 0.5`` (the
-largest for which its distance floor keeps two robots apart). The paper's cascade keeps margins
-that such a policy does not need, and its robots wait (``docs/practitioner_layers.md``).
-``r_min`` 0.28 m is the robot radius (0.2 m) plus half a cell's diagonal (0.071 m) and a little:
-the obstacle may lie anywhere in an occupied cell. At 0.25 m go-to-goal collided behind it.
+The named cascades (the paper's formulation with a crowd-safe backstop, the lean one) are in
+:mod:`cbfqp.presets`.
 
 The merged :class:`~cbfqp.safety_filter.FilterResult`, per robot:
 
@@ -40,13 +24,7 @@ import numpy as np
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError
 from cbfqp.safety_filter import FilterResult, SafetyFilter
-from cbfqp.world_model import WorldModel
 
-#: m, safe distance of the backstop stage of :meth:`CascadeFilter.paper_with_backstop`
-BACKSTOP_R_MIN = 0.30
-#: m, safe distance of both stages of :meth:`CascadeFilter.lean`: robot radius plus half a
-#: cell's diagonal and a little (module docstring; docs/practitioner_layers.md)
-LEAN_R_MIN = 0.28
 _DECIDED = ("status", "slack", "solver", "primal_residual", "dual_residual", "num_rows")
 _SUMMED = ("solve_time_s", "iterations")
 
@@ -83,37 +61,6 @@ class CascadeFilter:
                 f"{', '.join(bad)}"
             )
         self.stages = tuple(stages)
-
-    @classmethod
-    def paper_with_backstop(
-        cls,
-        world_models: tuple[WorldModel, WorldModel] | None = None,
-        backstop_r_min: float = BACKSTOP_R_MIN,
-    ) -> CascadeFilter:
-        """The paper's formulation, then the default crowd-safe rules at ``backstop_r_min``
-        (m). ``world_models``: one per stage (default: a quasi-static model each)."""
-        first, second = _two_models(world_models)
-        return cls(
-            [
-                SafetyFilter(FilterConfig.paper(), first),
-                SafetyFilter(FilterConfig(r_min=backstop_r_min), second),
-            ]
-        )
-
-    @classmethod
-    def lean(
-        cls, world_models: tuple[WorldModel, WorldModel] | None = None, r_min: float = LEAN_R_MIN
-    ) -> CascadeFilter:
-        """The least-intervening cascade (module docstring) at safe distance ``r_min`` (m):
-        ``FilterConfig.paper(r_min, t_h=0, alpha=1)``, then ``FilterConfig(r_min, t_h=0,
-        alpha=0.5)``. ``world_models``: one per stage (default: a quasi-static model each)."""
-        first, second = _two_models(world_models)
-        return cls(
-            [
-                SafetyFilter(FilterConfig.paper(r_min=r_min, t_h=0.0, alpha=1.0), first),
-                SafetyFilter(FilterConfig(r_min=r_min, t_h=0.0, alpha=0.5), second),
-            ]
-        )
 
     @property
     def config(self) -> FilterConfig:
@@ -159,18 +106,3 @@ class CascadeFilter:
         )  # fmt: skip
         fields["filter_time_s"] = sum(r.filter_time_s for r in results)
         return FilterResult(**fields)
-
-
-def _two_models(
-    world_models: tuple[WorldModel, WorldModel] | None,
-) -> tuple[WorldModel | None, WorldModel | None]:
-    """The two stages' world models (None: each stage's default); :class:`InputError` unless
-    ``world_models`` is None or a pair (each model is checked by :class:`SafetyFilter`)."""
-    if world_models is None:
-        return None, None
-    if not isinstance(world_models, list | tuple) or len(world_models) != 2:
-        raise InputError(
-            "world_models must be None or a pair (first stage's, second stage's), got "
-            f"{type(world_models).__name__} {world_models!r:.80}"
-        )
-    return world_models[0], world_models[1]

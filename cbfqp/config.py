@@ -197,7 +197,7 @@ class FilterConfig:
     ``w`` makes turning cheap, so it steers around. They were tuned on seeds that the evaluation
     never uses; the figures are in docs/design.md.
 
-    Crowd safety (our departures from the paper; ``FilterConfig.paper()`` restores it):
+    Crowd safety (our departures from the paper; :func:`cbfqp.presets.paper` restores it):
 
     - ``velocity_term``: ``"closing"`` (default) uses ``v max(cos, 0)`` in eq. 6, so a cell
       behind a moving robot gets no bonus from its speed and braking never lowers any ``h``
@@ -247,19 +247,6 @@ class FilterConfig:
     unsafe_cells: str = "no_worse"
     distance_floor: str = "moving"
     stop_check: bool = True
-
-    @classmethod
-    def paper(cls, **overrides: Any) -> FilterConfig:
-        """The paper's formulation (eqs. 6-8): signed velocity term, ``(1 - alpha) h`` on every
-        cell, no distance floor, no nonlinear comparison with the stop action; ``overrides``
-        replace any field (e.g. ``relinearize_rounds=0`` for the single linearisation)."""
-        base: dict[str, Any] = {
-            "velocity_term": "signed",
-            "unsafe_cells": "paper",
-            "distance_floor": "off",
-            "stop_check": False,
-        }
-        return cls(**(base | overrides))
 
     def __post_init__(self) -> None:
         for f in fields(self):

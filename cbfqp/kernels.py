@@ -3,7 +3,7 @@ r"""Compiled loops of the quasi-static fast path (numba, ``cache=True``).
 A filter call on one robot runs a few dozen numpy operations on arrays of a few hundred cells,
 so its cost is the per-call overhead of numpy, not the arithmetic. These kernels fuse those
 operations into one pass each. The formulas are those of :mod:`cbfqp.world_model`,
-:mod:`cbfqp.qp`, :mod:`cbfqp.alm` and :mod:`cbfqp.solvers.solution`, whose functions call these
+:mod:`cbfqp.qp`, :mod:`cbfqp.reward` and :mod:`cbfqp.solvers.solution`, whose functions call these
 kernels and document them (units, signs, the derivation of the Jacobian);
 ``tests/test_cbf_kernels.py`` compares each kernel with the numpy expression it replaced.
 
@@ -459,7 +459,7 @@ def worst_and_reward(
     cap: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each robot's worst margin ``[n]`` of :func:`cell_margins` and :func:`cbf_reward` ``[n]``
-    of those margins, in one call (:func:`cbfqp.alm.cbf_reward_and_worst`)."""
+    of those margins, in one call (:func:`cbfqp.reward.cbf_reward_and_worst`)."""
     margin, worst = cell_margins(robot, h, h_next, n, alpha, no_worse)
     return worst, cbf_reward(margin, robot, nominal, low, high, gamma, lam, sigma, cap)
 
@@ -494,7 +494,8 @@ def cbf_reward(
     sigma: float,
     cap: float,
 ) -> np.ndarray:
-    """``r_c`` ``[N]`` of :func:`cbfqp.alm.cbf_reward_cells` (its docstring has the formula)."""
+    """``r_c`` ``[N]`` of :func:`cbfqp.reward.cbf_reward_cells` (formula in
+    :mod:`cbfqp.reward`)."""
     n = nominal.shape[0]
     sum_c = np.zeros(n)
     sum_c2 = np.zeros(n)

@@ -150,13 +150,6 @@ def constant_parts(config: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.nda
     return P, lb, ub
 
 
-def prunable(g: np.ndarray, b: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Bool ``[M]``: rows ``g [M, 2]``, ``b [M]`` (m) that hold for every action in the box
-    ``[low, high]`` (``[2]`` each, m/s and rad/s) with ``eps = 0``."""
-    worst = np.maximum(g * low, g * high).sum(axis=1)
-    return worst <= b
-
-
 def objective_vector(nominal: np.ndarray, config: FilterConfig) -> np.ndarray:
     """``q = (-2 w_v^2 v_nom, -2 w_w^2 w_nom, rho)``, float64 ``[3]`` or ``[N, 3]`` for
     ``nominal`` ``(v m/s, w rad/s)`` ``[2]`` or ``[N, 2]``."""
@@ -235,7 +228,7 @@ def linearise(
     at ``a_lin`` (m/s, rad/s): one action ``[2]``, one per row ``[M, 2]`` or, with
     ``by_robot``, one per robot ``[N, 2]``. The bound on ``h_next`` is
     :func:`cbfqp.barrier.required_next`; with ``config.prune`` the rows that hold for every
-    action in the box (:func:`prunable`) are dropped; one compiled pass
+    action in the box (exact pruning, module docstring) are dropped; one compiled pass
     (:func:`cbfqp.kernels.linear_rows`). The filter builds every round's rows of all its robots
     with this call; :func:`assemble_qp` is the same for one robot."""
     a = np.asarray(a_lin, dtype=np.float64).reshape(-1, 2)

@@ -51,13 +51,14 @@ Per robot, given its observation (the dict of ``docs/conventions.md``) and nomin
    round robot. (It need not satisfy every CBF row: a cell that was *receding* loses its
    bonus ``v t_h |x| / r``; it is the action that brings no obstacle closer.)
 
-Work happens on the considered cells only: a model with the optional fast path
-``predict_cells(prepared, action, *, jacobian) -> CellPrediction`` (the quasi-static model)
+Work happens on the considered cells only: a :class:`~cbfqp.world_model.CellWorldModel`
+(``predict_cells(prepared, action, *, jacobian) -> CellPrediction``, the quasi-static model)
 is asked for those directly; any other :class:`~cbfqp.world_model.WorldModel` is called through
 ``predict`` and its considered cells are extracted. A model that returns no Jacobian is
 differentiated by central differences (step 1e-5). A model whose Jacobian costs little next to
-its values (attribute ``analytic_jacobian = True``, both built-in analytic models) gets it with
-the first prediction instead of a second call when a robot needs a QP. The dense
+its values (:class:`~cbfqp.world_model.AnalyticJacobianModel` with ``analytic_jacobian`` True,
+both built-in analytic models) gets it with the first prediction instead of a second call when
+a robot needs a QP. The dense
 ``[N, H, W]`` outputs (``h``, ``h_next``, ``margin``, ``considered``, ``active``, ``duals``) are
 computed when one of them is first read, from one ``predict(prepared, safe_action,
 jacobian=False)`` (a training loop that reads only ``action``, ``status`` and ``r_c`` never
@@ -70,8 +71,8 @@ always lies in the box.
 Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, minus the initial value of the
 augmented Lagrangian (eq. 9) at the nominal action, with ``C_ij = min(margin_ij, 0)`` over
 considered cells at the box-projected nominal action and the dynamics terms on the raw one:
-:func:`cbfqp.alm.cbf_reward_cells`, the one implementation, here in the pass of the margins
-(:func:`cbfqp.alm.cbf_reward_and_worst`; its docstring and :mod:`cbfqp.alm`
+:func:`cbfqp.reward.cbf_reward_cells`, the one implementation, here in the pass of the margins
+(:func:`cbfqp.reward.cbf_reward_and_worst`; its docstring and :mod:`cbfqp.reward`
 give the formula, the sign convention and the caps that keep it finite). ``L0 >= 0`` and is 0
 iff the nominal action is safe and in the box; the reward is its negative so that ``r = r_g +
 r_c`` penalises unsafe nominal actions.
@@ -114,8 +115,9 @@ Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
   same error: a model that fails is danger, not free space. The other robots are
   filtered as usual. In the reported dense ``h`` / ``h_next`` a non-finite entry reads
   ``r_max`` (the result is never NaN; ``status`` says the prediction failed) and ``margin``
-  is computed from those. A model whose class attribute ``finite_predictions`` is True
-  (:class:`~cbfqp.world_model.QuasiStaticModel`, not its subclasses unless they set it)
+  is computed from those. A :class:`~cbfqp.world_model.FinitePredictionsModel` whose
+  ``finite_predictions`` is True (:class:`~cbfqp.world_model.QuasiStaticModel`, not its
+  subclasses unless they set it)
   promises finite predictions for finite inputs in the box, and none of these checks runs.
 * An empty batch (``costmap [0, K, H, W]``, ``velocity`` and ``action`` ``[0, 2]``) gives a
   batched result whose arrays all have leading axis 0 (lists empty).
@@ -139,7 +141,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from cbfqp import kernels
-from cbfqp.alm import cbf_reward_and_worst
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 from cbfqp.exceptions import InputError, SolverError, SolverNotFoundError
@@ -153,9 +154,13 @@ from cbfqp.qp import (
     trust_bounds,
 )
 from cbfqp.records import Deferred, frozen_record, lazy_fields
+from cbfqp.reward import cbf_reward_and_worst
 from cbfqp.world_model import (
+    AnalyticJacobianModel,
     BarrierPrediction,
     CellPrediction,
+    CellWorldModel,
+    FinitePredictionsModel,
     QuasiStaticModel,
     WorldModel,
     cells_from_dense,
@@ -481,6 +486,30 @@ class _RoundSolution:
     tight: np.ndarray  # [M] bool: rows within _ACTIVE_TOL of equality at the solution
 
 
+@dataclass(slots=True)
+class _Call:
+    """The state of one :meth:`SafetyFilter.filter` call on a batch of ``N`` robots, passed
+    through its steps: the filter object keeps none, so one filter may serve several threads
+    at once."""
+
+    raw: np.ndarray  # [N, 2] float64 nominal action as given (m/s, rad/s)
+    nominal: np.ndarray  # [N, 2] the nominal action projected onto the box
+    projected: np.ndarray  # [N] bool: raw was outside the box
+    velocity_clipped: np.ndarray  # [N] bool: the measured velocity was outside the box
+    contact: np.ndarray  # [N] bool: an occupied cell's centre within robot_radius
+    batched: bool  # the costmap was [N, K, H, W] (else one robot's [K, H, W])
+    prepared: Any  # world_model.prepare(costmap, velocity, barrier) of the batch
+    # models without predict_cells: (prepare at t_h = 0, flat cells [F] robot * H * W + cell) of
+    # the distance-floor rows; None without such rows
+    floor: tuple[Any, np.ndarray] | None
+    nonfinite: np.ndarray  # [N] bool: robots with a non-finite prediction (set by _cells)
+    any_nonfinite: bool = False  # nonfinite.any(), kept up to date by _cells
+    # the actions the fast path predicted (rows of [N, 2], SafetyFilter._predicted)
+    seen: list[list[list[float]]] = dataclasses.field(default_factory=list)
+    # _arrange of the last cell lists, kept while the model returns the same arrays
+    layout: tuple[Any, ...] | None = None
+
+
 class SafetyFilter:
     """Costmap CBF safety filter with a persistent workspace (see the module docstring).
 
@@ -530,27 +559,20 @@ class SafetyFilter:
         # the QP's P and bounds of this config, writable (the array backends take memoryviews
         # and only read them)
         self._P, self._lb, self._ub = (a.copy() for a in constant_parts(self.config))
-        # optional: analytic_jacobian = True asks for the Jacobian with the first prediction
-        self._cheap_jacobian = bool(getattr(self.world_model, "analytic_jacobian", False))
-        # optional fast path: predict_cells(prepared, action, *, jacobian) -> CellPrediction,
-        # distance-floor rows included; other models are asked for the floor at t_h = 0
-        self._sparse = callable(getattr(self.world_model, "predict_cells", None))
+        # the model's declared capabilities (cbfqp.world_model): the Jacobian with the first
+        # prediction; the fast path predict_cells, distance-floor rows included (other models
+        # are asked for the floor at t_h = 0); finite predictions, no non-finite checks
+        model = self.world_model
+        self._cheap_jacobian = isinstance(model, AnalyticJacobianModel) and bool(
+            model.analytic_jacobian
+        )
+        self._sparse = isinstance(model, CellWorldModel)
         self._floor_barrier = CostmapBarrier(
             dataclasses.replace(self.config, t_h=0.0, distance_floor="off")
         )
-        self._floor: tuple[Any, np.ndarray] | None = None  # per call: (prepared, flat cells)
         # flat cells whose centre is inside the robot's own disc (module doc, Contact)
         self._inner_cells = np.flatnonzero(self.barrier.r.ravel() <= self.config.robot_radius)
-        # optional: finite_predictions = True promises finite predictions for finite inputs in
-        # the box, and the non-finite checks are skipped
-        self._finite = bool(getattr(self.world_model, "finite_predictions", False))
-        # per call [N] bool: robots with a non-finite considered-cell prediction (set by _cells)
-        self._nonfinite = np.zeros(0, dtype=bool)
-        self._any_nonfinite = False
-        # per call: the actions the fast path predicted (rows of [N, 2], see _predicted), and
-        # the _arrange of the last cell lists, kept while the model returns the same arrays
-        self._seen: list[list[list[float]]] = []
-        self._layout: tuple[Any, ...] | None = None
+        self._finite = isinstance(model, FinitePredictionsModel) and bool(model.finite_predictions)
 
     def __call__(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
         return self.filter(obs, action)
@@ -569,23 +591,25 @@ class SafetyFilter:
         return dataclasses.replace(pred, jacobian=np.stack(cols, axis=-1))
 
     def _cells(
-        self, prepared: Any, action: np.ndarray, jacobian: bool
+        self, call: _Call, action: np.ndarray, jacobian: bool
     ) -> tuple[CellPrediction, BarrierPrediction | None]:
-        """The considered-cell prediction, and the dense one where the model only has that.
+        """The considered-cell prediction at ``action [N, 2]`` (m/s, rad/s; its Jacobian when
+        ``jacobian``), and the dense one where the model only has that.
 
         Sorted by robot, without the cells of robots with a non-finite prediction (this one
-        flags them in ``_nonfinite``; a dense prediction with a non-finite value on any cell
-        flags its robot too)."""
+        flags them in ``call.nonfinite``; a dense prediction with a non-finite value on any
+        cell flags its robot too)."""
+        prepared = call.prepared
         if self._sparse:
             cells = self.world_model.predict_cells(prepared, action, jacobian=jacobian)
             dense = None
             if not self._finite:  # only read by the non-finite check of the safe actions
-                self._seen.append(action.tolist())
+                call.seen.append(action.tolist())
         else:
             dense = self._predict(prepared, action, jacobian)
             cells = cells_from_dense(dense)
-            if self._floor is not None:  # the floor rows, from the model at t_h = 0
-                floor_prepared, flat = self._floor
+            if call.floor is not None:  # the floor rows, from the model at t_h = 0
+                floor_prepared, flat = call.floor
                 floor = self._predict(floor_prepared, action, jacobian)
                 jac = None
                 if cells.jacobian is not None and floor.jacobian is not None:
@@ -598,23 +622,23 @@ class SafetyFilter:
                     np.concatenate([cells.h_next, floor.h_next.ravel()[flat]]),
                     jac,
                 )
-        layout = self._layout
+        layout = call.layout
         key = (cells.robot, cells.cell, cells.h)
         if layout is None or any(a is not b for a, b in zip(layout[:3], key, strict=True)):
-            layout = self._layout = self._arrange(cells, action.shape[0])
+            layout = call.layout = _arrange(cells, action.shape[0])
         index, robot, cell, h = layout[3:]
         # a robot with a non-finite value on a considered cell is flagged for the fallback and
         # loses its cells (module doc)
         if not self._finite:
             jac = _NO_JACOBIAN if cells.jacobian is None else cells.jacobian
-            found = kernels.flag_nonfinite(cells.robot, cells.h, cells.h_next, jac, self._nonfinite)
+            found = kernels.flag_nonfinite(cells.robot, cells.h, cells.h_next, jac, call.nonfinite)
             if dense is not None:
-                _flag_dense_nonfinite(dense, self._nonfinite)
-                found = bool(self._nonfinite.any())
+                _flag_dense_nonfinite(dense, call.nonfinite)
+                found = bool(call.nonfinite.any())
             if found:
-                self._any_nonfinite = True
-        if self._any_nonfinite:
-            keep = ~self._nonfinite[cells.robot]
+                call.any_nonfinite = True
+        if call.any_nonfinite:
+            keep = ~call.nonfinite[cells.robot]
             index = np.flatnonzero(keep) if index is None else index[keep[index]]
             return _take(cells, index), dense
         if index is None:
@@ -624,16 +648,6 @@ class SafetyFilter:
             "robot": robot, "cell": cell, "h": h, "h_next": cells.h_next[index], "jacobian": jac
         }), dense  # fmt: skip
 
-    def _arrange(self, cells: CellPrediction, n: int) -> tuple[Any, ...]:
-        """``_layout`` of ``cells`` for a batch of ``n``: the positions of the cells in robot
-        order (None: their own order) and the robot, cell and ``h`` at those positions."""
-        index = None
-        if n > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
-            index = np.argsort(cells.robot, kind="stable")
-        key = (cells.robot, cells.cell, cells.h)
-        picked = key if index is None else tuple(a[index] for a in key)
-        return (*key, index, *picked)
-
     def _margins(self, cells: CellPrediction, n: int) -> tuple[np.ndarray, np.ndarray]:
         """``margin = h_next - required_next(h)`` ``[C]`` (m) of ``cells`` (sorted by robot) and
         each robot's worst margin ``[n]`` (``inf`` without cells)."""
@@ -641,10 +655,11 @@ class SafetyFilter:
         return kernels.cell_margins(cells.robot, cells.h, cells.h_next, n, cfg.alpha,
                                     cfg.unsafe_cells == "no_worse")  # fmt: skip
 
-    def _predicted(self, action: np.ndarray) -> np.ndarray:
-        """``[N]`` bool: robots whose row of ``action`` a fast-path prediction of this call had."""
+    @staticmethod
+    def _predicted(call: _Call, action: np.ndarray) -> np.ndarray:
+        """``[N]`` bool: robots whose row of ``action`` a fast-path prediction of ``call`` had."""
         rows = action.tolist()
-        return np.array([any(seen[k] == row for seen in self._seen) for k, row in enumerate(rows)])
+        return np.array([any(seen[k] == row for seen in call.seen) for k, row in enumerate(rows)])
 
     def _solve(
         self, arrays: ProblemArrays, problem: Callable[[], CBFQP]
@@ -690,14 +705,31 @@ class SafetyFilter:
                 a NaN / inf in ``obs`` or ``action``.
         """
         start = time.perf_counter()
+        call = self._begin(obs, action)
+        if call is None:
+            return _empty_result(self.config.grid.shape, start)
+        out = _RobotOutputs.unchanged(call.nominal)
+        cells, dense, r_c, todo = self._at_nominal(call)
+        if todo:
+            self._solve_violations(call, cells, todo, out)
+        dense = self._stop_nonfinite(call, dense, bool(todo), out)
+        return self._result(call, out, r_c, dense, start)
+
+    def _begin(self, obs: Mapping[str, Any], action: Any) -> _Call | None:
+        """Validate the inputs and prepare the world model: the call's state, or None for an
+        empty batch.
+
+        The nominal action is projected and the measured velocity clipped into the box (module
+        doc: the clip never loosens for ``v0 > v_max``), the contact flags are set (all in one
+        pass), and the model's ``prepare`` runs once (twice for a model without
+        ``predict_cells`` whose distance floor has rows: once more at ``t_h = 0``). Raises
+        :class:`InputError` as :meth:`filter` documents."""
         cfg = self.config
         costmap, measured, raw, batched = _validate(obs, action, cfg)
         n = raw.shape[0]
         if n == 0:
-            return _empty_result(cfg.grid.shape, start)
+            return None
         hw = costmap.shape[2] * costmap.shape[3]
-        # the nominal action projected and the measured velocity clipped into the box (module
-        # doc: the clip never loosens for v0 > v_max), and the contact flags, in one pass
         nonfinite, nominal, projected, velocity, velocity_clipped, contact = kernels.box_inputs(
             raw, measured, self._low, self._high,
             kernels.compilable(costmap.reshape(n, costmap.shape[1], hw)), self._inner_cells,
@@ -705,48 +737,69 @@ class SafetyFilter:
         )  # fmt: skip
         if nonfinite:
             raise InputError(f"{kernels.NONFINITE_INPUTS[nonfinite]} contains NaN or inf")
-        self._nonfinite = np.zeros(n, dtype=bool)
-        self._any_nonfinite = False
-        self._seen, self._layout = [], None
-
         prepared = self.world_model.prepare(costmap, velocity, self.barrier)
-        self._floor = None
+        floor = None
         if not self._sparse and cfg.distance_floor != "off":
-            floor = floor_cells(costmap, self.barrier, cfg.dt)
-            if floor is not None and floor.robot.size:
-                self._floor = (
+            rows = floor_cells(costmap, self.barrier, cfg.dt)
+            if rows is not None and rows.robot.size:
+                floor = (
                     self.world_model.prepare(costmap, velocity, self._floor_barrier),
-                    floor.robot * hw + floor.cell,
+                    rows.robot * hw + rows.cell,
                 )
-        cells, dense = self._cells(prepared, nominal, self._cheap_jacobian)
-        r_c, worst = cbf_reward_and_worst(cells.robot, cells.h, cells.h_next, raw, cfg)
+        return _Call(raw, nominal, projected, velocity_clipped, contact, batched, prepared, floor,
+                     np.zeros(n, dtype=bool))  # fmt: skip
 
-        out = _RobotOutputs.unchanged(nominal)
-        safe = out.action
-        todo = [k for k, m in enumerate(worst.tolist()) if m < 0.0]  # robots to solve for
-        if todo:
-            if cells.jacobian is None:
-                cells, dense = self._cells(prepared, nominal, True)
-            self._solve_rounds(prepared, cells, nominal, todo, out)
+    def _at_nominal(
+        self, call: _Call
+    ) -> tuple[CellPrediction, BarrierPrediction | None, np.ndarray, list[int]]:
+        """Step 2 of the module docstring: the prediction at the projected nominal action (its
+        cells; the dense one for a model without ``predict_cells``, else None; with the
+        Jacobian when the model's is cheap), ``r_c [N]`` (dimensionless, ``<= 0``) and the
+        robots whose nonlinear condition fails there (worst margin ``< 0`` m), ascending."""
+        cells, dense = self._cells(call, call.nominal, self._cheap_jacobian)
+        r_c, worst = cbf_reward_and_worst(cells.robot, cells.h, cells.h_next, call.raw,
+                                          self.config)  # fmt: skip
+        todo = [k for k, m in enumerate(worst.tolist()) if m < 0.0]
+        return cells, dense, r_c, todo
 
-        # a robot with a non-finite prediction gets the stop action of step 5 (module doc)
-        bad = self._nonfinite  # updated in place by _cells
-        stop_v = self._stop_v
-        any_bad = self._any_nonfinite
+    def _solve_violations(
+        self, call: _Call, cells: CellPrediction, todo: list[int], out: _RobotOutputs
+    ) -> None:
+        """Steps 3-5 of the module docstring for the robots ``todo`` (in place on ``out``):
+        ``cells`` is the prediction at the nominal action, predicted again with its Jacobian
+        when it has none."""
+        if cells.jacobian is None:
+            cells, _ = self._cells(call, call.nominal, True)
+        self._solve_rounds(call, cells, call.nominal, todo, out)
+
+    def _stop_nonfinite(
+        self, call: _Call, dense: BarrierPrediction | None, solved: bool, out: _RobotOutputs
+    ) -> BarrierPrediction | None:
+        """The non-finite fallback (module doc, "Non-finite predictions"), in place on ``out``.
+
+        Makes sure a prediction exists at every safe action of ``out`` (``solved``: some robot's
+        action may have changed since the prediction at the nominal one, ``dense``). A robot
+        whose prediction was non-finite (``call.nonfinite``, updated here) gets the stop action
+        ``(clip(0, v_min, v_max), clip(w_nom))`` (m/s, rad/s) with status ``"fallback"``, no
+        solver, slack, residuals or rows. Returns the dense prediction at the final safe actions
+        where one was made and still holds (the outputs reuse it), else None."""
+        bad = call.nonfinite  # updated in place by _cells
+        safe, nominal, stop_v = out.action, call.nominal, self._stop_v
+        any_bad = call.any_nonfinite
         if any_bad:
             safe[bad, 0], safe[bad, 1] = stop_v, nominal[bad, 1]
-        # a prediction at every safe action (module doc, non-finite predictions)
         known = bad.copy()
         if self._sparse:
             dense = None
             # without a solve or a non-finite robot every safe action is the nominal one,
             # predicted first; otherwise e.g. the stop action of a fallback may be new
-            if not self._finite and (todo or any_bad) and not (bad | self._predicted(safe)).all():
-                self._cells(prepared, safe, False)
-                any_bad = self._any_nonfinite
+            unseen = not (bad | self._predicted(call, safe)).all()
+            if not self._finite and (solved or any_bad) and unseen:
+                self._cells(call, safe, False)
+                any_bad = call.any_nonfinite
         else:  # the dense one, reused when nothing changed and for the outputs
-            if dense is None or todo or any_bad:
-                dense = self.world_model.predict(prepared, safe, jacobian=False)
+            if dense is None or solved or any_bad:
+                dense = self.world_model.predict(call.prepared, safe, jacobian=False)
             _flag_dense_nonfinite(dense, bad)
             any_bad = bool(bad.any())
         if any_bad:
@@ -757,23 +810,38 @@ class SafetyFilter:
             for k in np.flatnonzero(bad).tolist():
                 out.status[k], out.solver[k], out.num_rows[k] = "fallback", "", 0
                 out.slack[k], out.primal[k], out.dual[k] = 0.0, 0.0, 0.0
+        return dense
+
+    def _result(
+        self,
+        call: _Call,
+        out: _RobotOutputs,
+        r_c: np.ndarray,
+        dense: BarrierPrediction | None,
+        start: float,
+    ) -> FilterResult:
+        """The :class:`FilterResult` of ``out`` (unbatched for an unbatched call): its dense
+        grids deferred to their first read (from ``dense``, the prediction at the safe
+        actions, when given), ``filter_time_s`` measured from ``start`` (``perf_counter``, s)."""
+        cfg = self.config
+        safe = out.action
         slack = np.array(out.slack)
         objective = kernels.weighted_objective(
-            safe, nominal, self._weights, slack, cfg.slack_weight, cfg.slack_quadratic
+            safe, call.nominal, self._weights, slack, cfg.slack_weight, cfg.slack_quadratic
         )
         grids = _DenseOutputs(
-            functools.partial(self._dense_outputs, prepared, safe.copy(), dense, out, bad)
+            functools.partial(self._dense_outputs, call, safe.copy(), dense, out, call.nonfinite)
         )
-        arrays = {"action": safe, "nominal": raw, "projected": projected,
-                  "velocity_clipped": velocity_clipped, "contact": contact, "slack": slack,
-                  "objective": objective, "r_c": r_c}  # fmt: skip
+        arrays = {"action": safe, "nominal": call.raw, "projected": call.projected,
+                  "velocity_clipped": call.velocity_clipped, "contact": call.contact,
+                  "slack": slack, "objective": objective, "r_c": r_c}  # fmt: skip
         per_robot = {"status": (out.status, None), "solver": (out.solver, None),
                      "solve_time_s": (out.solve_time, np.float64),
                      "iterations": (out.iterations, np.int64),
                      "primal_residual": (out.primal, np.float64),
                      "dual_residual": (out.dual, np.float64),
                      "num_rows": (out.num_rows, np.int64)}  # fmt: skip
-        if batched:
+        if call.batched:
             fields = arrays | dict.fromkeys(_DENSE_FIELDS, grids)
             fields |= {name: values if dtype is None else np.array(values, dtype=dtype)
                        for name, (values, dtype) in per_robot.items()}  # fmt: skip
@@ -787,7 +855,7 @@ class SafetyFilter:
 
     def _dense_outputs(
         self,
-        prepared: Any,
+        call: _Call,
         safe: np.ndarray,
         dense: BarrierPrediction | None,
         out: _RobotOutputs,
@@ -800,7 +868,7 @@ class SafetyFilter:
         rows). Non-finite ``h`` / ``h_next`` read ``r_max`` (m)."""
         cfg = self.config
         if dense is None:
-            dense = self.world_model.predict(prepared, safe, jacobian=False)
+            dense = self.world_model.predict(call.prepared, safe, jacobian=False)
         shape = dense.considered.shape
         h, h_next = dense.h, dense.h_next
         if not (np.isfinite(h).all() and np.isfinite(h_next).all()):
@@ -818,7 +886,7 @@ class SafetyFilter:
 
     def _solve_rounds(
         self,
-        prepared: Any,
+        call: _Call,
         cells: CellPrediction,
         nominal: np.ndarray,
         todo: list[int],
@@ -860,7 +928,7 @@ class SafetyFilter:
                 trial[k] = (solution.v, solution.w)
                 found[k] = solution
             if rounds:  # the nonlinear condition at this round's solutions
-                cells, _ = self._cells(prepared, trial, round_ < rounds)
+                cells, _ = self._cells(call, trial, round_ < rounds)
                 worst = self._margins(cells, n)[1]
                 violation = np.maximum(-worst, 0.0).tolist()
             else:
@@ -877,7 +945,7 @@ class SafetyFilter:
                 break
             a_lin[todo] = trial[todo]
         if rounds == 0 and kept:  # the nonlinear violation at the solutions (else known)
-            cells, _ = self._cells(prepared, safe, False)
+            cells, _ = self._cells(call, safe, False)
             worst = self._margins(cells, n)[1]
             for k in kept:
                 best[k] = max(-float(worst[k]), 0.0)
@@ -889,10 +957,10 @@ class SafetyFilter:
             # a QP solution that violates the nonlinear condition vs the stop actions
             candidates = [k for k in kept if best[k] > cfg.feasibility_tol]
             if candidates:
-                self._compare_stop(prepared, nominal, candidates, best, out)
+                self._compare_stop(call, nominal, candidates, best, out)
             turning = self._turning(kept, nominal, safe)
             if turning:
-                self._turn_towards_nominal(prepared, nominal, turning, best, out)
+                self._turn_towards_nominal(call, nominal, turning, best, out)
         for k, solution in kept.items():
             out.write_rows(k, solution)
 
@@ -950,7 +1018,7 @@ class SafetyFilter:
 
     def _compare_stop(
         self,
-        prepared: Any,
+        call: _Call,
         nominal: np.ndarray,
         unsafe: list[int],
         best: list[float],
@@ -974,7 +1042,7 @@ class SafetyFilter:
             trial = safe.copy()
             trial[rows, 0] = stop_v
             trial[rows, 1] = nominal[rows, 1] if w is None else w
-            cells, _ = self._cells(prepared, trial, False)
+            cells, _ = self._cells(call, trial, False)
             worst = self._margins(cells, n)[1]
             for i, k in enumerate(unsafe):
                 violation = max(-float(worst[k]), 0.0)
@@ -995,7 +1063,7 @@ class SafetyFilter:
         start = np.array([choices[i][0] for i in moved])
         end = safe[idx].copy()
         limit = np.array([max(choices[i][1], cfg.feasibility_tol) for i in moved])
-        lo_t = self._largest_step(prepared, safe, idx, start, end, limit, try_full=False)
+        lo_t = self._largest_step(call, safe, idx, start, end, limit, try_full=False)
         for j, i in enumerate(moved):
             k = unsafe[i]
             status = "stop" if lo_t[j] == 0.0 else "scaled"
@@ -1006,7 +1074,7 @@ class SafetyFilter:
 
     def _turn_towards_nominal(
         self,
-        prepared: Any,
+        call: _Call,
         nominal: np.ndarray,
         robots: list[int],
         best: list[float],
@@ -1023,7 +1091,7 @@ class SafetyFilter:
         start, end = safe[idx].copy(), safe[idx].copy()
         end[:, 1] = nominal[idx, 1]
         limit = np.maximum(np.array([best[k] for k in robots]), self.config.feasibility_tol)
-        step = self._largest_step(prepared, safe, idx, start, end, limit, try_full=True)
+        step = self._largest_step(call, safe, idx, start, end, limit, try_full=True)
         tol = self.config.feasibility_tol
         for j, k in enumerate(robots):
             if step[j] > 0.0:
@@ -1032,7 +1100,7 @@ class SafetyFilter:
 
     def _largest_step(
         self,
-        prepared: Any,
+        call: _Call,
         safe: np.ndarray,
         idx: np.ndarray,
         start: np.ndarray,
@@ -1050,7 +1118,7 @@ class SafetyFilter:
         def holds(t: np.ndarray) -> np.ndarray:
             trial = safe.copy()
             trial[idx] = start + t[:, None] * (end - start)
-            cells, _ = self._cells(prepared, trial, False)
+            cells, _ = self._cells(call, trial, False)
             worst = self._margins(cells, n)[1]
             return np.maximum(-worst[idx], 0.0) <= limit
 
@@ -1068,6 +1136,18 @@ class SafetyFilter:
             lo_t = np.where(open_ & ok, mid, lo_t)
             hi_t = np.where(open_ & ~ok, mid, hi_t)
         return lo_t
+
+
+def _arrange(cells: CellPrediction, n: int) -> tuple[Any, ...]:
+    """``_Call.layout`` of ``cells`` for a batch of ``n``: their robot, cell and ``h`` arrays
+    (the key), the positions of the cells in robot order (None: their own order) and the
+    robot, cell and ``h`` at those positions."""
+    index = None
+    if n > 1 and cells.robot.size > 1 and np.any(np.diff(cells.robot) < 0):
+        index = np.argsort(cells.robot, kind="stable")
+    key = (cells.robot, cells.cell, cells.h)
+    picked = key if index is None else tuple(a[index] for a in key)
+    return (*key, index, *picked)
 
 
 def _flag_dense_nonfinite(dense: BarrierPrediction, flags: np.ndarray) -> None:

@@ -30,11 +30,15 @@ is conservative. The degenerate point ``d' ~ 0`` (robot centre on the obstacle p
 handled with a floored norm: finite values, ``f ~ -r_min``, never NaN.
 
 Everything is computed on occupied cells only (flat index lists over the whole batch); the
-dense ``[N, H, W]`` arrays of :class:`BarrierPrediction` are filled from them. Beyond the
-protocol, ``QuasiStaticModel.predict_cells`` returns a :class:`CellPrediction` on the
-considered cells only, the filter's fast path (any model may offer it), and the class attribute
-``analytic_jacobian = True`` tells the filter the Jacobian is cheap enough to compute with the
-first prediction (optional too; the deep model's variant b offers both).
+dense ``[N, H, W]`` arrays of :class:`BarrierPrediction` are filled from them.
+
+Optional capabilities, each declared by a protocol that the filter checks with ``isinstance``:
+:class:`CellWorldModel` (``predict_cells``, the considered cells only: the filter's fast path),
+:class:`AnalyticJacobianModel` (class attribute ``analytic_jacobian``) and
+:class:`FinitePredictionsModel` (class attribute ``finite_predictions``). A model without one
+of them gets the plain path: ``predict`` and its considered cells extracted, the Jacobian asked
+for only when a QP needs it, and every prediction checked for NaN and inf.
+:class:`QuasiStaticModel` declares all three; the deep models of ``models.world`` the first two.
 """
 
 from __future__ import annotations
@@ -118,6 +122,40 @@ class WorldModel(Protocol):
         ...
 
 
+@runtime_checkable
+class CellWorldModel(WorldModel, Protocol):
+    """A :class:`WorldModel` that also predicts its considered cells alone (the filter's fast
+    path: no dense ``[N, H, W]`` array per prediction)."""
+
+    def predict_cells(
+        self, prepared: Any, action: np.ndarray, *, jacobian: bool = True
+    ) -> CellPrediction:
+        """``predict(prepared, action, jacobian=jacobian)`` on its considered cells (the
+        cells of :func:`cells_from_dense`, robots in any order), followed by the distance-floor
+        rows the model evaluates (:func:`floor_cells`: ``h`` and ``h_next`` of ``min(r - r_min,
+        r_max)``, m). The filter adds no floor rows to these cells; a model without this method
+        gets them from a second ``prepare`` with ``t_h = 0``."""
+        ...
+
+
+@runtime_checkable
+class AnalyticJacobianModel(Protocol):
+    """A model that declares, as a class attribute, how its Jacobian costs."""
+
+    #: True: the Jacobian costs little next to the values, so the filter asks for it with the
+    #: first prediction (one call) rather than in a second call when a robot needs a QP.
+    analytic_jacobian: bool
+
+
+@runtime_checkable
+class FinitePredictionsModel(Protocol):
+    """A model that declares, as a class attribute, whether its predictions are finite."""
+
+    #: True: every prediction for finite inputs with the action in the box is finite, so the
+    #: filter skips its NaN / inf checks of the predictions (``cbfqp.safety_filter``).
+    finite_predictions: bool
+
+
 def _arc_scalar(v: float, w: float, dt: float) -> tuple[float, ...]:
     """:func:`unicycle_arc` for one robot on floats: the same formula and small-angle switch,
     compiled (:func:`cbfqp.kernels.arc`), tested to agree to round-off."""
@@ -136,8 +174,8 @@ def unicycle_arc(v: Any, w: Any, dt: float, xp: ModuleType = np) -> tuple[Any, .
     Taylor series are used (truncation error below 3e-16).
 
     ``xp`` is the array module: numpy (float64) or torch (tensors in their dtype, differentiable
-    in both autograd modes; ``models.geometry`` uses it for the deep model). The one formula of
-    the arc in the project; :func:`_arc_scalar` is its compiled float twin.
+    in both autograd modes; ``models.world.geometry`` uses it for the deep model). The one
+    formula of the arc in the project; :func:`_arc_scalar` is its compiled float twin.
     """
     if xp is np:
         v, w = np.asarray(v, dtype=np.float64), np.asarray(w, dtype=np.float64)

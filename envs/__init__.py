@@ -1,4 +1,4 @@
-"""Multi-robot navigation simulator (pymunk world, lidar, stacked costmaps) for cbfqp.
+"""Multi-robot navigation simulator (closed-form geometry, lidar, stacked costmaps) for cbfqp.
 
 - :class:`MultiRobotNavEnv`: PettingZoo ``ParallelEnv``, one agent per robot.
 - :class:`MultiRobotNavGymEnv`: Gymnasium env, the team as one agent; registered as

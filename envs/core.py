@@ -44,7 +44,8 @@ from envs.costmap import CostmapStack, world_to_robot
 from envs.geometry import ObstacleGeometry, nearest_other_distances, wall_distance
 from envs.lidar import add_noise, beam_angles, beam_directions, cast_rays
 from envs.reward import RewardConfig, compute_rewards
-from envs.scenario import Obstacle, Scenario, load_scenario, sample_episode
+from envs.sampling import sample_episode
+from envs.scenario import Obstacle, Scenario, load_scenario
 
 DT = 0.1
 V_MIN, V_MAX = 0.0, 1.0
@@ -185,7 +186,7 @@ class NavCore:
 
         The scenario's ``[random_obstacles]`` are drawn first (they keep clear of given and
         fixed starts and goals), then the missing starts / goals away from every obstacle of the
-        episode (:func:`envs.scenario.sample_episode`). ``rng`` is also the source of lidar
+        episode (:func:`envs.sampling.sample_episode`). ``rng`` is also the source of lidar
         noise during the episode. Explicit ``starts`` / ``goals`` ([N, 2], world frame, m) and
         ``headings`` ([N], rad) are used as given and only the missing ones are sampled (with
         ``heading = "goal"`` the robots face the given goals from the given starts).

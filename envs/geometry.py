@@ -12,6 +12,7 @@ Both strategies give the same pairs and bit-identical distances.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -238,3 +239,14 @@ def wall_segments(arena_size: tuple[float, float]) -> tuple[np.ndarray, np.ndarr
     w, h = arena_size
     corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
     return corners, np.roll(corners, -1, axis=0)
+
+
+def box_vertices(
+    center: tuple[float, float] | np.ndarray, size: tuple[float, float] | np.ndarray, angle: float
+) -> np.ndarray:
+    """Corners [4, 2] (m, counter-clockwise) of a ``size`` box at ``center`` turned by ``angle``
+    (rad, CCW)."""
+    c, s = math.cos(angle), math.sin(angle)
+    sx, sy = size
+    local = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]]) / 2.0
+    return local @ np.array([[c, s], [-s, c]]) + np.asarray(center, dtype=float)

@@ -14,7 +14,7 @@ border:
   ``type = "polygon"`` with convex ``vertices = [[x, y], ...]`` (either orientation, stored CCW);
   ``type = "box"`` with ``center``, ``size = [sx, sy]`` and optional ``angle`` (rad, CCW)
 - ``[random_obstacles]`` (optional): obstacles drawn anew at every reset, after the fixed ones
-  and before the starts and goals (see :func:`sample_obstacles`):
+  and before the starts and goals (see :func:`envs.sampling.sample_obstacles`):
 
   - ``count = [min, max]`` (integers >= 0, inclusive; or one integer): how many, uniform;
   - ``types`` (default ``["circle", "box"]``): the shapes, each obstacle's drawn uniformly;
@@ -73,9 +73,9 @@ import numpy as np
 
 from envs.geometry import (
     ObstacleGeometry,
+    box_vertices,
     is_convex_ccw,
     polygon_area,
-    shape_gaps,
     wall_distance,
 )
 from envs.reward import RewardConfig
@@ -121,8 +121,6 @@ _RANDOM_OBSTACLE_DEFAULTS: dict[str, Any] = {
     "clearance": 0.3,
     "max_tries": 1000,
 }
-_OBSTACLE_BATCH = 64
-_FIRST_CANDIDATES = 16  # start / goal candidates checked before the rest of a batch
 
 
 @dataclass(frozen=True)
@@ -212,7 +210,7 @@ class Scenario:
         """The fixed obstacles (``obstacles``) as arrays for distance queries.
 
         An episode's obstacles, random ones included, are ``NavCore.obstacles`` and
-        ``NavCore.geometry`` (drawn by :func:`sample_episode`).
+        ``NavCore.geometry`` (drawn by :func:`envs.sampling.sample_episode`).
         """
         return obstacle_geometry(self.obstacles)
 
@@ -416,7 +414,7 @@ def _obstacle(raw: Any, k: int, arena: tuple[float, float]) -> Obstacle:
             or not math.isfinite(angle)
         ):
             raise ValueError(f"field {where}'angle': expected a finite number, got {angle!r}")
-        verts = _box_vertices((cx, cy), (sx, sy), angle)
+        verts = box_vertices((cx, cy), (sx, sy), angle)
     else:
         vertices = raw["vertices"]
         if not isinstance(vertices, list) or len(vertices) < 3:
@@ -429,17 +427,6 @@ def _obstacle(raw: Any, k: int, arena: tuple[float, float]) -> Obstacle:
     if np.any(verts < -1e-9) or np.any(verts[:, 0] > w + 1e-9) or np.any(verts[:, 1] > h + 1e-9):
         raise ValueError(f"field {where[:-1]}: {kind} is outside the arena [0, {w}] x [0, {h}]")
     return PolygonObstacle(tuple((float(x), float(y)) for x, y in verts))
-
-
-def _box_vertices(
-    center: tuple[float, float] | np.ndarray, size: tuple[float, float] | np.ndarray, angle: float
-) -> np.ndarray:
-    """Corners [4, 2] (m, counter-clockwise) of a ``size`` box at ``center`` turned by ``angle``
-    (rad, CCW)."""
-    c, s = math.cos(angle), math.sin(angle)
-    sx, sy = size
-    local = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]]) / 2.0
-    return local @ np.array([[c, s], [-s, c]]) + np.asarray(center, dtype=float)
 
 
 def _value_range(raw: Mapping[str, Any], key: str, where: str) -> tuple[float, float]:
@@ -672,277 +659,3 @@ def _headings(value: Any, num_robots: int) -> tuple[float, ...]:
             f"robot, num_robots = {num_robots}), got {value!r}"
         )
     return tuple(float(v) for v in value)
-
-
-@dataclass(frozen=True)
-class EpisodeLayout:
-    """What a reset draws (world frame, m): see :func:`sample_episode`.
-
-    Attributes:
-        obstacles: the fixed obstacles, then the random ones in the order drawn.
-        geometry: ``obstacles`` as arrays for distance queries and ray casting.
-        starts, goals: [N, 2] positions (m).
-        headings: [N] start headings (rad).
-    """
-
-    obstacles: tuple[Obstacle, ...]
-    geometry: ObstacleGeometry
-    starts: np.ndarray
-    headings: np.ndarray
-    goals: np.ndarray
-
-
-def sample_episode(
-    scenario: Scenario,
-    rng: np.random.Generator,
-    *,
-    starts: np.ndarray | None = None,
-    headings: np.ndarray | None = None,
-    goals: np.ndarray | None = None,
-) -> EpisodeLayout:
-    """The obstacles, starts, headings and goals of one episode, drawn from ``rng`` only.
-
-    First the obstacles (:func:`sample_obstacles`; they keep clear of the ``mode = "fixed"``
-    points and of the given ``starts`` / ``goals``), then the starts, goals and headings
-    (:func:`sample_starts_goals`, clear of every obstacle of the episode). Without
-    ``[random_obstacles]`` nothing is drawn for the obstacles, so a seed keeps its layout.
-    """
-    sampling = scenario.sampling  # its starts / goals are None unless mode = "fixed"
-    known = (
-        sampling.starts if starts is None else starts,
-        sampling.goals if goals is None else goals,
-    )
-    points = [np.asarray(p, dtype=float).reshape(-1, 2) for p in known if p is not None]
-    keep_clear = np.concatenate(points) if points else None
-    obstacles = sample_obstacles(scenario, rng, keep_clear=keep_clear)
-    if scenario.random_obstacles is None:
-        geometry = scenario.geometry
-    else:
-        geometry = obstacle_geometry(obstacles)
-    starts, headings, goals = sample_starts_goals(
-        scenario, rng, starts=starts, headings=headings, goals=goals, geometry=geometry
-    )
-    return EpisodeLayout(obstacles, geometry, starts, headings, goals)
-
-
-def sample_obstacles(
-    scenario: Scenario, rng: np.random.Generator, *, keep_clear: np.ndarray | None = None
-) -> tuple[Obstacle, ...]:
-    """The obstacles of one episode: the fixed ones, then those of ``[random_obstacles]``.
-
-    Without ``[random_obstacles]`` the fixed obstacles are returned and nothing is drawn. Else,
-    from ``rng`` in this order: the count; per obstacle its type, its shape (radius; or both
-    sides, then the angle in [0, pi)), then candidate centres in batches, uniform over the
-    positions where the shape keeps ``clearance`` from the walls, until one also keeps
-    ``clearance`` from every obstacle placed so far (fixed ones included) and
-    ``robot_radius + sampling.obstacle_clearance`` from each ``keep_clear`` point ([P, 2], m).
-    The shape is not redrawn, so sizes stay uniform over their ranges.
-
-    Raises:
-        RuntimeError: an arena too full: ``max_tries`` candidates for one obstacle did not fit
-            (the message names the scenario, the obstacle and its shape). Fewer obstacles are
-            never placed silently.
-    """
-    config = scenario.random_obstacles
-    if config is None:
-        return scenario.obstacles
-    width, height = scenario.arena_size
-    robot_gap = scenario.robot_radius + scenario.sampling.obstacle_clearance
-    keep_clear = np.zeros((0, 2)) if keep_clear is None else np.asarray(keep_clear, dtype=float)
-    placed, geometry = list(scenario.obstacles), scenario.geometry
-    count = int(rng.integers(config.count[0], config.count[1] + 1))
-    for k in range(count):
-        kind = config.types[int(rng.integers(len(config.types)))]
-        if kind == "circle":
-            radius = float(rng.uniform(*config.radius_range))
-            shape = ObstacleGeometry.build([((0.0, 0.0), radius)], [])
-            half_extent = np.array([radius, radius])
-            what = f"circle of radius {radius:.3f} m"
-        else:
-            sides = rng.uniform(*config.side_range, size=2)
-            angle = float(rng.uniform(0.0, np.pi))
-            corners = _box_vertices((0.0, 0.0), sides, angle)
-            shape = ObstacleGeometry.build([], [corners])
-            half_extent = np.abs(corners).max(axis=0)
-            what = f"box of {sides[0]:.3f} m x {sides[1]:.3f} m"
-        low = half_extent + config.clearance
-        high = np.array([width, height]) - half_extent - config.clearance
-        center = None
-        for _ in range(math.ceil(config.max_tries / _OBSTACLE_BATCH)):
-            candidates = rng.uniform(low, high, size=(_OBSTACLE_BATCH, 2))
-            ok = shape_gaps(shape, candidates, geometry) >= config.clearance
-            if len(keep_clear):
-                relative = keep_clear[None] - candidates[:, None]  # [B, P, 2]
-                to_points = shape.signed_distance(relative.reshape(-1, 2))
-                ok &= to_points.reshape(len(candidates), -1).min(axis=1) >= robot_gap
-            hits = np.flatnonzero(ok)
-            if len(hits):
-                center = candidates[hits[0]]
-                break
-        if center is None:
-            raise RuntimeError(
-                f"scenario {scenario.name}: could not place random obstacle {k + 1} of {count} "
-                f"(a {what}) after {config.max_tries} tries: the arena is too full; lower "
-                "random_obstacles.count, the sizes or random_obstacles.clearance, or raise "
-                "random_obstacles.max_tries"
-            )
-        if kind == "circle":
-            obstacle: Obstacle = CircleObstacle((float(center[0]), float(center[1])), radius)
-        else:
-            vertices = _box_vertices(center, sides, angle)
-            obstacle = PolygonObstacle(tuple((float(x), float(y)) for x, y in vertices))
-        placed.append(obstacle)
-        geometry = obstacle_geometry(tuple(placed))
-    return tuple(placed)
-
-
-def sample_starts_goals(
-    scenario: Scenario,
-    rng: np.random.Generator,
-    *,
-    starts: np.ndarray | None = None,
-    headings: np.ndarray | None = None,
-    goals: np.ndarray | None = None,
-    geometry: ObstacleGeometry | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Start positions [N, 2], start headings [N] (rad) and goals [N, 2] (world frame, m).
-
-    ``geometry`` is the obstacles the drawn points keep clear of (default: the scenario's fixed
-    obstacles; :func:`sample_episode` passes the episode's). ``starts``, ``headings`` and
-    ``goals``, when given, are used as they are (not checked) and only the missing ones are
-    drawn, with the scenario's mode:
-
-    * ``random``: rejection sampling (raises RuntimeError when ``sampling.max_tries``
-      candidates per robot do not suffice); given starts (goals) are the reference for
-      ``min_start_goal_distance`` of the drawn goals (starts);
-    * ``circle``: the layout; when only one of starts / goals is given, the other is its
-      reflection through the circle's centre;
-    * ``fixed``: the file's points.
-
-    Headings: ``heading = "goal"`` faces each goal from its start (the given ones when given),
-    ``"fixed"`` takes the file's, ``"random"`` draws them. Randomness comes only from ``rng``;
-    with nothing given it is drawn in the same order as always (starts, goals, headings), so a
-    seed keeps its layout.
-    """
-    s = scenario.sampling
-    n = scenario.num_robots
-    geometry = scenario.geometry if geometry is None else geometry
-    starts = None if starts is None else np.array(starts, dtype=float)
-    goals = None if goals is None else np.array(goals, dtype=float)
-    if s.mode == "fixed":
-        starts = np.array(s.starts, dtype=float) if starts is None else starts
-        goals = np.array(s.goals, dtype=float) if goals is None else goals
-    elif s.mode == "circle":
-        center = _circle_center(scenario)
-        if starts is None and goals is None:
-            starts, goals = _circle_layout(scenario, geometry, rng)
-        elif goals is None:
-            goals = 2.0 * center - starts
-        elif starts is None:
-            starts = 2.0 * center - goals
-    else:
-        if starts is None:
-            starts = _rejection(scenario, geometry, rng, goals, s.min_start_separation, "start")
-        if goals is None:
-            goals = _rejection(scenario, geometry, rng, starts, s.min_goal_separation, "goal")
-    if headings is not None:
-        headings = np.array(headings, dtype=float)
-    elif s.heading == "goal":
-        delta = goals - starts
-        headings = np.arctan2(delta[:, 1], delta[:, 0])
-    elif s.heading == "fixed":
-        headings = np.array(s.headings, dtype=float)
-    else:
-        headings = rng.uniform(-np.pi, np.pi, size=n)
-    return starts, headings, goals
-
-
-def _circle_center(scenario: Scenario) -> np.ndarray:
-    """Centre (m) of the circle layout: ``sampling.center`` or the arena centre."""
-    w, h = scenario.arena_size
-    center = scenario.sampling.center
-    return np.array(center if center is not None else (w / 2.0, h / 2.0))
-
-
-def _circle_layout(
-    scenario: Scenario, geometry: ObstacleGeometry, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    s = scenario.sampling
-    n = scenario.num_robots
-    center = _circle_center(scenario)
-    offset = rng.uniform(0.0, 2.0 * np.pi) if s.random_rotation else 0.0
-    angles = offset + 2.0 * np.pi * np.arange(n) / n
-    ring = np.stack([np.cos(angles), np.sin(angles)], axis=-1) * s.radius
-    starts, goals = center + ring, center - ring
-    spacing = 2.0 * s.radius * math.sin(math.pi / n) if n > 1 else math.inf
-    if spacing < max(2.0 * scenario.robot_radius, s.min_start_separation):
-        raise RuntimeError(
-            f"scenario {scenario.name}: {n} robots on a circle of radius {s.radius} m are "
-            f"{spacing:.3f} m apart, less than the required "
-            f"{max(2 * scenario.robot_radius, s.min_start_separation):.3f} m; "
-            "enlarge sampling.radius"
-        )
-    margin = scenario.robot_radius + s.wall_clearance
-    if np.any(wall_distance(starts, scenario.arena_size) < margin):
-        raise RuntimeError(
-            f"scenario {scenario.name}: the circle of radius {s.radius} m does not fit in the "
-            f"arena with wall_clearance {s.wall_clearance} m"
-        )
-    clear = geometry.signed_distance(np.concatenate([starts, goals]))
-    if np.any(clear < scenario.robot_radius + s.obstacle_clearance):
-        raise RuntimeError(f"scenario {scenario.name}: a circle position lies too near an obstacle")
-    return starts, goals
-
-
-def _rejection(
-    scenario: Scenario,
-    geometry: ObstacleGeometry,
-    rng: np.random.Generator,
-    anchors: np.ndarray | None,
-    separation: float,
-    what: str,
-) -> np.ndarray:
-    """Draw one ``what`` point per robot; robot ``i``'s stays ``min_start_goal_distance`` from
-    ``anchors[i]`` (its goal when drawing starts, its start when drawing goals) if given.
-
-    Each robot takes the first candidate of a uniform batch of 256 that keeps clear of the
-    obstacles, of the points already drawn (``separation``, centre to centre, m) and of its
-    anchor. The batch is checked in order, its first 16 candidates before the rest, so that a
-    robot placed at the first tries (the usual case even at 256 robots) costs 16 candidate
-    checks rather than 256; the draws and the choice are those of checking the whole batch.
-    """
-    s = scenario.sampling
-    n = scenario.num_robots
-    r = scenario.robot_radius
-    w, h = scenario.arena_size
-    margin = r + s.wall_clearance
-    if 2 * margin >= min(w, h):
-        raise RuntimeError(f"scenario {scenario.name}: the arena is too small for a robot")
-    batch = 256
-    chosen = np.zeros((n, 2))
-    for i in range(n):
-        found = None
-        for _ in range(math.ceil(s.max_tries / batch)):
-            cand = rng.uniform([margin, margin], [w - margin, h - margin], size=(batch, 2))
-            for part in (cand[:_FIRST_CANDIDATES], cand[_FIRST_CANDIDATES:]):
-                ok = geometry.signed_distance(part) >= r + s.obstacle_clearance
-                if i:
-                    gap = np.linalg.norm(part[:, None] - chosen[None, :i], axis=-1)
-                    ok &= np.all(gap >= separation, axis=1)
-                if anchors is not None:
-                    ok &= np.linalg.norm(part - anchors[i], axis=1) >= s.min_start_goal_distance
-                hits = np.flatnonzero(ok)
-                if len(hits):
-                    found = part[hits[0]]
-                    break
-            if found is not None:
-                break
-        if found is None:
-            raise RuntimeError(
-                f"scenario {scenario.name}: could not place the {what} of robot {i} after "
-                f"{s.max_tries} tries; relax sampling.min_{what}_separation, "
-                "sampling.obstacle_clearance or sampling.min_start_goal_distance, "
-                "or use fewer robots"
-            )
-        chosen[i] = found
-    return chosen

@@ -10,17 +10,11 @@ import scipy.sparse as sp
 
 import cbfqp
 import cbfqp.solvers as solvers
-from cbfqp.alm import (
-    ALMSettings,
-    cbf_reward,
-    cbf_reward_and_worst,
-    cbf_reward_cells,
-    nonlinear_violation,
-    solve_alm,
-)
+from cbfqp.alm import ALMSettings, nonlinear_violation, solve_alm
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
 from cbfqp.qp import CBFQP
+from cbfqp.reward import cbf_reward, cbf_reward_and_worst, cbf_reward_cells
 from cbfqp.world_model import BarrierPrediction, QuasiStaticModel
 
 CONFIG = FilterConfig()

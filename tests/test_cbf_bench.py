@@ -1,5 +1,6 @@
-"""Smoke tests of ``python -m cbfqp.bench env|filter|solvers|world|scale --quick`` and of the
-shared output options (``--json PATH``, ``--write-docs``)."""
+"""Smoke tests of ``cbfqp bench env|filter|solvers|world|scale|safety-layers|td3-update
+--quick`` and of the shared output options (``--json PATH``, ``--write-docs``). They check what
+the benches compute, never how fast: timings depend on the machine's load."""
 
 from __future__ import annotations
 
@@ -12,9 +13,9 @@ import pytest
 import torch
 
 from cbfqp import solvers
-from cbfqp.bench import filter as filter_bench
-from cbfqp.bench.__main__ import command_line, main
-from cbfqp.bench.report import begin_marker, end_marker, replace_section
+from models.experiments.bench import filter as filter_bench
+from models.experiments.bench.__main__ import command_line, main
+from models.experiments.bench.report import begin_marker, end_marker, replace_section
 
 
 @pytest.fixture(autouse=True)
@@ -42,25 +43,34 @@ def test_solver_bench_quick(capsys: pytest.CaptureFixture[str]) -> None:
             assert results["backends"][name]["max_action_disagreement"] <= 1e-6
     cmp = results["qp_vs_alm"]
     assert cmp["batches"] > 0 and cmp["alm"]["max_violation_m"] <= 1e-4
-    assert cmp["qp_relin0"]["alm_time_ratio"] > 1.0
+    assert cmp["qp_relin0"]["alm_time_ratio"] > 0  # a ratio of two timings, whichever is faster
+
+
+def test_anchor_path_is_the_option_else_the_env_var_else_the_default(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.delenv(filter_bench.ANCHOR_ENV, raising=False)
+    assert filter_bench.anchor_path() == filter_bench.ANCHOR_PATH
+    monkeypatch.setenv(filter_bench.ANCHOR_ENV, str(tmp_path / "env.py"))
+    assert filter_bench.anchor_path() == tmp_path / "env.py"
+    assert filter_bench.anchor_path(tmp_path / "given.py") == tmp_path / "given.py"
+    assert filter_bench.anchor(tmp_path / "given.py") is None  # no file: no anchor
 
 
 @pytest.mark.parametrize("anchor", ["shared", "missing"])
 def test_filter_bench_quick(
-    anchor: str,
-    capsys: pytest.CaptureFixture[str],
-    monkeypatch: pytest.MonkeyPatch,
+    anchor: str, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
     tmp_path: Path,
-) -> None:
-    if anchor == "missing":
-        monkeypatch.setattr(filter_bench, "ANCHOR_PATH", tmp_path / "proto_filter.py")
-    elif not filter_bench.ANCHOR_PATH.is_file():
-        pytest.skip(f"no timing anchor at {filter_bench.ANCHOR_PATH}")
-    assert main(["filter", "--quick", "--rounds", "0", "2"]) == 0
+) -> None:  # fmt: skip
+    monkeypatch.delenv(filter_bench.ANCHOR_ENV, raising=False)
+    path = filter_bench.ANCHOR_PATH if anchor == "shared" else tmp_path / "proto_filter.py"
+    if not path.is_file() and anchor == "shared":
+        pytest.skip(f"no timing anchor at {path}")
+    assert main(["filter", "--quick", "--rounds", "0", "2", "--anchor", str(path)]) == 0
     results, text = last_json(capsys.readouterr().out)
     assert "| rounds |" in text
     assert results["meta"]["quick"]
-    assert results["meta"]["anchor_path"] == str(filter_bench.ANCHOR_PATH)
+    assert results["meta"]["anchor_path"] == str(path)
     for setting in ("relin0", "relin2"):
         for inputs in ("random", "recorded"):
             for size in ("1", "8"):
@@ -98,12 +108,12 @@ def test_env_bench_quick_writes_json_and_docs(
         assert irsim["robot_steps_per_s"] > 0
     written = docs.read_text()
     assert "old" not in written and "kept above" in written and "kept below" in written
-    assert "`python -m cbfqp.bench env --quick --scenarios sparse_4`" in written
+    assert "`cbfqp bench env --quick --scenarios sparse_4`" in written
     assert "--quick smoke run" in written and "| sparse_4 |" in written and "| sparse_4 |" in text
 
 
 def test_world_bench_quick(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    from models.data import collect_episode, save_shard
+    from models.world.data import collect_episode, save_shard
 
     rows = collect_episode("sparse_4", "goal", seed=0, max_steps=8)
     t = len(rows["action"])
@@ -168,6 +178,35 @@ def test_replace_section_keeps_the_rest_and_appends_when_missing() -> None:
 
 def test_command_line_drops_the_output_options() -> None:
     argv = ["solvers", "--json", "o.json", "--quick", "--write-docs", "--cache", "r.npz"]
-    assert command_line(argv) == "python -m cbfqp.bench solvers --quick --cache r.npz"
+    assert command_line(argv) == "cbfqp bench solvers --quick --cache r.npz"
     argv = ["filter", "--write-docs", "d.md", "--rounds", "0", "--json=o.json"]
-    assert command_line(argv) == "python -m cbfqp.bench filter --rounds 0"
+    assert command_line(argv) == "cbfqp bench filter --rounds 0"
+
+
+def test_safety_layers_bench_quick(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["safety-layers", "--quick"]) == 0
+    results, text = last_json(capsys.readouterr().out)
+    assert results["quick"] and results["samples"] == 16 and "| layer |" in text
+    assert {"approach", "brake", "cbf", "cbf-single"} <= set(results["layers"])
+    for s in results["layers"].values():
+        assert 0 < s["min_ms"] <= s["median_ms"] <= s["p90_ms"]
+
+
+def test_td3_bench_times_every_variant(capsys: pytest.CaptureFixture[str]) -> None:
+    from models.experiments.bench.td3_update import VARIANTS
+
+    assert main(["td3-update", "--batch", "4", "--repeats", "2"]) == 0
+    results, text = last_json(capsys.readouterr().out)
+    assert list(results["variants"]) == list(VARIANTS) and text.count("x |") == len(VARIANTS)
+    first = next(iter(results["variants"].values()))
+    assert first["ratio"] == 1.0 and all(v["update_ms"] > 0 for v in results["variants"].values())
+    with pytest.raises(SystemExit):
+        main(["td3-update", "--batch", "0"])
+
+
+def test_the_cbfqp_command_runs_the_benches(capsys: pytest.CaptureFixture[str]) -> None:
+    from models.experiments.cli import main as cli_main
+
+    assert cli_main(["bench", "td3-update", "--quick", "--threads", "1"]) == 0
+    results, _ = last_json(capsys.readouterr().out)
+    assert results["quick"] and results["batch"] == 4

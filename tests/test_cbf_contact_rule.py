@@ -13,9 +13,8 @@ import numpy as np
 import pytest
 
 import cbfqp
-from cbfqp import CostmapBarrier, FilterConfig, QuasiStaticModel, SafetyFilter
+from cbfqp import CostmapBarrier, FilterConfig, QuasiStaticModel, SafetyFilter, presets
 from cbfqp.barrier import required_next
-from cbfqp.cascade import BACKSTOP_R_MIN, LEAN_R_MIN, CascadeFilter
 from cbfqp.world_model import unicycle_arc
 
 CFG = FilterConfig()
@@ -63,7 +62,7 @@ def contact_rule_breaks(maps: np.ndarray, actions: np.ndarray, r_min: float) -> 
 
 @pytest.mark.parametrize("v0", [1.0, 0.5])
 def test_static_cell_beside_the_robot_does_not_come_closer(v0: float) -> None:
-    # the reproduction: one occupied cell at (0.15, 0.15) m, 0.212 m away, in every
+    # the reproduction case: one occupied cell at (0.15, 0.15) m, 0.212 m away, in every
     # frame; driving on at (1, 0) ended 0.158 m away, inside the 0.2 m robot
     costmap = np.zeros((4, 64, 64), np.float32)
     costmap[:, 30, 30] = 1.0
@@ -77,8 +76,8 @@ def test_static_cell_beside_the_robot_does_not_come_closer(v0: float) -> None:
     ("name", "make", "r_min"),
     [
         ("default", SafetyFilter, CFG.r_min),
-        ("evaluated cascade", CascadeFilter.paper_with_backstop, BACKSTOP_R_MIN),
-        ("lean cascade", CascadeFilter.lean, LEAN_R_MIN),
+        ("evaluated cascade", presets.paper_with_backstop, presets.BACKSTOP_R_MIN),
+        ("lean cascade", presets.lean, presets.LEAN_R_MIN),
     ],
 )
 @pytest.mark.parametrize("seed", [0, 1])
@@ -109,7 +108,7 @@ def nonlinear_violation(config: FilterConfig, obs: dict, action: np.ndarray) -> 
     [
         CFG,
         FilterConfig(relinearize_rounds=0, stop_check=False),
-        FilterConfig.paper(),
+        presets.paper(),
         FilterConfig(solver="osqp", fallback_solvers=()),  # first order: inexact solutions
         FilterConfig(solver="highs", fallback_solvers=(), relinearize_rounds=1),
     ],
@@ -134,7 +133,7 @@ def test_a_violating_single_linearisation_is_reported_relaxed_not_optimal() -> N
     costmap = np.zeros((4, 64, 64), np.float32)
     costmap[-1, 26, 20:44] = 1.0
     obs = {"costmap": costmap, "velocity": np.array([1.0, 0.0])}
-    config = FilterConfig.paper(relinearize_rounds=0)
+    config = presets.paper(relinearize_rounds=0)
     result = SafetyFilter(config)(obs, [1.0, 1.5])
     batch = {"costmap": costmap[None], "velocity": obs["velocity"][None]}
     violation = nonlinear_violation(config, batch, result.action[None])[0]

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 import cbfqp
 import cbfqp.solvers
-from cbfqp import FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
+from cbfqp import FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter, presets
 from cbfqp.exceptions import InputError, SolverFailedError
 from cbfqp.qp import build_qp
 from cbfqp.safety_filter import STATUSES
@@ -94,7 +94,7 @@ def test_inside_r_min_is_relaxed_and_finite() -> None:
     costmap = np.zeros((4, 64, 64))
     costmap[-1, 29, 31] = 1  # 0.25 m from the centre: outside the robot, inside r_min
     # the paper's condition asks h < 0 to grow, which no action can: relaxed
-    result = cbfqp.filter(obs_for(costmap, [0.0, 0.0]), [0.5, 0.0], config=FilterConfig.paper())
+    result = cbfqp.filter(obs_for(costmap, [0.0, 0.0]), [0.5, 0.0], config=presets.paper())
     assert result.status == "relaxed" and result.slack > 0
     assert np.all(np.isfinite(result.h_next)) and np.all(np.isfinite(result.action))
     # "do not make it worse" admits stopping, which the filter returns
@@ -105,13 +105,13 @@ def test_inside_r_min_is_relaxed_and_finite() -> None:
 
 
 def test_ring_of_cells_around_a_robot_at_rest_stops_it() -> None:
-    # the issue's hand-made case: occupied cells 0.2-0.3 m around a robot at rest, nominal
+    # a hand-made case: occupied cells 0.2-0.3 m around a robot at rest, nominal
     # (1, 0); the paper's formulation drives on, the default stops (no row is made worse)
     costmap = np.zeros((4, 64, 64))
     r = np.hypot(*cbfqp.GridSpec().cell_centers())
     costmap[-1][(r >= 0.2) & (r <= 0.3)] = 1
     obs = obs_for(costmap, [0.0, 0.0])
-    assert cbfqp.filter(obs, [1.0, 0.0], config=FilterConfig.paper()).action[0] > 0.2
+    assert cbfqp.filter(obs, [1.0, 0.0], config=presets.paper()).action[0] > 0.2
     result = cbfqp.filter(obs, [1.0, 0.0])
     assert result.action[0] == pytest.approx(0.0, abs=1e-9)
 
@@ -137,7 +137,7 @@ def test_projection_is_flagged_and_in_box() -> None:
 
 def test_r_c_is_minus_the_initial_augmented_lagrangian() -> None:
     obs = obs_for(wall_ahead(0.6), [1.0, 0.0])
-    paper = FilterConfig.paper()
+    paper = presets.paper()
     result = cbfqp.filter(obs, [1.0, 0.0], config=paper)
     model, bar = QuasiStaticModel(), cbfqp.CostmapBarrier(paper)
     pred = model.predict(
@@ -333,7 +333,7 @@ def test_failed_relinearisation_round_keeps_the_first_solution(route_solves) -> 
     # turning fast at a near wall: the round-0 solution violates the nonlinear condition
     # (by ~6e-6 m, above feasibility_tol), so round 1 runs
     obs, nominal = obs_for(wall_ahead(0.6), [1.0, 0.0]), [1.0, 1.5]
-    first = SafetyFilter(FilterConfig.paper(relinearize_rounds=0))(obs, nominal)
+    first = SafetyFilter(presets.paper(relinearize_rounds=0))(obs, nominal)
     assert -first.margin[first.considered].min() > CFG.feasibility_tol
     calls: list[str] = []
 
@@ -344,7 +344,7 @@ def test_failed_relinearisation_round_keeps_the_first_solution(route_solves) -> 
         return solve()
 
     route_solves(only_first_call_works)
-    result = SafetyFilter(FilterConfig.paper(relinearize_rounds=1))(obs, nominal)
+    result = SafetyFilter(presets.paper(relinearize_rounds=1))(obs, nominal)
     # round 1 tried the whole chain; round 0's solution, kept, violates the nonlinear condition
     # by more than feasibility_tol, so it is not "optimal"
     assert result.status == "relaxed" and result.slack <= CFG.feasibility_tol

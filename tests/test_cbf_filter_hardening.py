@@ -12,7 +12,7 @@ import pytest
 
 import cbfqp
 from cbfqp import CostmapBarrier, FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
-from cbfqp.alm import cbf_reward_cells
+from cbfqp.reward import cbf_reward_cells
 from cbfqp.world_model import BarrierPrediction, unicycle_arc
 
 CFG = FilterConfig()
@@ -260,3 +260,38 @@ def test_dense_only_models_get_the_contact_rule_too() -> None:
     assert dense.contact and dense.considered[INNER]
     assert dense.status == fast.status
     np.testing.assert_allclose(dense.action, fast.action, atol=1e-9)
+
+
+def _fields(result: FilterResult) -> dict[str, Any]:
+    """Every field of ``result`` but the wall times, the dense grids computed."""
+    return {
+        f.name: getattr(result, f.name)
+        for f in dataclasses.fields(result)
+        if f.name not in ("filter_time_s", "solve_time_s")
+    }
+
+
+@pytest.mark.parametrize(
+    "model",
+    [None, CorruptModel(1), CorruptCellsModel(1)],
+    ids=["quasi_static", "dense_only_nonfinite", "fast_path_nonfinite"],
+)
+def test_one_filter_serves_several_threads_at_once(model: Any) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    flt = SafetyFilter(CFG, world_model=model)
+    rng = np.random.default_rng(7)
+    calls = []
+    for n in (2, 5, 8, 3, 6, 4):  # batches of different sizes: per-call state of each size
+        costmap = (rng.random((n, 4, 64, 64)) < 0.03).astype(np.float32)
+        costmap[:, -1, WALL_ROW, 24:40] = 1.0
+        velocity = np.column_stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)])
+        action = np.column_stack([rng.uniform(0, 1.2, n), rng.uniform(-1, 1, n)])
+        calls.append(({"costmap": costmap, "velocity": velocity}, action))
+    serial = [_fields(flt(obs, action)) for obs, action in calls]
+    order = list(range(len(calls))) * 4
+    with ThreadPoolExecutor(max_workers=6) as pool:
+        threaded = list(pool.map(lambda i: _fields(flt(*calls[i])), order))
+    for i, fields in zip(order, threaded, strict=True):
+        for name, value in serial[i].items():
+            np.testing.assert_array_equal(fields[name], value, err_msg=name)

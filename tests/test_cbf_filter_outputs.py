@@ -10,7 +10,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from cbfqp import CostmapBarrier, FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
+from cbfqp import (
+    CostmapBarrier,
+    FilterConfig,
+    FilterResult,
+    QuasiStaticModel,
+    SafetyFilter,
+    presets,
+)
 from cbfqp.barrier import required_next
 from cbfqp.exceptions import SolverFailedError
 from cbfqp.world_model import BarrierPrediction
@@ -127,7 +134,7 @@ def read_now_and_later(
     [
         (FilterConfig(relinearize_rounds=0), 0),
         (FilterConfig(), 1),
-        (FilterConfig.paper(), 2),
+        (presets.paper(), 2),
         (FilterConfig(stop_check=False, relinearize_rounds=0), 3),
         (FilterConfig(distance_floor="all", velocity_term="signed"), 4),
     ],

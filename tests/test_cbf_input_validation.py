@@ -1,4 +1,4 @@
-"""Validation at the filter's boundary (issue 25, section 4): configs, grids and action boxes
+"""Validation at the filter's boundary: configs, grids and action boxes
 that are refused at construction, arguments of the wrong type, and hostile observations and
 actions, each of which either works as its float64 equivalent or raises one
 :class:`~cbfqp.exceptions.InputError` (never a numpy, numba or torch traceback)."""
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import cbfqp
-from cbfqp import FilterConfig, QuasiStaticModel, SafetyFilter
+from cbfqp import FilterConfig, QuasiStaticModel, SafetyFilter, presets
 from cbfqp.actions import ActionBounds
 from cbfqp.cascade import CascadeFilter
 from cbfqp.exceptions import InputError, SolverNotFoundError
@@ -52,9 +52,9 @@ def obs_with(costmap: Any = None, velocity: Any = None, **extra: Any) -> dict[st
         lambda: FilterConfig(robot_radius=0.36),
         lambda: FilterConfig(r_min=0.1),  # below the default robot radius 0.2 m
         lambda: FilterConfig(r_min=0, r_max=1.0),
-        lambda: FilterConfig.paper(r_min=0.15),
-        lambda: CascadeFilter.lean(r_min=0.1),
-        lambda: CascadeFilter.paper_with_backstop(backstop_r_min=0.1),
+        lambda: presets.paper(r_min=0.15),
+        lambda: presets.lean(r_min=0.1),
+        lambda: presets.paper_with_backstop(backstop_r_min=0.1),
     ],
 )
 def test_robot_radius_above_r_min_is_refused(make: Callable[[], Any]) -> None:
@@ -180,9 +180,9 @@ def test_good_arguments_are_accepted() -> None:
         (lambda: CascadeFilter(SafetyFilter()), r"stages must be a list or tuple .* SafetyFilter"),
         (lambda: CascadeFilter("ab"), r"stages must be a list or tuple of filters, got str"),
         (lambda: CascadeFilter([SafetyFilter(), "x"]), r"must be filters .*got 1: str$"),
-        (lambda: CascadeFilter.lean((QuasiStaticModel(0.1),)), r"^world_models must be None or"),
-        (lambda: CascadeFilter.lean(QuasiStaticModel(0.1)), r"^world_models must be None or"),
-        (lambda: CascadeFilter.lean((object(), None)), r"^world_model must be "),
+        (lambda: presets.lean((QuasiStaticModel(0.1),)), r"^world_models must be None or"),
+        (lambda: presets.lean(QuasiStaticModel(0.1)), r"^world_models must be None or"),
+        (lambda: presets.lean((object(), None)), r"^world_model must be "),
     ],
 )
 def test_cascade_refuses_bad_stages(make: Callable[[], Any], message: str) -> None:
@@ -191,11 +191,11 @@ def test_cascade_refuses_bad_stages(make: Callable[[], Any], message: str) -> No
 
 
 def test_cascade_of_cascades_still_works() -> None:
-    inner = CascadeFilter.lean()
+    inner = presets.lean()
     model = QuasiStaticModel(0.1)
     outer = CascadeFilter([inner, SafetyFilter(world_model=model)])
     assert outer.filter(obs_with(), ACTION).action.shape == (2,)
-    assert CascadeFilter.lean((model, model)).filter(obs_with(), ACTION).action.shape == (2,)
+    assert presets.lean((model, model)).filter(obs_with(), ACTION).action.shape == (2,)
 
 
 # --- observations and actions: the float64 result, or one InputError -------------------------

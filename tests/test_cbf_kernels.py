@@ -7,10 +7,11 @@ import pytest
 
 import cbfqp
 from cbfqp import CostmapBarrier, FilterConfig, QuasiStaticModel, kernels
-from cbfqp.alm import _LAGRANGIAN_CAP, _box_excess
+from cbfqp.alm import _box_excess
 from cbfqp.barrier import required_next
 from cbfqp.exceptions import InputError
-from cbfqp.qp import linearise, objective_vector, prunable
+from cbfqp.qp import linearise, objective_vector
+from cbfqp.reward import LAGRANGIAN_CAP
 from cbfqp.world_model import _TAYLOR_PHI, floor_cells
 
 RNG_SEED = 7
@@ -145,15 +146,23 @@ def test_cbf_reward_matches_numpy() -> None:
     nominal = rng.uniform(-2, 2, (6, 2))
     b = config.bounds
     got = kernels.cbf_reward(margin, robot, nominal, b.low, b.high, config.alm_gamma,
-                             config.alm_lambda0, config.alm_sigma0, _LAGRANGIAN_CAP)  # fmt: skip
-    c = np.clip(margin, -_LAGRANGIAN_CAP, 0.0)
+                             config.alm_lambda0, config.alm_sigma0, LAGRANGIAN_CAP)  # fmt: skip
+    c = np.clip(margin, -LAGRANGIAN_CAP, 0.0)
     sum_c = np.bincount(robot, weights=c, minlength=6)
     sum_c2 = np.bincount(robot, weights=c * c, minlength=6)
     up, low = _box_excess(nominal, b, config.alm_gamma)
     lam, sigma = config.alm_lambda0, config.alm_sigma0
     value = -lam * (sum_c - up - low) + 0.5 * sigma * (sum_c2 + up**2 + low**2)
-    np.testing.assert_allclose(got, -np.minimum(value, _LAGRANGIAN_CAP), rtol=1e-12)
+    np.testing.assert_allclose(got, -np.minimum(value, LAGRANGIAN_CAP), rtol=1e-12)
     assert np.all(np.isfinite(got)) and np.all(got <= 0.0)
+
+
+def prunable(g: np.ndarray, b: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Bool ``[M]``: rows ``g [M, 2]``, ``b [M]`` (m) that hold for every action in the box
+    ``[low, high]`` (``[2]`` each, m/s and rad/s) with ``eps = 0``: the pruning rule of
+    :func:`cbfqp.qp.linearise`, in numpy."""
+    worst = np.maximum(g * low, g * high).sum(axis=1)
+    return worst <= b
 
 
 @pytest.mark.parametrize("prune", [True, False])

@@ -15,7 +15,7 @@ from cbfqp.world_model import QuasiStaticModel, _arc_scalar, unicycle_arc
 from envs import core
 from envs.core import NavCore
 from envs.scenario import load_scenario
-from models.geometry import ego_motion_torch
+from models.world.geometry import ego_motion_torch
 
 # w = 0, around the simulator's straight-line switch (|w| < 1e-9), tiny, around cbfqp's Taylor
 # switch (|w dt| = 1e-2), and the box edges (rad/s)

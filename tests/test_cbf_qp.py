@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 from cbfqp import CostmapBarrier, FilterConfig, QuasiStaticModel
 from cbfqp.barrier import required_next
-from cbfqp.qp import build_qp, prunable
+from cbfqp.qp import build_qp
 
 CFG = FilterConfig()
 BAR = CostmapBarrier(CFG)
@@ -23,10 +23,6 @@ def problem_for(seed: int, n: int = 4):
     nominal = np.column_stack([rng.uniform(0, 1, n), rng.uniform(-1.5, 1.5, n)])
     pred = MODEL.predict(MODEL.prepare(costmap, velocity, BAR), nominal)
     return pred, nominal
-
-
-def drop_count(g: np.ndarray, b: np.ndarray) -> int:
-    return int(prunable(g, b, CFG.bounds.low, CFG.bounds.high).sum())
 
 
 def solve(qp, solver: str) -> np.ndarray:
@@ -69,12 +65,15 @@ def test_rows_are_the_linearised_condition() -> None:
     np.testing.assert_allclose(qp.h - qp.G @ np.array([*a, eps]), lhs, atol=1e-12)
 
 
-def test_prunable_rows_hold_on_every_box_corner() -> None:
+def test_pruned_rows_hold_on_every_box_corner() -> None:
+    """Exactly the rows that hold at every corner of the box (so everywhere in it, with
+    ``eps = 0``) are pruned."""
     pred, nominal = problem_for(2)
     full = build_qp(pred, 0, nominal[0], CFG, prune=False)
+    pruned = build_qp(pred, 0, nominal[0], CFG, prune=True)
     g, b = full.G.toarray()[:, :2], full.h
-    assert 0 < drop_count(g, b) < len(b)
-    drop = prunable(g, b, CFG.bounds.low, CFG.bounds.high)
+    drop = ~np.isin(full.cells, pruned.cells)
+    assert 0 < drop.sum() < len(b)
     corners = np.array([[v, w] for v in (0.0, 1.0) for w in (-1.5, 1.5)])
     assert np.all((corners @ g[drop].T) <= b[drop] + 1e-12)
     assert np.all(np.any(corners @ g[~drop].T > b[~drop], axis=0))

@@ -16,7 +16,16 @@ from cbfqp import (
     kernels,
 )
 from cbfqp.barrier import required_next
-from cbfqp.world_model import _TAYLOR_PHI, _arc_scalar, floor_cells, unicycle_arc
+from cbfqp.safety_filter import SafetyFilter
+from cbfqp.world_model import (
+    _TAYLOR_PHI,
+    AnalyticJacobianModel,
+    CellWorldModel,
+    FinitePredictionsModel,
+    _arc_scalar,
+    floor_cells,
+    unicycle_arc,
+)
 
 BAR = CostmapBarrier()
 MODEL = QuasiStaticModel()
@@ -231,3 +240,41 @@ def test_only_the_model_itself_promises_finite_predictions() -> None:
 
     assert QuasiStaticModel.finite_predictions is True
     assert Subclass.finite_predictions is False and Declared.finite_predictions is True
+
+
+class _Dense:
+    """The quasi-static model through the bare protocol; records each ``predict``'s
+    ``jacobian`` argument. ``analytic_jacobian`` set per instance when given."""
+
+    def __init__(self, analytic: bool | None = None) -> None:
+        self.inner, self.asked = QuasiStaticModel(), []
+        if analytic is not None:
+            self.analytic_jacobian = analytic
+
+    def prepare(self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier) -> object:
+        return self.inner.prepare(costmap, velocity, barrier)
+
+    def predict(self, prepared: object, action: np.ndarray, *, jacobian: bool = True) -> object:
+        self.asked.append(jacobian)
+        return self.inner.predict(prepared, action, jacobian=jacobian)
+
+
+def test_capabilities_are_declared_by_protocols() -> None:
+    assert isinstance(MODEL, CellWorldModel)
+    assert isinstance(MODEL, AnalyticJacobianModel) and MODEL.analytic_jacobian
+    assert isinstance(MODEL, FinitePredictionsModel) and MODEL.finite_predictions
+    bare = _Dense()
+    assert isinstance(bare, WorldModel) and not isinstance(bare, CellWorldModel)
+    assert not isinstance(bare, AnalyticJacobianModel | FinitePredictionsModel)
+
+
+@pytest.mark.parametrize("analytic", [None, False, True])
+def test_the_filter_asks_for_the_jacobian_first_only_when_declared_cheap(
+    analytic: bool | None,
+) -> None:
+    costmap = np.zeros((1, 4, 64, 64), np.float32)
+    costmap[:, -1, 27, 24:40] = 1.0  # a wall 0.45 m ahead: the nominal action needs a QP
+    model = _Dense(analytic)
+    SafetyFilter(world_model=model)({"costmap": costmap, "velocity": np.zeros((1, 2))}, [[1, 0]])
+    assert model.asked[0] is bool(analytic)
+    assert True in model.asked  # the QP's linearisation

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from cbfqp.cli import main
 from envs.files import check_output_dir
 from envs.scenario import MAX_ROBOTS
+from models.experiments.cli import main
 from models.experiments.evaluation import MAX_ROUNDS, evaluate
 from models.policies import make_policy
 from models.rl.train import MAX_SEED, TrainConfig, train

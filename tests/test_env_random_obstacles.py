@@ -14,14 +14,13 @@ import envs
 from envs.core import NavCore
 from envs.geometry import ObstacleGeometry, segments_cross, shape_gaps
 from envs.render import MARGIN_M, plot_core
+from envs.sampling import sample_episode, sample_obstacles
 from envs.scenario import (
     CircleObstacle,
     PolygonObstacle,
     available_scenarios,
     load_scenario,
     obstacle_geometry,
-    sample_episode,
-    sample_obstacles,
 )
 
 RANDOM = """
@@ -119,7 +118,7 @@ def _pymunk_gap(obstacles: tuple, k: int, spacing: float) -> float:
 
 # ------------------------------------------------------------------ parsing and validation
 def test_training_scenarios_are_built_in_but_not_evaluated():
-    from cbfqp.cli import DEFAULT_SCENARIOS
+    from models.experiments.cli import DEFAULT_SCENARIOS
 
     training = {"train_4", "train_4_clutter", "train_8"}
     assert training <= set(available_scenarios())

@@ -8,13 +8,12 @@ import pytest
 
 from envs.core import NavCore
 from envs.geometry import polygon_area
+from envs.sampling import sample_episode, sample_starts_goals
 from envs.scenario import (
     CircleObstacle,
     PolygonObstacle,
     available_scenarios,
     load_scenario,
-    sample_episode,
-    sample_starts_goals,
 )
 
 MINIMAL = """

@@ -10,8 +10,8 @@ from importlib import resources
 
 import pytest
 
-from cbfqp.cli import DEFAULT_SCENARIOS, main, method_names, parse_seeds
 from models.experiments import methods
+from models.experiments.cli import DEFAULT_SCENARIOS, main, method_names, parse_seeds
 from models.experiments.methods import DEFAULT_METHODS, METHODS
 
 
@@ -45,9 +45,24 @@ def test_demo_writes_gif_and_plot(tmp_path):
     assert gif.exists() and gif.with_suffix(".png").exists()
 
 
-def test_cli_module_does_not_import_the_simulator():
-    code = "import sys, cbfqp.cli; assert not {'envs', 'models'} & set(sys.modules), sys.modules"
+def test_cli_module_does_not_import_the_simulator_or_torch():
+    code = (
+        "import sys, models.experiments.cli; "
+        "loaded = {'envs', 'gymnasium', 'torch', 'matplotlib'} & set(sys.modules); "
+        "assert not loaded, loaded"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_scratch_output_defaults_to_runs():
+    from models.experiments.cli import _parser
+
+    args = _parser().parse_args(["evaluate"])
+    assert args.out == "runs/evaluate"
+    assert _parser().parse_args(["demo"]).out == "runs/demo.gif"
+    from models.experiments.table1 import Table1Config
+
+    assert str(Table1Config().baselines) == "runs/evaluate/results.json"
 
 
 @pytest.mark.parametrize(
@@ -144,3 +159,15 @@ def test_a_registered_method_runs_without_touching_the_cli(tmp_path, monkeypatch
     assert record["fingerprint"]["policy"].startswith("ORCAPolicy ")
     assert record["fingerprint"]["env_wrapper"] == "SafetyLayerWrapper('cbf')"
     assert "status" in record["episode"]["steps_log"]  # the filter ran
+
+
+def test_a_missing_extra_is_one_line_naming_the_install():
+    code = (
+        "import sys; sys.modules['torch'] = None; from models.experiments.cli import main; "
+        "sys.exit(main(['train', '--help']))"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip() == (
+        "cbfqp train: needs torch, which is not installed: pip install 'cbfqp[all]'"
+    )

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cbfqp import CascadeFilter, FilterConfig
-from cbfqp.cascade import BACKSTOP_R_MIN
+from cbfqp import CascadeFilter, FilterConfig, presets
 from cbfqp.world_model import QuasiStaticModel
 from cbfqp.wrappers import SafetyFilterWrapper
 from models.experiments.evaluation import make_env
@@ -34,7 +33,7 @@ def test_every_method_names_a_registered_policy_and_layer(name):
 
 def test_the_shipped_joint_policy_is_a_method_filtered_as_it_was_trained():
     from cbfqp import SafetyFilter
-    from models.policies.td3 import TD3Policy
+    from models.rl.policy import TD3Policy
 
     built = build_method("td3-joint+cbf")
     assert built.name == "td3-joint+cbf" and isinstance(built.policy, TD3Policy)
@@ -61,7 +60,7 @@ def test_the_shipped_joint_policy_is_a_method_filtered_as_it_was_trained():
     ],
 )
 def test_the_shipped_joint_policy_runs_behind_another_layer_or_none(name, layer):
-    from models.policies.td3 import TD3Policy
+    from models.rl.policy import TD3Policy
 
     built = build_method(name)
     assert built.name == name and isinstance(built.policy, TD3Policy)
@@ -84,8 +83,8 @@ def test_built_methods_wrap_the_env_with_their_layer():
         assert isinstance(env, SafetyFilterWrapper)
         assert isinstance(env.layer, CascadeFilter)  # the paper's formulation + backstop
         assert [stage.config for stage in env.layer.stages] == [
-            FilterConfig.paper(),
-            FilterConfig(r_min=BACKSTOP_R_MIN),
+            presets.paper(),
+            FilterConfig(r_min=presets.BACKSTOP_R_MIN),
         ]
         assert all(isinstance(s.world_model, QuasiStaticModel) for s in env.layer.stages)
     finally:
@@ -93,7 +92,7 @@ def test_built_methods_wrap_the_env_with_their_layer():
 
 
 def test_the_deep_layer_filters_with_the_shipped_deep_model():
-    from models.world_model import DeepWorldModel
+    from models.world.world_model import DeepWorldModel
 
     layer = make_safety_layer("cbf-deep")
     assert isinstance(layer, CascadeFilter)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from PIL import Image
 
-from cbfqp.cli import main
+from models.experiments.cli import main
 from models.experiments.figures import FIGURES, TRAJECTORY_METHODS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,4 +40,4 @@ def test_missing_bench_json_names_the_command(tmp_path, capsys):
     except SystemExit as exc:
         code = exc.code
     assert code == 2
-    assert "python -m cbfqp.bench solvers --json" in capsys.readouterr().err
+    assert "cbfqp bench solvers --json" in capsys.readouterr().err

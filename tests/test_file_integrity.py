@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import builtins
 import copy
-import glob
 import json
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -17,15 +17,32 @@ import torch
 
 from models.checkpoint import CheckpointError, tree_checksum
 from models.experiments.methods import policy_method
-from models.policies.td3 import POLICY_VERSION, TD3Policy
 from models.rl.networks import Actor, NetConfig, TwinCritic
+from models.rl.policy import POLICY_VERSION, TD3Policy
 from models.rl.replay import Field, ReplayBuffer
 from models.rl.td3 import TD3, TD3Config
 from models.rl.train import EPISODE_COLUMNS, FILTERED, load_checkpoint, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMITTED = sorted(glob.glob(str(ROOT / "results" / "**" / "policy.pt"), recursive=True))
-COMMITTED.append(str(ROOT / "models" / "checkpoints" / "td3_rl_cbf_joint.pt"))
+
+
+def _tracked_policies() -> list[str]:
+    """Every TD3 policy file git tracks (``policy.pt`` under ``results/``, the shipped
+    checkpoint); the files of a checkout without git history: those on disk."""
+    try:
+        listed = subprocess.run(
+            ["git", "ls-files", "-z", "--", "results/**/policy.pt", "models/checkpoints/td3_*.pt"],
+            cwd=ROOT, capture_output=True, check=True,
+        ).stdout.decode().split("\0")  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        listed = [
+            str(p.relative_to(ROOT))
+            for p in [*ROOT.glob("results/**/policy.pt"), *ROOT.glob("models/checkpoints/td3_*.pt")]
+        ]
+    return sorted(str(ROOT / name) for name in listed if name and (ROOT / name).exists())
+
+
+COMMITTED = _tracked_policies()
 NET = NetConfig(grid=16, channels=(4,), hidden=(8,), embed=4)  # a few hundred weights
 CONFIG = {"method": "rl_cbf_joint", "layer": "single", "world_model": "quasi_static"}
 INFO = {"method": "rl_cbf_joint", "episodes": 3, "config": CONFIG}
@@ -91,7 +108,7 @@ def test_pickled_object_in_any_policy_field_runs_no_code(tmp_path, field):
 
 
 def test_cli_evaluate_of_a_pickled_policy_exits_2_without_running_it(tmp_path, capsys):
-    from cbfqp.cli import main
+    from models.experiments.cli import main
 
     path = _policy_file(tmp_path / "p.pt")
     marker = tmp_path / "marker"
@@ -482,3 +499,8 @@ def test_replay_of_older_code_bad_meta_or_truncated_is_refused(tmp_path):
         ReplayBuffer.load(path)
     with pytest.raises(CheckpointError, match="replay memory not found"):
         ReplayBuffer.load(tmp_path / "missing.npz")
+
+
+def test_the_shipped_policy_is_among_the_checked_files():
+    assert str(ROOT / "models" / "checkpoints" / "td3_rl_cbf_joint.pt") in COMMITTED
+    assert any("/results/" in path for path in COMMITTED)

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from models.world_model import (
+from models.world.world_model import (
     CHECKPOINT_VERSION,
     DEFAULT_CHECKPOINT,
     CheckpointError,

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-import models.train_world_model as train_mod
-from models.data import KEYS, collect_episode, load_shards, save_shard
-from models.world_model import load_checkpoint
+import models.world.train_world_model as train_mod
+from models.world.data import KEYS, collect_episode, load_shards, save_shard
+from models.world.world_model import load_checkpoint
 
 torch.set_num_threads(1)
 
@@ -106,7 +106,7 @@ def test_resume_after_kill_repeats_the_run(shards: Path, tmp_path: Path, monkeyp
 
 
 def test_validate_runs(shards: Path, tmp_path: Path) -> None:
-    from models.validate import validate
+    from models.world.validate import validate
 
     train_mod.main(_args(shards, tmp_path, 10))
     res = validate(

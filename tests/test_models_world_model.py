@@ -7,9 +7,15 @@ import pytest
 import torch
 
 from cbfqp.barrier import CostmapBarrier
-from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, WorldModel, floor_cells
-from models.geometry import smooth_barrier_torch
-from models.world_model import (
+from cbfqp.world_model import (
+    BarrierPrediction,
+    CellWorldModel,
+    QuasiStaticModel,
+    WorldModel,
+    floor_cells,
+)
+from models.world.geometry import smooth_barrier_torch
+from models.world.world_model import (
     CHECKPOINT_FORMAT,
     ActionFreeWorldModel,
     ActionInputWorldModel,
@@ -178,20 +184,23 @@ def test_nearest_reference_matches_a_distance_transform(batch: tuple) -> None:
         assert near.sum() > 10
 
 
+def test_variant_a_has_no_fast_path() -> None:
+    # without predict_cells the filter adds the distance-floor rows itself (the model at t_h = 0)
+    assert not isinstance(_model("a", torch.float64), CellWorldModel)
+
+
 @pytest.mark.parametrize("reference", ["nearest", "raw", "softmin"])
-@pytest.mark.parametrize("variant", ["a", "b"])
-def test_predict_cells_is_predict_on_considered_cells(
-    variant: str, reference: str, batch: tuple
-) -> None:
+def test_predict_cells_is_predict_on_considered_cells(reference: str, batch: tuple) -> None:
     costmap, velocity, action = batch
-    model = _model(variant, torch.float64, reference=reference)
+    model = _model("b", torch.float64, reference=reference)
+    assert isinstance(model, CellWorldModel)
     prepared = model.prepare(costmap, velocity, CostmapBarrier())
     dense = model.predict(prepared, action)
     cells = model.predict_cells(prepared, action)
     robot, i, j = np.nonzero(dense.considered)
-    m = robot.size  # variant b's fast path adds the distance-floor rows (observed cells)
+    m = robot.size  # the fast path adds the distance-floor rows (observed cells)
     floor = floor_cells(costmap, CostmapBarrier(), 0.1)
-    extra = floor.robot.size if variant == "b" and reference != "softmin" else 0
+    extra = floor.robot.size
     assert cells.robot.size == m + extra
     # per robot: its considered cells, then its floor rows
     kind = np.r_[np.zeros(m), np.ones(extra)][np.argsort(np.r_[robot, floor.robot[:extra]],

@@ -12,7 +12,8 @@ import pytest
 import torch
 
 import cbfqp
-from models.world_model import DEFAULT_CHECKPOINT, DeepWorldModel
+from cbfqp.world_model import unicycle_arc
+from models.world.world_model import DEFAULT_CHECKPOINT, DeepWorldModel
 
 CHECKPOINTS = {"b": DEFAULT_CHECKPOINT, "a": DEFAULT_CHECKPOINT.with_name("world_model_a.pt")}
 WALL_ROW = 25  # cell centres 0.65 m ahead (cbfqp.grid)
@@ -49,3 +50,19 @@ def test_a_nan_weight_gives_the_fallback(variant: str, layer: str) -> None:
     # an empty map too: the failed prediction is not free space
     empty = {"costmap": np.zeros((4, 64, 64), np.float32), "velocity": np.array([1.0, 0.0])}
     assert cbfqp.filter(empty, [1.0, 0.0], world_model=model).status == "fallback"
+
+
+@pytest.mark.parametrize(
+    ("variant", "reference"), [("b", "nearest"), ("b", "raw"), ("b", "softmin"), ("a", "nearest")]
+)
+def test_every_deep_model_gets_the_contact_rule(variant: str, reference: str) -> None:
+    # a static cell 0.21 m away at 45 degrees ahead: driving on at (1, 0) would bring it to
+    # 0.16 m, inside the 0.2 m robot; the distance floor's contact row forbids it
+    model = DeepWorldModel.load(CHECKPOINTS[variant], reference=reference)
+    costmap = np.zeros((4, 64, 64), np.float32)
+    costmap[:, 30, 30] = 1.0
+    obs = {"costmap": costmap, "velocity": np.array([1.0, 0.0])}
+    result = cbfqp.filter(obs, [1.0, 0.0], world_model=model)
+    px, py, *_ = unicycle_arc(result.action[0], result.action[1], 0.1)
+    now = np.hypot(0.15, 0.15)
+    assert np.hypot(0.15 - float(px), 0.15 - float(py)) >= now - 1e-6

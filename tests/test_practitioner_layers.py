@@ -376,7 +376,7 @@ def test_registry_builds_the_practitioner_methods(name, layer, kind):
 
 
 def test_bench_times_every_layer_on_the_same_inputs():
-    from models.safety_layers.bench import time_layers
+    from models.experiments.bench.safety_layers import time_layers
 
     inputs = [
         {"obs": wall_scan_obs([d]), "action": np.array([[1.0, 0.0]])} for d in (0.5, 0.9, None)
@@ -392,7 +392,7 @@ def test_bench_times_every_layer_on_the_same_inputs():
 def test_report_mean_intervention_counts_driving_steps_only(tmp_path):
     import json
 
-    from models.safety_layers.report import mean_intervention
+    from models.experiments.safety_layer_report import mean_intervention
 
     robots = [{"robot": 0, "done_time_s": 0.2}, {"robot": 1, "done_time_s": None}]
     log = {"intervention": [[1.0, 0.5], [1.0, 0.5], [9.0, 0.5]]}  # robot 0 done after 2 steps
@@ -402,9 +402,9 @@ def test_report_mean_intervention_counts_driving_steps_only(tmp_path):
 
 
 def test_report_times_each_method_with_the_layer_it_runs():
+    from models.experiments.bench.safety_layers import layers
     from models.experiments.methods import METHODS
-    from models.safety_layers.bench import layers
-    from models.safety_layers.report import latency_layer
+    from models.experiments.safety_layer_report import latency_layer
 
     assert latency_layer("goal+cbf") == "cbf" and latency_layer("orca+brake") == "brake"
     assert latency_layer("td3-joint+cbf") == "cbf-single"  # the filter it was trained with
@@ -416,7 +416,7 @@ def test_report_times_each_method_with_the_layer_it_runs():
 
 
 def test_variants_name_their_policy_and_layer():
-    from models.safety_layers.variants import VARIANTS, make_variant
+    from models.experiments.safety_layer_variants import VARIANTS, make_variant
 
     kinds = {"goal+approach+zones": CollisionMonitor, "goal+brake-noyaw": BrakingLimiter}
     for name in VARIANTS:
@@ -430,7 +430,7 @@ def test_variants_name_their_policy_and_layer():
 
 
 def test_report_reads_the_bench_line_or_names_the_bad_file(tmp_path):
-    from models.safety_layers.report import read_bench
+    from models.experiments.safety_layer_report import read_bench
 
     saved = tmp_path / "bench.txt"  # a saved stdout: table, JSON line, then `time` output
     saved.write_text('| table |\n{"layers": {"cbf": {"median_ms": 0.4}}}\n\nreal 0m11s\n')

@@ -145,13 +145,3 @@ def test_pendulum_short_budget_clearly_beats_a_random_policy():
 def test_pendulum_is_repeatable_for_a_seed():
     args = Args(total_steps=400, learning_starts=200, eval_episodes=1, threads=1, progress=False)
     assert train(args) == train(args)
-
-
-def test_update_bench_times_every_variant(capsys):
-    from models.rl.update_bench import VARIANTS, main
-
-    assert main(["--batch", "4", "--repeats", "2"]) == 0
-    lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == len(VARIANTS) and lines[0].endswith("1.00x")
-    with pytest.raises(SystemExit):
-        main(["--batch", "0"])

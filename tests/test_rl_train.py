@@ -11,20 +11,22 @@ import pytest
 import torch
 
 import models.rl.train as train_module
+from cbfqp import presets
 from cbfqp.actions import ActionBounds
+from cbfqp.world_model import QuasiStaticModel
 from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
 from models.checkpoint import tree_checksum
-from models.data import next_scan_in_frame
 from models.experiments.methods import policy_method
-from models.policies.td3 import TD3Policy
 from models.rl.networks import Actor, NetConfig, TwinCritic, env_options, network_inputs, to_tensors
+from models.rl.policy import TD3Policy
 from models.rl.replay import ReplayBuffer
 from models.rl.td3 import normalise_action
 from models.rl.train import METHODS, TrainConfig, method_net, replay_obs_fields, train
 from models.rl.world_learner import WorldLearnerConfig, WorldModelLearner
-from models.world_model import DeepWorldModel
-from models.world_model import load_checkpoint as load_world_checkpoint
+from models.world.data import next_scan_in_frame
+from models.world.world_model import DeepWorldModel
+from models.world.world_model import load_checkpoint as load_world_checkpoint
 
 SCENARIO = "train_4"
 TIMING = {"env_s", "filter_s", "policy_s", "update_s", "world_s"}
@@ -313,7 +315,7 @@ def test_trained_policy_loads_acts_in_the_box_and_round_trips(tmp_path):
 
 
 def test_cli_trains_and_evaluates_a_policy(tmp_path, capsys):
-    from cbfqp.cli import main
+    from models.experiments.cli import main
 
     run = tmp_path / "run"
     argv = ["train", "--method", "rl_cbf_refine", "--scenario", SCENARIO, "--episodes", "1",
@@ -375,7 +377,7 @@ def test_deep_world_model_takes_over_at_episode_m_and_the_run_resumes(tmp_path):
     cascade = train_module.make_layer("cascade", world_model=method.env_wrapper.layer.world_model)
     first, backstop = (stage.world_model for stage in cascade.stages)
     assert first is method.env_wrapper.layer.world_model
-    assert isinstance(backstop, train_module.QuasiStaticModel)
+    assert isinstance(backstop, QuasiStaticModel)
     (straight / "world_model.pt").unlink()
     with pytest.raises(ValueError, match=r"world_model\.pt"):
         policy_method(straight / "policy.pt")
@@ -419,8 +421,8 @@ def test_deep_world_model_needs_a_filtered_method():
 
 def test_policy_method_runs_a_policy_behind_another_layer(tmp_path):
     from cbfqp.cascade import CascadeFilter
-    from cbfqp.cli import main
     from cbfqp.safety_filter import SafetyFilter
+    from models.experiments.cli import main
 
     train(_deep(tmp_path, episodes=1))
     path = tmp_path / "policy.pt"
@@ -431,13 +433,13 @@ def test_policy_method_runs_a_policy_behind_another_layer(tmp_path):
     assert isinstance(cascade.env_wrapper.layer, CascadeFilter)
     first, backstop = (stage.world_model for stage in cascade.env_wrapper.layer.stages)
     assert isinstance(first, DeepWorldModel)  # the run's learned model, then the backstop
-    assert isinstance(backstop, train_module.QuasiStaticModel)
+    assert isinstance(backstop, QuasiStaticModel)
     lean = policy_method(path, "lean")
     assert lean.name == "rl_cbf_joint+lean" and lean.env_wrapper.name == "cbf-lean-deep"
     stages = lean.env_wrapper.layer.stages
-    assert [stage.config for stage in stages] == [s.config for s in CascadeFilter.lean().stages]
+    assert [stage.config for stage in stages] == [s.config for s in presets.lean().stages]
     assert isinstance(stages[0].world_model, DeepWorldModel)
-    assert isinstance(stages[1].world_model, train_module.QuasiStaticModel)
+    assert isinstance(stages[1].world_model, QuasiStaticModel)
     single = policy_method(path, "single")
     assert single.name == "rl_cbf_joint+single"
     assert isinstance(single.env_wrapper.layer, SafetyFilter)
@@ -453,21 +455,22 @@ def test_policy_method_runs_a_policy_behind_another_layer(tmp_path):
 
 
 def test_make_layer_builds_each_kind_and_names_an_unknown_one():
-    from cbfqp.cascade import CascadeFilter
     from cbfqp.safety_filter import SafetyFilter
 
     assert isinstance(train_module.make_layer("single"), SafetyFilter)
-    for kind, reference in (("cascade", CascadeFilter.paper_with_backstop()),
-                            ("lean", CascadeFilter.lean())):  # fmt: skip
+    for kind, reference in (("cascade", presets.paper_with_backstop()),
+                            ("lean", presets.lean())):  # fmt: skip
         layer = train_module.make_layer(kind)
         assert [s.config for s in layer.stages] == [s.config for s in reference.stages]
-        assert all(isinstance(s.world_model, train_module.QuasiStaticModel) for s in layer.stages)
-    with pytest.raises(ValueError, match="unknown safety layer kind 'zone': cascade, lean or"):
+        assert all(isinstance(s.world_model, QuasiStaticModel) for s in layer.stages)
+    with pytest.raises(
+        ValueError, match="unknown safety layer kind 'zone': one of single, cascade, lean"
+    ):
         train_module.make_layer("zone")
 
 
 def test_train_cli_names_an_unknown_scenario_without_a_traceback(capsys):
-    from cbfqp.cli import main
+    from models.experiments.cli import main
 
     with pytest.raises(SystemExit) as exit_info:
         main(["train", "--scenario", "nope", "--episodes", "1"])

@@ -19,8 +19,10 @@ import tyro
 from PIL import Image
 
 import models.experiments.evaluation as evaluation_module
-from cbfqp.cli import main as cli_main
+from models.experiments.cli import DEFAULT_SCENARIOS
+from models.experiments.cli import main as cli_main
 from models.experiments.table1 import (
+    EVAL_SCENARIOS,
     METHOD_NAMES,
     MethodName,
     Table1Config,
@@ -230,7 +232,7 @@ def test_finished_run_in_results_is_evaluated_without_retraining(tmp_path, monke
     assert "trained_by" not in commands and commands["evaluated_by"] == command_line(config)
     assert "not recorded here" in (config.results / "commands.md").read_text()
 
-    # another sitting adds a scenario: only that one is evaluated, the first one is kept
+    # a later run adds a scenario: only that one is evaluated, the first one is kept
     wider = Table1Config(**(vars(config) | {"eval_scenarios": ("sparse_4", "dense_4")}))
     assert run_table1(wider).evaluated == ["rl/seed0"]
     assert evaluated == ["sparse_4", "dense_4"]
@@ -421,7 +423,10 @@ def test_command_lines_parse_back_to_the_same_configs(tmp_path):
 
 
 def test_config_checks_and_method_names():
-    assert METHOD_NAMES == METHODS == typing.get_args(MethodName)
+    # one definition each: Table I's methods are the training methods, its columns the
+    # default scenarios of `cbfqp evaluate`
+    assert METHOD_NAMES is METHODS and typing.get_args(MethodName) == METHODS
+    assert EVAL_SCENARIOS is DEFAULT_SCENARIOS
     assert Table1Config().methods == METHODS and Table1Config().seeds == (0, 1, 2)
     for bad in ({"seeds": (0, 0)}, {"eval_seeds": 0}, {"workers": -1},
                 {"eval_scenarios": ("dense_4", "x/dense_4.toml")},

@@ -8,7 +8,7 @@ builds those arrays itself and checks them with :func:`checked_arrays`, which sk
 :class:`~cbfqp.qp.CBFQP` and the copies that cost more than DAQP's own solve. ``cvxpy`` is the
 independent reference formulation (slow; for checks).
 
-Speed, accuracy and failures of every backend on recorded QPs: ``python -m cbfqp.bench
+Speed, accuracy and failures of every backend on recorded QPs: ``cbfqp bench
 solvers`` (figures in docs/design.md). Filter chain (``FilterConfig``): daqp, then piqp (a
 different algorithm family), then clarabel.
 

@@ -28,7 +28,7 @@ Acceptance: ``found`` only says the backend returned a finite ``x`` with a statu
 a solution. :meth:`Solution.acceptable` also requires ``primal_residual <= PRIMAL_TOL``
 (1e-6, absolute, in the rows' units: metres of barrier for ``G x <= h``, m/s, rad/s and m for
 the bounds). The rows are O(1) m and the backends solve to far tighter residuals than that
-(``python -m cbfqp.bench solvers`` reports each one's worst violation), so 1e-6 m only rejects
+(``cbfqp bench solvers`` reports each one's worst violation), so 1e-6 m only rejects
 a solve that really violates a constraint (e.g. DAQP at its default ``primal_tol`` 1e-6); it
 is absolute, not relative to ``1 + |h|``, because
 ``h`` is already in metres of the same scale for every row and a relative test would loosen it

@@ -13,7 +13,7 @@ Each figure is regenerated from files in the repository (no training):
 * ``crowd_16.gif``: the shipped joint policy through its filter in ``circle_crossing_16``
   (go-to-goal through the filter deadlocks there: a GIF of robots that wait);
 * ``solvers.png``: solve time per QP backend, from ``docs/bench/solvers.json`` (the JSON of
-  ``python -m cbfqp.bench solvers --json docs/bench/solvers.json``).
+  ``cbfqp bench solvers --json docs/bench/solvers.json``).
 
 GIFs keep every :data:`GIF_STRIDE`-th simulation step at :data:`GIF_PIXELS_PER_METRE`, so
 each stays small; they play at real time.
@@ -128,9 +128,7 @@ def make_figures(
     from models.experiments.table1 import METHOD_NAMES, plot_training_curves, training_curves
 
     if not bench_json.exists():
-        raise FileNotFoundError(
-            f"{bench_json} is missing: python -m cbfqp.bench solvers --json {bench_json}"
-        )
+        raise FileNotFoundError(f"{bench_json} is missing: cbfqp bench solvers --json {bench_json}")
     out.mkdir(parents=True, exist_ok=True)
     env_kwargs = {} if time_limit_s is None else {"time_limit_s": float(time_limit_s)}
     written = [_barrier(out / "barrier.png")]

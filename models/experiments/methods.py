@@ -40,31 +40,24 @@ __all__ = [
 ]
 
 
-def _cbf_quasi_static() -> Any:
-    """The costmap CBF filter as evaluated: the paper's formulation with the crowd-safe
-    backstop (:meth:`cbfqp.cascade.CascadeFilter.paper_with_backstop`), quasi-static model."""
-    from cbfqp.cascade import CascadeFilter
+def _cbf(preset: str, deep: bool = False) -> Callable[[], Any]:
+    """``() -> layer``: the safety layer ``preset`` of :data:`cbfqp.presets.LAYERS`, on the
+    quasi-static model, or with ``deep`` the shipped deep world model in its first stage (a
+    cascade's backstop keeps the quasi-static model, under which stopping never brings an
+    obstacle closer: with the deep model in both stages robots crept into each other at N = 24,
+    docs/design.md)."""
 
-    return CascadeFilter.paper_with_backstop()
+    def build() -> Any:
+        from cbfqp.presets import build_layer
 
+        world_model = None
+        if deep:
+            from models.world.world_model import DeepWorldModel
 
-def _cbf_deep() -> Any:
-    """The same cascade with the shipped deep world model in the first stage; the backstop
-    keeps the quasi-static model, under which stopping never brings an obstacle closer (with
-    the deep model in both stages robots crept into each other at N = 24, docs/design.md)."""
-    from cbfqp.cascade import CascadeFilter
-    from cbfqp.world_model import QuasiStaticModel
-    from models.world_model import DeepWorldModel
+            world_model = DeepWorldModel.load()
+        return build_layer(preset, world_model)
 
-    return CascadeFilter.paper_with_backstop((DeepWorldModel.load(), QuasiStaticModel()))
-
-
-def _cbf_lean() -> Any:
-    """The least-intervening cascade for a policy that already avoids
-    (:meth:`cbfqp.cascade.CascadeFilter.lean`), quasi-static model."""
-    from cbfqp.cascade import CascadeFilter
-
-    return CascadeFilter.lean()
+    return build
 
 
 def _approach() -> Any:
@@ -97,12 +90,13 @@ class SafetyLayerSpec:
 
 
 SAFETY_LAYERS: dict[str, SafetyLayerSpec] = {
-    "cbf": SafetyLayerSpec(_cbf_quasi_static, "the CBF safety filter, quasi-static world model"),
+    "cbf": SafetyLayerSpec(_cbf("cascade"), "the CBF safety filter, quasi-static world model"),
     "cbf-deep": SafetyLayerSpec(
-        _cbf_deep, "the CBF safety filter, shipped deep world model (quasi-static backstop)"
+        _cbf("cascade", deep=True),
+        "the CBF safety filter, shipped deep world model (quasi-static backstop)",
     ),
     "cbf-lean": SafetyLayerSpec(
-        _cbf_lean, "the least-intervening CBF cascade, for a policy that already avoids (ORCA)"
+        _cbf("lean"), "the least-intervening CBF cascade, for a policy that already avoids (ORCA)"
     ),
     "approach": SafetyLayerSpec(
         _approach, "Nav2 Collision Monitor, approach zone (nav2_bringup defaults), a baseline"
@@ -169,7 +163,7 @@ METHODS: dict[str, MethodSpec] = {
     "orca+cbf-lean": MethodSpec(
         "orca",
         "cbf-lean",
-        "ORCA through the least-intervening CBF cascade (cbfqp CascadeFilter.lean)",
+        "ORCA through the least-intervening CBF cascade (cbfqp.presets.lean)",
     ),
     "td3-joint": MethodSpec(
         None, None, "the shipped joint TD3 policy with no safety layer", policy_file=_JOINT_POLICY
@@ -314,12 +308,12 @@ def policy_method(path: str | Path, layer: str = TRAINED_LAYER) -> Method:
         ValueError: ``layer`` is not one of :data:`POLICY_LAYERS`, or a deep-world-model run's
             ``world_model.pt`` is missing; a :class:`models.checkpoint.CheckpointError` (one
             line naming the file) when the file is not a valid TD3 policy
-            (:meth:`models.policies.td3.TD3Policy.load`): among others, a ``method`` that is
+            (:meth:`models.rl.policy.TD3Policy.load`): among others, a ``method`` that is
             not a known training method is refused, so a policy never runs unfiltered
             because its method was misread; only ``layer = "none"`` runs a filtered method's
             policy without its filter.
     """
-    from models.policies.td3 import TD3Policy
+    from models.rl.policy import TD3Policy
     from models.rl.train import FILTERED, make_layer
 
     if layer not in POLICY_LAYERS:
@@ -332,7 +326,7 @@ def policy_method(path: str | Path, layer: str = TRAINED_LAYER) -> Method:
         kind = config.get("layer", "single") if layer == TRAINED_LAYER else layer
         world_model, name = None, f"cbf-{kind}"
         if config.get("world_model") == "deep":
-            from models.world_model import DeepWorldModel
+            from models.world.world_model import DeepWorldModel
 
             world_path = Path(path).with_name("world_model.pt")
             if not world_path.exists():

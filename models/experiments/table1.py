@@ -37,9 +37,10 @@ alone (so without the runs) the report is built:
 
 Resuming: a (method, seed) whose results folder holds a finished run and every evaluation is
 skipped; one with a finished run but missing evaluations is only evaluated (its policy sent to
-the worker), so the table can be built over several sittings and machines. A results folder
-that holds a run of another training config (another safety layer, other hyper-parameters;
-:func:`config_differences`) is never overwritten: the job fails, saying what differs.
+the worker), so the table can be built over several runs of the command and machines. A
+results folder that holds a run of another training config (another safety layer, other
+hyper-parameters; :func:`config_differences`) is never overwritten: the job fails, saying what
+differs.
 """
 
 from __future__ import annotations
@@ -61,6 +62,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 from envs.files import atomic_path, write_text_atomic
+from models.experiments.cli import DEFAULT_SCENARIOS, EVALUATE_OUT
+from models.rl.train import METHODS as TRAINING_METHODS
+from models.rl.train import MethodName
 
 __all__ = [
     "CURVE_METRICS",
@@ -88,14 +92,12 @@ __all__ = [
     "write_report",
 ]
 
-MethodName = Literal["rl", "rl_cbf_refine", "rl_cbf_joint", "fdmca", "mnds"]
-METHOD_NAMES: tuple[str, ...] = ("rl", "rl_cbf_refine", "rl_cbf_joint", "fdmca", "mnds")
-"""The learned methods of Table I (``models.rl.train.METHODS``; a test checks they agree)."""
+METHOD_NAMES: tuple[str, ...] = TRAINING_METHODS
+"""The learned methods of Table I: every training method (:data:`models.rl.train.METHODS`)."""
 
-EVAL_SCENARIOS: tuple[str, ...] = (
-    "sparse_4", "dense_4", "empty_8", "circle_crossing", "circle_crossing_16",
-)  # fmt: skip
-"""The evaluation scenarios (the columns of the table), as ``cbfqp evaluate``'s default."""
+EVAL_SCENARIOS: tuple[str, ...] = DEFAULT_SCENARIOS
+"""The evaluation scenarios (the columns of the table): ``cbfqp evaluate``'s default
+(:data:`models.experiments.cli.DEFAULT_SCENARIOS`)."""
 
 TABLE_METRICS: dict[str, tuple[str, float]] = {
     "success_rate": ("success %", 100.0),
@@ -132,7 +134,7 @@ class Table1Config:
     """What ``cbfqp table1`` trains, evaluates and reports (every field is a command-line
     option: ``--methods rl rl_cbf_joint``, ``--eval-seeds 20``, ...)."""
 
-    methods: tuple[MethodName, ...] = ("rl", "rl_cbf_refine", "rl_cbf_joint", "fdmca", "mnds")
+    methods: tuple[MethodName, ...] = METHOD_NAMES
     """learned methods to train (the rows of the table; models.rl.train --method)"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """training seeds per method (the table's mean and std are over these)"""
@@ -151,7 +153,7 @@ class Table1Config:
     """scratch folder of the runs (checkpoints, TensorBoard, evaluation rounds; ignored by git)"""
     results: Path = Path("results/table1")
     """tracked results folder: per-run small files, the table, the curves, the commands"""
-    baselines: Path | None = Path("results/results.json")
+    baselines: Path | None = EVALUATE_OUT / "results.json"
     """results.json of `cbfqp evaluate` whose methods (go-to-goal, ORCA, the filter, shipped
     policies) become extra rows, when the file exists (None: no such rows)"""
     baseline_methods: tuple[str, ...] | None = None

@@ -65,6 +65,7 @@ import math
 import re
 import shutil
 import time
+import typing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal, NoReturn
@@ -76,7 +77,8 @@ from tqdm import tqdm
 
 from cbfqp import CascadeFilter, FilterConfig, SafetyFilter
 from cbfqp.actions import ActionBounds
-from cbfqp.world_model import QuasiStaticModel
+from cbfqp.presets import LAYERS, build_layer
+from cbfqp.world_model import WorldModel
 from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
 from envs.files import atomic_path, check_output_dir, write_text_atomic
@@ -88,8 +90,6 @@ from models.checkpoint import (
     read_torch,
     tree_checksum,
 )
-from models.data import next_scan_in_frame
-from models.policies.td3 import TD3Policy
 from models.rl.networks import (
     Actor,
     NetConfig,
@@ -98,13 +98,17 @@ from models.rl.networks import (
     network_inputs,
     to_tensors,
 )
+from models.rl.policy import TD3Policy
 from models.rl.replay import Field, ReplayBuffer
 from models.rl.td3 import TD3, TD3Config, normalise_action, scale_action
 from models.rl.world_learner import WorldLearnerConfig, WorldModelLearner
-from models.world_model import DeepWorldModel
-from models.world_model import save_checkpoint as save_world_model
+from models.world.data import next_scan_in_frame
+from models.world.world_model import DeepWorldModel
+from models.world.world_model import save_checkpoint as save_world_model
 
-METHODS = ("rl", "rl_cbf_refine", "rl_cbf_joint", "fdmca", "mnds")
+MethodName = Literal["rl", "rl_cbf_refine", "rl_cbf_joint", "fdmca", "mnds"]
+METHODS: tuple[str, ...] = typing.get_args(MethodName)
+"""The training methods (the learned rows of Table I, :mod:`models.experiments.table1`)."""
 FILTERED = ("rl_cbf_refine", "rl_cbf_joint")
 CRITIC_ACTIONS: dict[str, Literal["nominal", "executed"]] = {"rl_cbf_joint": "nominal"}
 """The action the critic learns on by default, per method (absent: ``"executed"``, which is
@@ -165,7 +169,7 @@ def _check_number(name: str, value: Any, *, high: float = math.inf, positive: bo
 
 @dataclass
 class TrainConfig:
-    method: Literal["rl", "rl_cbf_refine", "rl_cbf_joint", "fdmca", "mnds"] = "rl_cbf_joint"
+    method: MethodName = "rl_cbf_joint"
     """rl: no filter; rl_cbf_refine: filter, env reward; rl_cbf_joint: filter, r_g + r_c;
     fdmca: no filter, env reward, 3 raw scans (1-D conv); mnds: no filter, env reward, 10
     stacked costmaps"""
@@ -211,7 +215,7 @@ class TrainConfig:
     """the filtered methods' safety layer: single = one SafetyFilter with the filter config
     below (the crowd-safe defaults; the committed Table I runs), cascade = the paper's
     formulation with the crowd-safe backstop (what goal+cbf evaluates), lean = the
-    least-intervening cascade (cbfqp.CascadeFilter.lean, the cbf-lean layer)"""
+    least-intervening cascade (cbfqp.presets.lean, the cbf-lean layer)"""
     filter: FilterConfig = field(default_factory=FilterConfig)
     """the config of the single-stage layer"""
     world_model: Literal["quasi_static", "deep"] = "quasi_static"
@@ -343,19 +347,17 @@ def prepare_env(config: TrainConfig) -> Any:
 
 
 def make_layer(
-    kind: str, filter_config: FilterConfig | None = None, world_model: Any = None
-) -> Any:
-    """The safety layer of a filtered method (``TrainConfig.layer``): the quasi-static model,
-    or ``world_model`` (the two cascades keep the quasi-static model in their backstop, as the
-    evaluated ``cbf-deep`` layer does). ``filter_config`` is the single filter's only."""
-    cascades = {"cascade": CascadeFilter.paper_with_backstop, "lean": CascadeFilter.lean}
-    if kind in cascades:
-        if world_model is None:
-            return cascades[kind]()
-        return cascades[kind]((world_model, QuasiStaticModel()))
-    if kind == "single":
-        return SafetyFilter(filter_config, world_model=world_model)
-    raise ValueError(f"unknown safety layer kind {kind!r}: cascade, lean or single")
+    kind: str, filter_config: FilterConfig | None = None, world_model: WorldModel | None = None
+) -> SafetyFilter | CascadeFilter:
+    """The safety layer of a filtered method: :func:`cbfqp.presets.build_layer` of ``kind``
+    (``TrainConfig.layer``: ``"single"``, ``"cascade"`` or ``"lean"``) on ``world_model``
+    (None: the quasi-static model; a cascade's backstop keeps it, as the evaluated
+    ``cbf-deep`` layer does). ``filter_config`` (``TrainConfig.filter``) is the single
+    filter's; the cascades do not use it. Raises :class:`cbfqp.exceptions.InputError` (a
+    ValueError) for an unknown ``kind``."""
+    preset = LAYERS.get(kind)
+    takes_config = preset is not None and preset.takes_config
+    return build_layer(kind, world_model, filter_config if takes_config else None)
 
 
 def replay_obs_fields(net: NetConfig) -> dict[str, Field]:
@@ -502,7 +504,7 @@ def _one_line(exc: BaseException) -> str:
 
 
 def save_policy(path: Path, agent: TD3, config: TrainConfig, progress: dict[str, Any]) -> None:
-    """The actor alone (what evaluation loads, :class:`models.policies.td3.TD3Policy`)."""
+    """The actor alone (what evaluation loads, :class:`models.rl.policy.TD3Policy`)."""
     info = {
         "method": config.method,
         "episodes": progress["episode"],

@@ -2,11 +2,11 @@
 
 Every robot step of a training episode gives one sample: the stacked obstacle maps and the
 velocity at ``t`` and the next scan rasterised in the robot frame at ``t`` (the target of
-:class:`models.world_model.WorldNet`, :func:`models.data.next_scan_in_frame`). The samples go
-into their own replay memory (a ring, maps bit-packed), and
+:class:`models.world.world_model.WorldNet`, :func:`models.world.data.next_scan_in_frame`). The
+samples go into their own replay memory (a ring, maps bit-packed), and
 :meth:`WorldModelLearner.update` takes one Adam step of the world model's loss
-(:func:`models.train_world_model.losses`: weighted BCE of the next occupancy) on a uniform
-batch. The network is the action-free variant ``"b"`` (:class:`models.world_model.
+(:func:`models.world.train_world_model.losses`: weighted BCE of the next occupancy) on a uniform
+batch. The network is the action-free variant ``"b"`` (:class:`models.world.world_model.
 ActionFreeWorldModel`), the shipped default; the filter reads the same network object, so
 every update is in the next filter call.
 """
@@ -20,9 +20,9 @@ import numpy as np
 import torch
 
 from models.rl.replay import Field
-from models.train_world_model import TrainConfig as WorldTrainConfig
-from models.train_world_model import losses
-from models.world_model import DEFAULT_CHECKPOINT, NetConfig, WorldNet, load_checkpoint
+from models.world.train_world_model import TrainConfig as WorldTrainConfig
+from models.world.train_world_model import losses
+from models.world.world_model import DEFAULT_CHECKPOINT, NetConfig, WorldNet, load_checkpoint
 
 
 @dataclass(frozen=True)

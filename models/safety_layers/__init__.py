@@ -12,8 +12,9 @@ evaluation (``cbfqp evaluate --methods goal+approach goal+brake``) serve them un
 
 Both scale the whole command ``(v, w)`` by one factor in ``[0, 1]`` and never steer; both
 read only the robot's own observation (the newest lidar scan, or the newest costmap's occupied
-cells: :mod:`models.safety_layers.common`). ``python -m models.safety_layers.bench`` times
-them against the CBF filter. Results: ``docs/practitioner_layers.md``.
+cells: :mod:`models.safety_layers.common`). ``cbfqp bench safety-layers``
+(:mod:`models.experiments.bench.safety_layers`) times them against the CBF filter. Results:
+``docs/practitioner_layers.md``.
 """
 
 from models.safety_layers.braking_limiter import BrakingLimiter, BrakingLimiterConfig

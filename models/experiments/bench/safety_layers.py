@@ -1,6 +1,6 @@
 """Latency of the practitioner's layers against the CBF filter, per call on one robot.
 
-``python -m models.safety_layers.bench [--samples 200] [--repeats 5] [--deep] [--quick]``
+``cbfqp bench safety-layers [--samples 200] [--repeats 5] [--deep] [--quick]``
 
 What is timed: one ``layer.filter(obs, action)`` call (validation included), wall clock by
 ``time.perf_counter`` around it, for each layer on the same inputs:
@@ -10,10 +10,10 @@ What is timed: one ``layer.filter(obs, action)`` call (validation included), wal
 * ``approach+zones``: the same plus the package's stop and slowdown polygons;
 * ``brake``: :class:`~models.safety_layers.BrakingLimiter` on the scan;
 * ``cbf``: the CBF filter as ``goal+cbf`` evaluates it
-  (:meth:`cbfqp.cascade.CascadeFilter.paper_with_backstop`, quasi-static model), on the
+  (:func:`cbfqp.presets.paper_with_backstop`, quasi-static model), on the
   64 x 64 costmap built from the same scans;
 * ``cbf-lean``: the least-intervening cascade of ``orca+cbf-lean``
-  (:meth:`cbfqp.cascade.CascadeFilter.lean`), on the same costmap;
+  (:func:`cbfqp.presets.lean`), on the same costmap;
 * ``cbf-single``: one default :class:`~cbfqp.safety_filter.SafetyFilter` (what
   ``cbfqp.filter`` runs, and the filter the joint TD3 policy was trained and is evaluated
   with), on the same costmap;
@@ -28,21 +28,22 @@ the fraction of inputs the layer changed, the median per robot of a batch of 8 i
 many times below the Collision Monitor README's 4.45 ms (stop / slowdown) and 4.93 ms
 (approach, polygon footprint) per 360-point scan the median is. Torch runs on one thread.
 
-Output: a markdown table on stdout, then, as the LAST line, one JSON object with every figure.
+Output: a markdown table on stdout, then, as the LAST line, one JSON object with every figure
+(:mod:`models.experiments.bench.__main__`).
 Timings are wall clock on whatever else the machine runs: compare figures of one run.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
-__all__ = ["NAV2_README_MS", "layers", "main", "record", "time_layers"]
+__all__ = ["NAV2_README_MS", "add_arguments", "layers", "record", "run", "time_layers"]
 
 NAV2_README_MS = {"stop/slowdown, 360-point scan": 4.45, "approach, 360-point scan": 4.93}
 """Per-frame processing time of the Nav2 Collision Monitor C++ node, ms, from its README
@@ -85,25 +86,21 @@ def record(samples: int, scenarios: Sequence[str] = ("dense_4", "circle_crossing
 
 def layers(deep: bool = False) -> dict[str, Any]:
     """The layers timed, by name (module docstring)."""
-    from cbfqp.cascade import CascadeFilter
-    from cbfqp.safety_filter import SafetyFilter
+    from cbfqp.presets import build_layer
     from models.safety_layers import BrakingLimiter, CollisionMonitor, CollisionMonitorConfig
 
     built: dict[str, Any] = {
         "approach": CollisionMonitor(),
         "approach+zones": CollisionMonitor(CollisionMonitorConfig.with_stop_and_slowdown()),
         "brake": BrakingLimiter(),
-        "cbf": CascadeFilter.paper_with_backstop(),
-        "cbf-lean": CascadeFilter.lean(),
-        "cbf-single": SafetyFilter(),
+        "cbf": build_layer("cascade"),
+        "cbf-lean": build_layer("lean"),
+        "cbf-single": build_layer("single"),
     }
     if deep:
-        from cbfqp.world_model import QuasiStaticModel
-        from models.world_model import DeepWorldModel
+        from models.world.world_model import DeepWorldModel
 
-        built["cbf-deep"] = CascadeFilter.paper_with_backstop(
-            (DeepWorldModel.load(), QuasiStaticModel())
-        )
+        built["cbf-deep"] = build_layer("cascade", DeepWorldModel.load())
     return built
 
 
@@ -169,16 +166,15 @@ def _table(stats: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line (module docstring)."""
-    parser = argparse.ArgumentParser(
-        prog="python -m models.safety_layers.bench", description=__doc__.splitlines()[0]
-    )
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
     parser.add_argument("--samples", type=int, default=200, help="recorded robot inputs")
     parser.add_argument("--repeats", type=int, default=5, help="timed passes over the inputs")
     parser.add_argument("--deep", action="store_true", help="also time the deep-model filter")
-    parser.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+    """Measure (module docstring); returns the JSON object and its markdown table."""
     if args.quick:
         args.samples, args.repeats = 16, 1
     import torch
@@ -186,24 +182,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(1)
     inputs = record(args.samples)
     stats = time_layers(layers(args.deep), inputs, args.repeats)
-    print(
+    tables = (
         f"### Latency per call, one robot ({len(inputs)} recorded inputs x {args.repeats} "
-        "passes; 360-beam scan / 64 x 64 costmap)\n"
+        "passes; 360-beam scan / 64 x 64 costmap)\n\n" + _table(stats)
     )
-    print(_table(stats))
-    print(
-        json.dumps(
-            {
-                "samples": len(inputs),
-                "repeats": args.repeats,
-                "quick": args.quick,
-                "nav2_readme_ms": NAV2_README_MS,
-                "layers": stats,
-            }
-        )
-    )
-    return 0
+    results = {
+        "samples": len(inputs),
+        "repeats": args.repeats,
+        "quick": bool(args.quick),
+        "nav2_readme_ms": NAV2_README_MS,
+        "layers": stats,
+    }
+    return results, tables
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from models.experiments.bench.__main__ import main
+
+    raise SystemExit(main(["safety-layers", *sys.argv[1:]]))

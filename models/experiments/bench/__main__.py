@@ -1,16 +1,22 @@
-"""``python -m cbfqp.bench <command> [options]``: every benchmark of the project, one entry point.
+"""``cbfqp bench <command> [options]`` (also ``python -m models.experiments.bench``): every
+benchmark of the project, one entry point.
 
 Commands (each module's docstring says what is measured and how):
-    env       simulator throughput, robot-steps/s with full observations, against ir-sim
-              (cbfqp.bench.env).
-    filter    wall time of the whole filter call, 1 robot and batches of 8, on random and on
-              recorded costmaps, against the timing anchor when present (cbfqp.bench.filter).
-    solvers   every QP backend on QPs recorded from simulator rollouts, whole-filter time, and
-              the QP path against the paper's augmented Lagrangian (cbfqp.bench.solvers).
-    world     the deep world model: prediction errors on held-out data and whole-filter
-              latency with each world model (cbfqp.bench.world).
-    scale     env step and filter time per step at N = 8, 64 and 256 robots, per robot and
-              against N = 8, reset and render times (cbfqp.bench.scale).
+    env            simulator throughput, robot-steps/s with full observations, against ir-sim
+                   (models.experiments.bench.env).
+    filter         wall time of the whole filter call, 1 robot and batches of 8, on random and
+                   on recorded costmaps, against the timing anchor when present (``--anchor``;
+                   models.experiments.bench.filter).
+    solvers        every QP backend on QPs recorded from simulator rollouts, whole-filter time,
+                   and the QP path against the paper's augmented Lagrangian
+                   (models.experiments.bench.solvers).
+    world          the deep world model: prediction errors on held-out data and whole-filter
+                   latency with each world model (models.experiments.bench.world).
+    scale          env step and filter time per step at N = 8, 64 and 256 robots, per robot and
+                   against N = 8, reset and render times (models.experiments.bench.scale).
+    safety-layers  latency of the practitioner's safety layers against the CBF filter, per call
+                   on one robot (models.experiments.bench.safety_layers).
+    td3-update     one TD3 update of each network variant (models.experiments.bench.td3_update).
 
 Options every command takes:
     --quick               tiny budget: a smoke test of the whole pipeline; its figures say
@@ -27,9 +33,6 @@ Options every command takes:
 Output: markdown tables on stdout, then, as the LAST line, one JSON object with every figure
 (progress bars and library chatter go to stderr). Timings are wall clock on whatever else the
 machine runs: compare figures of one run.
-
-This package composes cbfqp with the simulator (envs) and the learned models (models); the
-filter itself never imports them.
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ DOCS_PATH = Path("docs/benchmarks.md")
 
 
 def command_line(argv: Sequence[str]) -> str:
-    """The ``python -m cbfqp.bench`` command of ``argv`` without the output options
+    """The ``cbfqp bench`` command of ``argv`` without the output options
     (``--json PATH``, ``--write-docs [PATH]``): what reproduces the figures."""
     kept: list[str] = []
     k = 0
@@ -60,7 +63,7 @@ def command_line(argv: Sequence[str]) -> str:
         if arg != "--write-docs" and not arg.startswith(("--json=", "--write-docs=")):
             kept.append(arg)
         k += 1
-    return "python -m cbfqp.bench " + shlex.join(kept)
+    return "cbfqp bench " + shlex.join(kept)
 
 
 def _docs_section(argv: Sequence[str], quick: bool, tables: str) -> str:
@@ -70,15 +73,17 @@ def _docs_section(argv: Sequence[str], quick: bool, tables: str) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv``, run one benchmark, print its tables and its JSON line; exit status."""
-    from cbfqp.bench import env as env_bench
-    from cbfqp.bench import filter as filter_bench
-    from cbfqp.bench import scale as scale_bench
-    from cbfqp.bench import solvers as solvers_bench
-    from cbfqp.bench import world as world_bench
+    from models.experiments.bench import env as env_bench
+    from models.experiments.bench import filter as filter_bench
+    from models.experiments.bench import safety_layers as safety_layers_bench
+    from models.experiments.bench import scale as scale_bench
+    from models.experiments.bench import solvers as solvers_bench
+    from models.experiments.bench import td3_update as td3_bench
+    from models.experiments.bench import world as world_bench
 
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(
-        prog="python -m cbfqp.bench",
+        prog="cbfqp bench",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -89,6 +94,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "solvers": solvers_bench,
         "world": world_bench,
         "scale": scale_bench,
+        "safety-layers": safety_layers_bench,
+        "td3-update": td3_bench,
     }
     for name, module in modules.items():
         sub = commands.add_parser(name, help=module.__doc__.splitlines()[0])
@@ -105,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         module.add_arguments(sub)
     args = parser.parse_args(argv)
     results, tables = modules[args.command].run(args)
-    from cbfqp.bench.report import write_json, write_section
+    from models.experiments.bench.report import write_json, write_section
 
     if args.write_docs is not None:
         section = _docs_section(argv, args.quick, tables)

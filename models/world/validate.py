@@ -17,7 +17,7 @@ the next speed, they give the true ``h_next`` on the current grid (the quasi-sta
   recorded action (``min h_next_true < (1 - alpha) min h``), the fraction the model's conditions
   did not flag.
 
-``python -m models.validate [--data DIR] [--checkpoint PT] [--checkpoint-a PT] [--json]``; the
+``python -m models.world.validate [--data DIR] [--checkpoint PT] [--checkpoint-a PT] [--json]``; the
 last line printed is JSON.  ``--figure PATH`` saves bars (and ``<PATH stem>_example.png``, one
 predicted map next to the truth).
 """
@@ -36,7 +36,7 @@ from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
 from cbfqp.world_model import QuasiStaticModel, QuasiStaticPrepared, WorldModel
 from envs.files import atomic_path
-from models.data import load_shards
+from models.world.data import load_shards
 
 
 def true_h_next(
@@ -146,7 +146,7 @@ def validate(
     seed: int = 0,
 ) -> dict[str, Any]:
     """Metrics per scenario and model (module docstring); ``per_scenario`` rows drawn each."""
-    from models.world_model import DeepWorldModel
+    from models.world.world_model import DeepWorldModel
 
     all_rows = load_shards(data)
     barrier = CostmapBarrier()
@@ -222,7 +222,7 @@ def plot_example(model: Any, data: str | Path, path: str | Path, scenario: str =
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m models.validate`` (module docstring); returns the exit status."""
+    """``python -m models.world.validate`` (module docstring); returns the exit status."""
     parser = argparse.ArgumentParser(description="Deep vs quasi-static world model, per scenario.")
     parser.add_argument("--data", default="data/world_model/val", help="validation shards")
     parser.add_argument("--checkpoint", default=None, help="variant-b checkpoint (default shipped)")
@@ -241,7 +241,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.data, args.checkpoint, args.checkpoint_a, args.per_scenario, args.references
     )
     if args.figure:
-        from models.world_model import DeepWorldModel
+        from models.world.world_model import DeepWorldModel
 
         plot(results, args.figure)
         example = Path(args.figure).with_name(Path(args.figure).stem + "_example.png")

@@ -1,7 +1,7 @@
 """Time one TD3 update of the navigation networks, for the trunk variants that
 ``docs/training.md`` compares (the CPU levers: pooling, a trunk per critic head, 3-D convolutions).
 
-``python -m models.rl.update_bench [--batch 64] [--repeats 40] [--threads 1]`` prints, per
+``cbfqp bench td3-update [--batch 64] [--repeats 40] [--threads 1]`` prints, per
 variant, the median wall time of :meth:`models.rl.td3.TD3.update` on a random batch of binary
 maps (ms) and its ratio to the default network, all in one process so the ratios compare.
 """
@@ -9,8 +9,9 @@ maps (ms) and its ratio to the default network, all in one process so the ratios
 from __future__ import annotations
 
 import argparse
+import sys
 import time
-from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -50,22 +51,47 @@ def update_ms(net: NetConfig, batch: int = 64, repeats: int = 40, seed: int = 0)
     return float(np.median(times) * 1e3)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--batch", type=int, default=64, help="batch size (default 64)")
-    parser.add_argument("--repeats", type=int, default=40, help="timed updates per variant")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    args = parser.parse_args(argv)
-    if min(args.batch, args.repeats, args.threads) < 1:
-        parser.error("--batch, --repeats and --threads must be >= 1")
+def _positive(text: str) -> int:
+    """An integer >= 1 (``--batch``, ``--repeats``, ``--threads``)."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
+    parser.add_argument("--batch", type=_positive, default=64, help="batch size (default 64)")
+    parser.add_argument("--repeats", type=_positive, default=40, help="timed updates per variant")
+    parser.add_argument("--threads", type=_positive, default=1, help="torch threads (default 1)")
+
+
+def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+    """Measure (module docstring); returns the JSON object and its markdown table."""
+    if args.quick:
+        args.batch, args.repeats = min(args.batch, 4), min(args.repeats, 2)
     torch.set_num_threads(args.threads)
+    variants: dict[str, dict[str, float]] = {}
     base = None
     for name, net in VARIANTS.items():
         ms = update_ms(net, args.batch, args.repeats)
         base = base or ms
-        print(f"{name:45s} {ms:8.1f} ms  {ms / base:4.2f}x")
-    return 0
+        variants[name] = {"update_ms": ms, "ratio": ms / base}
+    lines = [
+        f"### One TD3 update (batch {args.batch}, median of {args.repeats}, "
+        f"{args.threads} torch thread(s))",
+        "",
+        "| network | median ms | against the default |",
+        "|---|---|---|",
+    ]
+    for name, v in variants.items():
+        lines.append(f"| {name} | {v['update_ms']:.1f} | {v['ratio']:.2f}x |")
+    results = {"batch": args.batch, "repeats": args.repeats, "threads": args.threads,
+               "quick": bool(args.quick), "variants": variants}  # fmt: skip
+    return results, "\n".join(lines)
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from models.experiments.bench.__main__ import main
+
+    raise SystemExit(main(["td3-update", *sys.argv[1:]]))

@@ -1,6 +1,6 @@
 """Extra rows of the practitioner-layer comparison, outside the method registry.
 
-``python -m models.safety_layers.variants --out DIR [--seeds 20] [--scenarios ...]``
+``python -m models.experiments.safety_layer_variants --out DIR [--seeds 20] [--scenarios ...]``
 
 Runs these setups with the evaluation runner of ``cbfqp evaluate``
 (:func:`models.experiments.evaluation.evaluate`, same seeds, same per-round files, resumable),
@@ -14,7 +14,8 @@ writing ``DIR/<variant>/<scenario>/``:
 
 (ORCA through the filter is the registered ``orca+cbf`` / ``orca+cbf-deep``.) Neither is a
 registered method (``cbfqp evaluate`` runs the registry, whose practitioner layers use
-the published defaults); ``python -m models.safety_layers.report DIR`` reads the folders alike.
+the published defaults); ``python -m models.experiments.safety_layer_report DIR`` reads the
+folders alike.
 """
 
 from __future__ import annotations
@@ -49,12 +50,12 @@ def make_variant(name: str) -> tuple[str, str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line (module docstring)."""
-    from cbfqp.cli import DEFAULT_SCENARIOS, parse_seeds
+    from models.experiments.cli import DEFAULT_SCENARIOS, parse_seeds
     from models.experiments.evaluation import evaluate
     from models.experiments.methods import SafetyLayerWrapper
     from models.policies import make_policy
 
-    parser = argparse.ArgumentParser(prog="python -m models.safety_layers.variants")
+    parser = argparse.ArgumentParser(prog="python -m models.experiments.safety_layer_variants")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--seeds", type=parse_seeds, default=range(20))
     parser.add_argument("--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS))

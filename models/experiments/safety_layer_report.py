@@ -1,6 +1,7 @@
 """The comparison table of ``docs/practitioner_layers.md`` from a ``cbfqp evaluate`` folder.
 
-``python -m models.safety_layers.report RESULTS_DIR [--bench BENCH.json] [--methods ...]``
+``python -m models.experiments.safety_layer_report RESULTS_DIR [--bench BENCH.json]
+[--methods ...]``
 
 Reads ``RESULTS_DIR/<method>/<scenario>/summary.json`` (success, collision and timeout rates,
 done time: the mean episode duration) and the per-step logs of
@@ -8,9 +9,9 @@ done time: the mean episode duration) and the per-step logs of
 ``|a* - a_nom|`` (the Euclidean norm over ``(v, w)`` of :mod:`models.experiments.evaluation`,
 m/s and rad/s added as numbers) over the robot-steps of robots still driving (steps before
 the robot arrived or collided; a robot that is done stays in the log but its action is
-ignored by the env). With ``--bench`` (a file with the JSON line of ``python -m
-models.safety_layers.bench``, e.g. its saved stdout) each layer's median latency per call is
-added.
+ignored by the env). With ``--bench`` (a file with the JSON line of ``cbfqp bench
+safety-layers``, e.g. its saved stdout or its ``--json`` file) each layer's median latency per
+call is added.
 
 Output: a markdown table (rows method, one column group per scenario) on stdout, then, as the
 LAST line, one JSON object with every figure.
@@ -153,7 +154,7 @@ def read_bench(path: Path) -> dict[str, Any]:
         raise SystemExit(f"--bench {path}: cannot read it ({exc.strerror})") from None
     lines = [line for line in text.splitlines() if line.lstrip().startswith("{")]
     if not lines:
-        raise SystemExit(f"--bench {path}: no JSON line (of python -m models.safety_layers.bench)")
+        raise SystemExit(f"--bench {path}: no JSON line (of cbfqp bench safety-layers)")
     try:
         layers = json.loads(lines[-1])["layers"]
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
@@ -165,9 +166,9 @@ def read_bench(path: Path) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line (module docstring)."""
-    parser = argparse.ArgumentParser(prog="python -m models.safety_layers.report")
+    parser = argparse.ArgumentParser(prog="python -m models.experiments.safety_layer_report")
     parser.add_argument("results_dir", type=Path)
-    parser.add_argument("--bench", type=Path, help="JSON line of models.safety_layers.bench")
+    parser.add_argument("--bench", type=Path, help="JSON line of cbfqp bench safety-layers")
     parser.add_argument("--methods", nargs="+", help="rows, in this order (default: all)")
     args = parser.parse_args(argv)
     rows = collect(args.results_dir, args.methods)

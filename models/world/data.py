@@ -21,7 +21,8 @@ scenario_names str [S]          scenario names
 
 Behaviours (one per episode, mixed by ``CollectConfig.mix``): ``goal`` (GoToGoalPolicy + noise),
 ``random`` (smoothly varying random commands), ``orca`` (ORCAPolicy), ``filtered`` (GoToGoal
-through ``cbfqp.safety_filter`` with the quasi-static model).  ``python -m models.data --help``.
+through ``cbfqp.safety_filter`` with the quasi-static model).
+``python -m models.world.data --help``.
 """
 
 from __future__ import annotations
@@ -225,7 +226,7 @@ def collect(config: CollectConfig, out_dir: str | Path, *, progress: bool = True
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m models.data``: collect shards into ``--out``; returns the exit status."""
+    """``python -m models.world.data``: collect shards into ``--out``; returns the exit status."""
     parser = argparse.ArgumentParser(description="Collect world-model transitions (npz shards).")
     parser.add_argument("--out", default="data/world_model", help="output directory")
     parser.add_argument("--scenarios", nargs="+", default=list(CollectConfig.scenarios))

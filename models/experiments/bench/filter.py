@@ -1,6 +1,6 @@
 """Whole-filter benchmark: wall time of ``SafetyFilter.filter`` for 1 robot and batches of 8.
 
-``python -m cbfqp.bench filter [--quick] [--cache rec.npz] [--rounds 0 1 ...]``
+``cbfqp bench filter [--quick] [--cache rec.npz] [--rounds 0 1 ...]``
 
 What is timed: one call of :meth:`cbfqp.safety_filter.SafetyFilter.filter` (what ``cbfqp.filter(obs,
 action)`` runs, validation and the dense outputs included) with the quasi-static model and the
@@ -11,9 +11,9 @@ clock by ``time.perf_counter`` around the call, on two sets of inputs:
   uniformly at random, velocity ``(v, w)`` and nominal action uniform in the action box
   (seeded, ``--cases`` of each size);
 * ``recorded``: robot observations and go-to-goal nominal actions recorded from simulator
-  rollouts (:func:`cbfqp.bench.solvers.record`; ``dense_4`` and ``empty_8`` by default, reused
-  from ``--cache``), pooled over robots: single robots, and batches of 8 consecutive robots of
-  the pool.
+  rollouts (:func:`models.experiments.bench.solvers.record`; ``dense_4`` and ``empty_8`` by
+  default, reused from ``--cache``), pooled over robots: single robots, and batches of 8
+  consecutive robots of the pool.
 
 Every case is run ``--repeats`` times after one warm-up pass. Reported per setting and input
 set: median and p90 of the call time (us) for 1 robot and for a batch of 8, the batch figures
@@ -22,17 +22,18 @@ backend time (``FilterResult.solve_time_s``) of a call. Torch threads are fixed
 (``--threads``) although the quasi-static model does not use torch. The machine may be
 shared: compare medians and ratios within one run.
 
-Timing anchor: ``shared/bench/proto_filter.py`` next to the repository (``ANCHOR_PATH``), a
-plain numpy quasi-static filter (one robot, no re-linearisation, no dense outputs, no
-validation; :func:`anchor`). Per setting, on the anchor's own maps (its ``random_cases()``:
-200 maps of 50-600 random cells, the velocity and nominal action of each case), every call of
-ours is followed by the anchor on the same map(s) in the same process (``--repeats`` passes,
-``--anchor-cases`` maps, batches of 8 consecutive maps): median us per robot of ours and of the
-anchor, and their ratio. Without the file the output says so and the JSON has
-``"anchor": null``.
+Timing anchor (optional): the file ``--anchor PATH``, else the file named by the environment
+variable ``CBFQP_BENCH_ANCHOR``, else ``../shared/bench/proto_filter.py`` beside the
+repository's folder (:data:`ANCHOR_PATH`), when it exists: a plain numpy quasi-static filter
+(one robot, no re-linearisation, no dense outputs, no validation; :func:`anchor`). Per
+setting, on the anchor's own maps (its ``random_cases()``: 200 maps of 50-600 random cells,
+the velocity and nominal action of each case), every call of ours is followed by the anchor on
+the same map(s) in the same process (``--repeats`` passes, ``--anchor-cases`` maps, batches of
+8 consecutive maps): median us per robot of ours and of the anchor, and their ratio. Without
+the file the output says so and the JSON has ``"anchor": null``.
 
 Output: markdown tables, then, as the LAST line, one JSON object with every figure
-(:mod:`cbfqp.bench.__main__`).
+(:mod:`models.experiments.bench.__main__`).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.util
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -51,9 +53,11 @@ import numpy as np
 from cbfqp.config import FilterConfig
 
 __all__ = [
+    "ANCHOR_ENV",
     "ANCHOR_PATH",
     "add_arguments",
     "anchor",
+    "anchor_path",
     "random_cases",
     "recorded_cases",
     "report",
@@ -64,8 +68,20 @@ __all__ = [
 
 Case = tuple[dict[str, np.ndarray], np.ndarray]
 BATCH = 8
-#: The timing anchor, ``shared/bench`` next to the repository root (module docstring).
-ANCHOR_PATH = Path(__file__).resolve().parents[2].parent / "shared" / "bench" / "proto_filter.py"
+ANCHOR_ENV = "CBFQP_BENCH_ANCHOR"
+"""Environment variable naming the timing anchor's file when ``--anchor`` is not given."""
+ANCHOR_PATH = Path(__file__).resolve().parents[3].parent / "shared" / "bench" / "proto_filter.py"
+"""The default timing anchor: ``../shared/bench/proto_filter.py`` beside the repository's
+folder (module docstring); used when it exists."""
+
+
+def anchor_path(given: Path | None = None) -> Path:
+    """The timing anchor's file: ``given`` (``--anchor``), else ``$CBFQP_BENCH_ANCHOR``, else
+    :data:`ANCHOR_PATH`. The file may be missing (then the bench runs without the anchor)."""
+    if given is not None:
+        return given
+    from_env = os.environ.get(ANCHOR_ENV)
+    return Path(from_env) if from_env else ANCHOR_PATH
 
 
 def random_cases(config: FilterConfig, count: int, batch: int, seed: int) -> list[Case]:
@@ -91,8 +107,8 @@ def _single(obs: dict[str, np.ndarray], action: np.ndarray) -> Case:
 
 
 def recorded_cases(rec: Any, count: int, batch: int) -> list[Case]:
-    """Up to ``count`` inputs of ``batch`` robots from a :class:`~cbfqp.bench.solvers.Recording`,
-    evenly spread over its robot-steps."""
+    """Up to ``count`` inputs of ``batch`` robots from a
+    :class:`~models.experiments.bench.solvers.Recording`, evenly spread over its robot-steps."""
     costmap = np.concatenate(rec.costmap).astype(np.float32)
     velocity = np.concatenate(rec.velocity).astype(np.float32)
     nominal = np.concatenate(rec.nominal)
@@ -187,7 +203,7 @@ def time_against_anchor(
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones come from :mod:`cbfqp.bench.__main__`)."""
+    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
     parser.add_argument("--cases", type=int, default=300, help="inputs per set and size")
     parser.add_argument("--repeats", type=int, default=3, help="timed passes over the inputs")
     parser.add_argument("--rounds", type=int, nargs="+", default=[0],
@@ -197,6 +213,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=300, help="env steps per rollout")
     parser.add_argument("--cache", type=Path, default=None, help=".npz of the recording")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--anchor", type=Path, default=None, metavar="PATH",
+                        help=f"timing anchor file (default: ${ANCHOR_ENV}, else {ANCHOR_PATH} "
+                        "when it exists)")  # fmt: skip
     parser.add_argument("--anchor-cases", type=int, default=200,
                         help="anchor maps (of its random_cases) per setting")  # fmt: skip
 
@@ -236,8 +255,8 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
     """Measure (module docstring); returns the JSON object and its markdown tables."""
     import torch
 
-    from cbfqp.bench.solvers import load_or_record
     from cbfqp.safety_filter import SafetyFilter
+    from models.experiments.bench.solvers import load_or_record
 
     torch.set_num_threads(args.threads)
 
@@ -246,7 +265,8 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
         args.cases, args.repeats = min(args.cases, 8), 1
         args.scenarios, args.seeds, args.steps = args.scenarios[:1], args.seeds[:1], 12
         args.anchor_cases = min(args.anchor_cases, 2 * BATCH)
-    proto = anchor(ANCHOR_PATH)
+    path = anchor_path(args.anchor)
+    proto = anchor(path)
     rec = load_or_record(args, config)
     inputs = {
         size: {
@@ -263,7 +283,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
             "scenarios": sorted(set(rec.scenario)),
             "threads": args.threads,
             "quick": bool(args.quick),
-            "anchor_path": str(ANCHOR_PATH),
+            "anchor_path": str(path),
         },
         "filter": {},
         "anchor": None if proto is None else {},

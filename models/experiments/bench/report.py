@@ -1,8 +1,8 @@
 """Output shared by every benchmark: markdown tables, the JSON file and the docs section.
 
 A benchmark's ``run(args)`` returns its results (a JSON-serialisable dict) and its markdown
-tables; :mod:`cbfqp.bench.__main__` prints both, writes the JSON object to ``--json PATH`` and
-replaces the benchmark's section of ``docs/benchmarks.md`` on ``--write-docs``
+tables; :mod:`models.experiments.bench.__main__` prints both, writes the JSON object to
+``--json PATH`` and replaces the benchmark's section of ``docs/benchmarks.md`` on ``--write-docs``
 (:func:`write_section`).
 """
 

@@ -86,14 +86,14 @@ from models.checkpoint import (
     read_torch,
     tree_checksum,
 )
-from models.geometry import bilinear_sample, ego_motion_torch, smooth_barrier_torch
+from models.world.geometry import bilinear_sample, ego_motion_torch, smooth_barrier_torch
 
 #: Checkpoint header written by :func:`save_checkpoint` and checked by :func:`load_checkpoint`.
 CHECKPOINT_FORMAT = "cbfqp-world-model"
 #: 3: adds ``checksum``, the SHA-256 of the weights (2 had none; such files are refused).
 CHECKPOINT_VERSION = 3
 #: Shipped checkpoint (``DeepWorldModel.load()`` with no path).
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "world_model.pt"
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "world_model.pt"
 REFERENCES = ("nearest", "raw", "softmin")
 
 
@@ -223,7 +223,7 @@ def load_checkpoint(path: str | Path) -> tuple[WorldNet, dict[str, Any]]:
     blob = read_torch(path, "world-model checkpoint")
     check_header(
         path, blob, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, f"{CHECKPOINT_FORMAT!r} checkpoint",
-        "retrain with `python -m models.train_world_model`",
+        "retrain with `python -m models.world.train_world_model`",
     )  # fmt: skip
     state_dict = _checked_state_dict(path, blob)
     try:
@@ -378,12 +378,6 @@ class DeepWorldModel:
         considered cells, before the ``"softmin"`` reduction."""
         raise NotImplementedError
 
-    def predict_cells(
-        self, prepared: Any, action: np.ndarray, *, jacobian: bool = True
-    ) -> CellPrediction:
-        """:meth:`predict` on the considered cells only (the filter's fast path)."""
-        return cells_from_dense(self.predict(prepared, action, jacobian=jacobian))
-
     # ----------------------------------------------------------------- helpers
     def _reference(
         self, h_now: np.ndarray, occupied: np.ndarray, free_cells: np.ndarray, cfg: FilterConfig
@@ -533,10 +527,16 @@ class ActionFreeWorldModel(DeepWorldModel):
         self, prepared: ActionFreePrepared, action: np.ndarray, *, jacobian: bool = True
     ) -> CellPrediction:
         """:meth:`predict` on the considered cells only, computed on those cells alone (with
-        ``"softmin"``: extracted from the dense prediction), then the distance-floor rows."""
-        if self.reference == "softmin":
-            return super().predict_cells(prepared, action, jacobian=jacobian)
+        ``"softmin"``: extracted from the dense prediction), then the distance-floor rows (the
+        quasi-static model's, on the cells observed now: a
+        :class:`~cbfqp.world_model.CellWorldModel` brings its own)."""
         cells = self._qs.predict_cells(prepared.cells, action, jacobian=jacobian)
+        if self.reference == "softmin":
+            return _with_floor_rows(
+                cells_from_dense(self.predict(prepared, action, jacobian=jacobian)),
+                cells,
+                prepared.cells.rows.weight == 0.0,
+            )
         q = prepared.p_cells[prepared.cells.selected]
         m = q.size  # the distance-floor rows follow, on cells observed now (q = 1)
         r_max = prepared.config.r_max
@@ -548,6 +548,26 @@ class ActionFreeWorldModel(DeepWorldModel):
             jac = jac.copy()
             jac[:m] *= q[:, None]
         return CellPrediction(cells.robot, cells.cell, cells.h, h_next, jac)
+
+
+def _with_floor_rows(
+    cells: CellPrediction, rows: CellPrediction, floor: np.ndarray
+) -> CellPrediction:
+    """``cells`` followed by the rows of ``rows`` flagged ``floor [R]``, sorted by robot (the
+    order the filter takes; stable, so each robot keeps its barrier rows first)."""
+    parts = [cells.robot, rows.robot[floor]]
+    robot = np.concatenate(parts)
+    order = np.argsort(robot, kind="stable")
+    jac = None
+    if cells.jacobian is not None and rows.jacobian is not None:
+        jac = np.concatenate([cells.jacobian, rows.jacobian[floor]])[order]
+    return CellPrediction(
+        robot[order],
+        np.concatenate([cells.cell, rows.cell[floor]])[order],
+        np.concatenate([cells.h, rows.h[floor]])[order],
+        np.concatenate([cells.h_next, rows.h_next[floor]])[order],
+        jac,
+    )
 
 
 class ActionInputWorldModel(DeepWorldModel):

@@ -1,6 +1,6 @@
 """Solver benchmark: QP backends, whole filter, and the QP path against the ALM path.
 
-``python -m cbfqp.bench solvers [--quick] [--cache rec.npz]``
+``cbfqp bench solvers [--quick] [--cache rec.npz]``
 
 1. Recording. The gymnasium team env (``dense_4`` and ``empty_8``) is rolled out under the
    go-to-goal policy (:class:`models.policies.go_to_goal.GoToGoalPolicy`, default gains) as the
@@ -33,7 +33,7 @@
    problem (eps = 0) is feasible (the linear penalty is then not exact).
 
 Output: a markdown report, then, as the LAST line, one JSON object with every figure
-(:mod:`cbfqp.bench.__main__`). Progress
+(:mod:`models.experiments.bench.__main__`). Progress
 bars (tqdm) go to stderr. Torch threads are set (``--threads``, default 2) in case a torch world
 model is used. Timings are wall clock on a shared machine: compare medians and ratios of one run.
 """
@@ -54,10 +54,10 @@ import numpy as np
 from cbfqp import solvers
 from cbfqp.alm import ALMSettings, nonlinear_violation, solve_alm
 from cbfqp.barrier import CostmapBarrier
-from cbfqp.bench.report import markdown_table
 from cbfqp.config import FilterConfig
 from cbfqp.qp import CBFQP, build_qp
 from cbfqp.world_model import QuasiStaticModel
+from models.experiments.bench.report import markdown_table
 
 __all__ = ["Recording", "add_arguments", "record", "report", "run"]
 
@@ -356,7 +356,7 @@ def report(results: dict[str, Any]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones come from :mod:`cbfqp.bench.__main__`)."""
+    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
     parser.add_argument("--scenarios", nargs="+", default=["dense_4", "empty_8"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--steps", type=int, default=300, help="env steps per rollout")

@@ -1,6 +1,6 @@
 """Scaling to hundreds of robots: env step and filter time per step at N = 8, 64 and 256.
 
-``python -m cbfqp.bench scale [--quick] [--steps S] [--scenarios ...] [--render-frames F]``
+``cbfqp bench scale [--quick] [--steps S] [--scenarios ...] [--render-frames F]``
 
 For each scenario (default ``empty_8``, ``swarm_64``, ``swarm_256``: 8, 64 and 256 robots at the
 same density, 12.5 m^2 of arena per robot) one run of ``--steps`` control steps from a reset
@@ -20,7 +20,7 @@ steps. Every step, wall clock by ``time.perf_counter``:
 
 Reported per N: the median and p90 of each (medians only in CPU time), the median total per
 robot (``total_us_per_robot``, also for the env and the filter alone, and in CPU time),
-``per_robot_ratio`` (median total per robot over that of the smallest N; the issue's target is
+``per_robot_ratio`` (median total per robot over that of the smallest N; the scaling goal is
 at most 1.5 at 256 against 8) and ``per_robot_ratio_cpu`` (the same in CPU time), the fraction
 of robot-steps the filter changed, the median ``reset_ms`` of the resets, and ``render_ms`` /
 ``render_cpu_ms``, the median wall and CPU time of ``--render-frames`` frames of
@@ -31,7 +31,7 @@ runs: compare figures of one run, and on a loaded machine read the CPU times too
 
 ``--quick`` runs 3 steps after 1 warm-up step and renders 1 frame: a smoke test.
 
-The JSON object (last line, see :mod:`cbfqp.bench.__main__`) is keyed by N::
+The JSON object (last line, see :mod:`models.experiments.bench.__main__`) is keyed by N::
 
     {"8": {"env_step_ms": ..., "filter_ms": ..., "total_ms": ..., ...}, "64": {...},
      "256": {...}, "meta": {...}}
@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from cbfqp.bench.report import markdown_table
+from models.experiments.bench.report import markdown_table
 
 __all__ = ["add_arguments", "bench_scenario", "report", "run"]
 
@@ -138,7 +138,7 @@ def bench_scenario(
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones come from :mod:`cbfqp.bench.__main__`)."""
+    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
     parser.add_argument(
         "--scenarios",
         nargs="+",

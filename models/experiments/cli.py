@@ -1,7 +1,9 @@
 """The ``cbfqp`` command line: ``cbfqp evaluate`` (Table I), ``cbfqp train`` (a TD3 policy),
 ``cbfqp table1`` (the Table I reproduction: train, evaluate and report every learned method;
 :mod:`models.experiments.table1`), ``cbfqp figures`` (the README's figures,
-:mod:`models.experiments.figures`) and ``cbfqp demo`` (one GIF).
+:mod:`models.experiments.figures`), ``cbfqp demo`` (one GIF) and ``cbfqp bench
+env|filter|solvers|world|scale|safety-layers|td3-update`` (the benchmarks,
+:mod:`models.experiments.bench`; also ``python -m models.experiments.bench``).
 
 ``cbfqp evaluate`` with no arguments runs the evaluation protocol of ``docs/conventions.md``
 (20 rounds, seeds 0..19) for the methods of :data:`models.experiments.methods.DEFAULT_METHODS`
@@ -10,7 +12,8 @@ shipped deep world model, and the shipped joint TD3 policy through its filter; `
 all``: every method of :data:`~models.experiments.methods.METHODS`, the practitioner layers
 included) on ``sparse_4``, ``dense_4``, ``empty_8`` and circle crossing with 8 and 16 robots
 (``circle_crossing``, ``circle_crossing_16``), prints a Table I-style markdown table and writes
-under ``results/``:
+under ``--out`` (default ``runs/evaluate/``, scratch output that git ignores; ``results/`` holds
+only the committed, curated results):
 
 * ``<method>/<scenario>/`` per setup, ``<scenario>`` being the built-in name or the file stem of
   a TOML path: ``summary.json``, ``robots.csv`` and ``episodes/`` (one file per finished round,
@@ -29,9 +32,9 @@ line on stderr, ``cbfqp <command>: <the option and value>: <the problem>``, and 
 status 2, leaving ``--out`` as it was; so do the parser's own errors. ``cbfqp train`` does the
 same (:func:`models.rl.train.main`). An error during a run is a bug and keeps its traceback.
 
-This module imports only the standard library at import time: ``envs`` and ``models`` (which
-need the simulator) are imported inside the commands and the parser (the method registry,
-itself standard-library only), so ``cbfqp`` itself stays simulator-free.
+This module imports only the standard library at import time: the simulator (``envs``) and the
+rest of ``models`` are imported inside the commands and the parser (the method registry, itself
+standard-library only), so ``cbfqp --help`` loads neither gymnasium nor torch.
 """
 
 from __future__ import annotations
@@ -50,7 +53,15 @@ from typing import Any, NoReturn
 __all__ = ["DEFAULT_SCENARIOS", "main", "parse_seeds"]
 
 DEFAULT_SCENARIOS = ("sparse_4", "dense_4", "empty_8", "circle_crossing", "circle_crossing_16")
-"""The paper's three evaluation scenarios and circle crossing with N = 8 and N = 16 robots."""
+"""The paper's three evaluation scenarios and circle crossing with N = 8 and N = 16 robots: the
+default of ``cbfqp evaluate`` and the columns of Table I
+(:data:`models.experiments.table1.EVAL_SCENARIOS` is this tuple)."""
+
+EVALUATE_OUT = Path("runs/evaluate")
+"""Default ``cbfqp evaluate --out``: scratch output, ignored by git."""
+
+DEMO_OUT = Path("runs/demo.gif")
+"""Default ``cbfqp demo --out``."""
 
 _GIF_SETUP = ("goal+cbf", "dense_4", 0)
 """(method, scenario, seed) of the episode recorded as a GIF and a trajectory plot."""
@@ -422,7 +433,11 @@ def _parser() -> argparse.ArgumentParser:
         help="one round per seed: N = seeds 0..N-1, A:B = seeds A..B-1, A,B,C = those seeds "
         "(default: 20)",
     )
-    ev.add_argument("--out", default="results", help="results directory (resumable)")
+    ev.add_argument(
+        "--out",
+        default=str(EVALUATE_OUT),
+        help="results directory (resumable; default: %(default)s)",
+    )
     ev.add_argument("--no-gif", action="store_true", help="skip the episode GIF and plot")
     ev.add_argument(
         "--fresh", action="store_true", help="rerun every round instead of resuming from --out"
@@ -452,15 +467,43 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", default="dense_4")
     demo.add_argument("--method", default="goal+cbf", choices=list(METHODS))
     demo.add_argument("--seed", type=_seed, default=0, help="reset seed, >= 0 (default: 0)")
-    demo.add_argument("--out", default="results/demo.gif", help=".gif or .mp4 path")
+    demo.add_argument(
+        "--out", default=str(DEMO_OUT), help=".gif or .mp4 path (default: %(default)s)"
+    )
     demo.add_argument("--fps", type=_positive_number, default=10.0, help="frames per second")
     demo.set_defaults(func=_cmd_demo)
+    sub.add_parser(
+        "bench",
+        add_help=False,
+        help="the benchmarks: cbfqp bench env|filter|solvers|world|scale|safety-layers|"
+        "td3-update [--quick] [--json PATH] [--write-docs [PATH]] (`cbfqp bench --help`)",
+    )
     return parser
 
 
+_EXTRAS_MODULES = frozenset({
+    "gymnasium", "pettingzoo", "PIL", "imageio", "imageio_ffmpeg", "matplotlib", "torch", "tqdm",
+    "pyrvo", "tyro", "tensorboard", "osqp", "quadprog", "proxsuite", "highspy", "scs", "cvxpy",
+    "irsim",
+})  # fmt: skip
+"""Top-level modules of the extras' packages (pyproject): missing, the command says which
+install it needs instead of a traceback."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``cbfqp`` console script; returns the exit status."""
+    """Entry point of the ``cbfqp`` console script; returns the exit status (2, with one line
+    on stderr, when a package of the extras is not installed: ``pip install 'cbfqp[all]'``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _main(argv)
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").split(".")[0] not in _EXTRAS_MODULES:
+            raise
+        command = argv[0] if argv else "cbfqp"
+        return _fail(command, f"needs {exc.name}, which is not installed: pip install 'cbfqp[all]'")
+
+
+def _main(argv: list[str]) -> int:
     if argv[:1] == ["train"]:  # its typed config parses its own options (tyro)
         from models.rl.train import main as train_main
 
@@ -474,6 +517,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from models.experiments.table1 import main as table1_main
 
         return table1_main(argv[1:], prog="cbfqp table1")
+    if argv[:1] == ["bench"]:  # a parser per benchmark (models.experiments.bench)
+        from models.experiments.bench.__main__ import main as bench_main
+
+        return bench_main(argv[1:])
     args = _parser().parse_args(argv)
     return int(args.func(args))
 

@@ -1,6 +1,6 @@
 """Simulator throughput: robot-steps per second of our env against ir-sim.
 
-``python -m cbfqp.bench env [--quick] [--seconds S] [--scenarios ...] [--no-irsim]`` steps the
+``cbfqp bench env [--quick] [--seconds S] [--scenarios ...] [--no-irsim]`` steps the
 gymnasium team env (:class:`envs.MultiRobotNavGymEnv`) with full observations (lidar
 and the stacked costmaps of every robot) under the go-to-goal policy, single process, for
 ``sparse_4``, ``dense_4`` and ``empty_8`` (an episode that ends is reset with the next seed), then
@@ -10,7 +10,8 @@ radius 0.2 m with a 2-D lidar of 360 beams over 360 degrees and 4 m range each, 
 done. One robot-step = one robot advanced by one control period, with its sensing.
 
 ``--quick`` measures 0.3 s each. ir-sim is the ``bench`` extra (``pip install -e ".[bench]"``);
-without it the JSON says so. The JSON object (last line, see :mod:`cbfqp.bench.__main__`)::
+without it the JSON says so. The JSON object (last line, see
+:mod:`models.experiments.bench.__main__`)::
 
     {"sparse_4": {"robot_steps_per_s": ...}, "dense_4": {...}, "empty_8": {...},
      "irsim_empty_8": {"robot_steps_per_s": ...}, "ratio_ours_over_irsim": ...}
@@ -28,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from cbfqp.bench.report import markdown_table
+from models.experiments.bench.report import markdown_table
 
 __all__ = ["IRSIM_WORLD_YAML", "add_arguments", "bench_irsim", "bench_ours", "run"]
 
@@ -142,7 +143,7 @@ def bench_irsim(seconds: float) -> dict[str, Any]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones come from :mod:`cbfqp.bench.__main__`)."""
+    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
     parser.add_argument("--seconds", type=float, default=5.0, help="wall time per measurement, s")
     parser.add_argument(
         "--scenarios", nargs="+", default=["sparse_4", "dense_4", "empty_8"], metavar="NAME"

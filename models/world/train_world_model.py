@@ -1,4 +1,5 @@
-"""Train the deep world transition model (``models.world_model.WorldNet``) on collected shards.
+"""Train the deep world transition model (:class:`models.world.world_model.WorldNet`) on
+collected shards.
 
 Reads top to bottom (CleanRL style): config -> data -> network -> loop -> checkpoint.  The run
 directory holds ``config.json``, ``log.jsonl`` (one JSON line per evaluation), ``last.pt``
@@ -8,9 +9,9 @@ batches as an uninterrupted one.
 
 Ship the default checkpoint (collect, then train)::
 
-    python -m models.data --out data/world_model/train --seed 0
-    python -m models.data --out data/world_model/val --episodes 3 --seed 50000
-    python -m models.train_world_model --export models/checkpoints/world_model.pt
+    python -m models.world.data --out data/world_model/train --seed 0
+    python -m models.world.data --out data/world_model/val --episodes 3 --seed 50000
+    python -m models.world.train_world_model --export models/checkpoints/world_model.pt
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ import torch
 from tqdm import tqdm
 
 from envs.files import write_text_atomic
-from models.data import load_shards
-from models.world_model import NetConfig, WorldNet, load_checkpoint, save_checkpoint
+from models.world.data import load_shards
+from models.world.world_model import NetConfig, WorldNet, load_checkpoint, save_checkpoint
 
 
 def _doc(text: str, default: object) -> object:
@@ -40,7 +41,7 @@ def _doc(text: str, default: object) -> object:
 class TrainConfig:
     """Training run settings (every field is a command-line flag)."""
 
-    data: str = _doc("directory of training shards (models.data)", "data/world_model/train")
+    data: str = _doc("directory of training shards (models.world.data)", "data/world_model/train")
     val_data: str = _doc("directory of validation shards ('' = none)", "data/world_model/val")
     out: str = _doc("run directory: config, log, last.pt (resume), final.pt", "runs/world_model")
     export: str = _doc("also write the final model here, with a .json sidecar ('' = no)", "")
@@ -118,7 +119,7 @@ def evaluate(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m models.train_world_model`` (module docstring); returns the exit status."""
+    """``python -m models.world.train_world_model`` (module docstring); returns the exit status."""
     cfg = parse_args(argv)
     torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)

@@ -1,9 +1,9 @@
 """World-model benchmark: prediction errors of each world model and whole-filter latency.
 
-``python -m cbfqp.bench world [--quick] [--data DIR] [--per-scenario N] [--repeats N]``
+``cbfqp bench world [--quick] [--data DIR] [--per-scenario N] [--repeats N]``
 
-1. Prediction (when ``--data`` holds validation shards of :mod:`models.data`, default
-   ``data/world_model/val``): per scenario the metrics of :func:`models.validate.validate` for
+1. Prediction (when ``--data`` holds validation shards of :mod:`models.world.data`, default
+   ``data/world_model/val``): per scenario the metrics of :func:`models.world.validate.validate` for
    the quasi-static model, the shipped deep model (variant b) and, when its checkpoint is
    shipped, variant a: ``h_next_mae`` (error of ``h_next`` on the cells occupied next, m),
    ``min_h_err`` (error of the robot-level minimum of ``h_next``, m), ``iou`` (occupancy) and
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from cbfqp.bench.report import markdown_table
+from models.experiments.bench.report import markdown_table
 
 __all__ = ["add_arguments", "bench_world", "filter_latency", "report", "run"]
 
@@ -37,7 +37,7 @@ WARMUP_CALLS = 3
 
 def _checkpoint_a() -> Path:
     """Variant-a checkpoint shipped next to the default one (for the comparison)."""
-    from models.world_model import DEFAULT_CHECKPOINT
+    from models.world.world_model import DEFAULT_CHECKPOINT
 
     return DEFAULT_CHECKPOINT.with_name("world_model_a.pt")
 
@@ -92,8 +92,8 @@ def bench_world(data: Path, per_scenario: int, repeats: int) -> dict[str, Any]:
     import torch
 
     from cbfqp.world_model import QuasiStaticModel
-    from models.validate import validate
-    from models.world_model import DeepWorldModel
+    from models.world.validate import validate
+    from models.world.world_model import DeepWorldModel
 
     torch.set_num_threads(TORCH_THREADS)
     checkpoint_a = _checkpoint_a()
@@ -147,9 +147,9 @@ def report(results: dict[str, Any]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones come from :mod:`cbfqp.bench.__main__`)."""
+    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
     parser.add_argument("--data", type=Path, default=Path("data/world_model/val"),
-                        help="validation shards (python -m models.data)")  # fmt: skip
+                        help="validation shards (python -m models.world.data)")  # fmt: skip
     parser.add_argument("--per-scenario", type=int, default=150, help="validation rows each")
     parser.add_argument("--repeats", type=int, default=40, help="timed filter calls")
 

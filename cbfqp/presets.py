@@ -1,0 +1,193 @@
+"""Named configurations of the filter, and the one table of safety layers by name.
+
+Filter configs:
+
+* :func:`paper`: the paper's formulation (eqs. 6-8): signed velocity term, ``(1 - alpha) h`` on
+  every cell, no distance floor, no stop check; every other field as in ``FilterConfig()``.
+
+Cascades (:class:`~cbfqp.cascade.CascadeFilter`, two stages each; ``world_models`` is None, a
+quasi-static model per stage, or a pair, one per stage):
+
+* :func:`paper_with_backstop`, what the evaluation runs as ``goal+cbf``: :func:`paper`, then
+  the crowd-safe rules of ``FilterConfig()`` at ``r_min = BACKSTOP_R_MIN`` (0.30 m).
+* :func:`lean`, the least-intervening cascade, for a nominal policy that already avoids other
+  robots and obstacles (``orca+cbf-lean``): ``paper(r_min, t_h=0, alpha=1)``, then
+  ``FilterConfig(r_min, t_h=0, alpha=0.5)``, at ``r_min = LEAN_R_MIN`` (0.28 m: the robot
+  radius 0.2 m, half a 0.1 m cell's diagonal, 0.071 m, and a little).
+
+Safety layers by name (:data:`LAYERS`, :func:`build_layer`): ``"single"`` (one
+:class:`~cbfqp.safety_filter.SafetyFilter`), ``"cascade"`` (:func:`paper_with_backstop`) and
+``"lean"`` (:func:`lean`). These are the names training runs store (``TrainConfig.layer`` of
+``models.rl.train``); the evaluation's layer names (``models.experiments.methods``) are built
+from them. ``docs/design.md`` has the figures that chose each preset.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any
+
+from cbfqp.cascade import CascadeFilter
+from cbfqp.config import FilterConfig
+from cbfqp.exceptions import InputError
+from cbfqp.safety_filter import SafetyFilter
+from cbfqp.world_model import QuasiStaticModel, WorldModel
+
+__all__ = [
+    "BACKSTOP_R_MIN",
+    "LAYERS",
+    "LEAN_R_MIN",
+    "LayerPreset",
+    "build_layer",
+    "lean",
+    "paper",
+    "paper_with_backstop",
+]
+
+#: m, safe distance of the backstop stage of :func:`paper_with_backstop`
+BACKSTOP_R_MIN = 0.30
+#: m, safe distance of both stages of :func:`lean`: robot radius plus half a cell's diagonal
+#: and a little (module docstring)
+LEAN_R_MIN = 0.28
+
+_PAPER_RULES: Mapping[str, Any] = MappingProxyType(
+    {
+        "velocity_term": "signed",
+        "unsafe_cells": "paper",
+        "distance_floor": "off",
+        "stop_check": False,
+    }
+)
+
+
+def paper(**overrides: Any) -> FilterConfig:
+    """The paper's formulation (module docstring) as a :class:`FilterConfig`; ``overrides``
+    replace any field (e.g. ``relinearize_rounds=0`` for the single linearisation). Raises
+    ``ValueError`` (naming the field) for an invalid value, ``TypeError`` for an unknown
+    field."""
+    return FilterConfig(**(dict(_PAPER_RULES) | overrides))
+
+
+def paper_with_backstop(
+    world_models: tuple[WorldModel, WorldModel] | None = None,
+    backstop_r_min: float = BACKSTOP_R_MIN,
+) -> CascadeFilter:
+    """:func:`paper`, then ``FilterConfig(r_min=backstop_r_min)`` (m) as a backstop.
+    ``world_models``: one per stage (default: a quasi-static model each); :class:`InputError`
+    unless None or a pair of world models, ``ValueError`` for an invalid ``backstop_r_min``."""
+    first, second = _two_models(world_models)
+    return CascadeFilter(
+        [
+            SafetyFilter(paper(), first),
+            SafetyFilter(FilterConfig(r_min=backstop_r_min), second),
+        ]
+    )
+
+
+def lean(
+    world_models: tuple[WorldModel, WorldModel] | None = None, r_min: float = LEAN_R_MIN
+) -> CascadeFilter:
+    """The least-intervening cascade at safe distance ``r_min`` (m): ``paper(r_min=r_min,
+    t_h=0, alpha=1)``, then ``FilterConfig(r_min=r_min, t_h=0, alpha=0.5)``. ``world_models``
+    and errors as for :func:`paper_with_backstop`."""
+    first, second = _two_models(world_models)
+    return CascadeFilter(
+        [
+            SafetyFilter(paper(r_min=r_min, t_h=0.0, alpha=1.0), first),
+            SafetyFilter(FilterConfig(r_min=r_min, t_h=0.0, alpha=0.5), second),
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class LayerPreset:
+    """A named safety layer of :data:`LAYERS`.
+
+    Attributes:
+        build: ``(world_model, config) -> layer``; see :func:`build_layer` for the arguments.
+        takes_config: whether ``build`` takes a :class:`FilterConfig` (else it must be None).
+        description: one line for the command-line help.
+    """
+
+    build: Callable[[WorldModel | None, FilterConfig | None], SafetyFilter | CascadeFilter]
+    takes_config: bool
+    description: str
+
+
+def _single(world_model: WorldModel | None, config: FilterConfig | None) -> SafetyFilter:
+    return SafetyFilter(config, world_model=world_model)
+
+
+def _cascade(
+    build: Callable[[tuple[WorldModel, WorldModel] | None], CascadeFilter],
+) -> Callable[[WorldModel | None, FilterConfig | None], CascadeFilter]:
+    """The :class:`LayerPreset` builder of a two-stage cascade preset ``build``: the world
+    model drives the first stage, the backstop keeps the quasi-static model (under which
+    stopping never brings an obstacle closer)."""
+
+    def make(world_model: WorldModel | None, config: FilterConfig | None) -> CascadeFilter:
+        if world_model is None:
+            return build(None)
+        return build((world_model, QuasiStaticModel()))
+
+    return make
+
+
+LAYERS: Mapping[str, LayerPreset] = MappingProxyType(
+    {
+        "single": LayerPreset(
+            _single, True, "one SafetyFilter (default config: the crowd-safe FilterConfig())"
+        ),
+        "cascade": LayerPreset(
+            _cascade(paper_with_backstop),
+            False,
+            "the paper's formulation, then the crowd-safe backstop at 0.30 m (goal+cbf)",
+        ),
+        "lean": LayerPreset(
+            _cascade(lean),
+            False,
+            "the least-intervening cascade at 0.28 m, for a policy that already avoids (ORCA)",
+        ),
+    }
+)
+"""Safety-layer name -> :class:`LayerPreset` (module docstring)."""
+
+
+def build_layer(
+    name: str, world_model: WorldModel | None = None, config: FilterConfig | None = None
+) -> SafetyFilter | CascadeFilter:
+    """The safety layer ``name`` of :data:`LAYERS`.
+
+    Args:
+        name: ``"single"``, ``"cascade"`` or ``"lean"``.
+        world_model: the model of the single filter, or of a cascade's first stage (its
+            backstop keeps a :class:`QuasiStaticModel`); None: quasi-static throughout.
+        config: the single filter's config (None: ``FilterConfig()``); a cascade's stages have
+            theirs, so it must be None there.
+
+    Raises:
+        InputError: (a ValueError) an unknown ``name``, or a ``config`` for a cascade.
+    """
+    preset = LAYERS.get(name)
+    if preset is None:
+        raise InputError(f"unknown safety layer kind {name!r}: one of {', '.join(LAYERS)}")
+    if config is not None and not preset.takes_config:
+        raise InputError(f"safety layer {name!r} has fixed stage configs; give no config")
+    return preset.build(world_model, config)
+
+
+def _two_models(
+    world_models: tuple[WorldModel, WorldModel] | None,
+) -> tuple[WorldModel | None, WorldModel | None]:
+    """The two stages' world models (None: each stage's default); :class:`InputError` unless
+    ``world_models`` is None or a pair (each model is checked by :class:`SafetyFilter`)."""
+    if world_models is None:
+        return None, None
+    if not isinstance(world_models, list | tuple) or len(world_models) != 2:
+        raise InputError(
+            "world_models must be None or a pair (first stage's, second stage's), got "
+            f"{type(world_models).__name__} {world_models!r:.80}"
+        )
+    return world_models[0], world_models[1]

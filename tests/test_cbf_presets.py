@@ -1,0 +1,66 @@
+"""The named presets (cbfqp.presets): filter configs, the two cascades and the one table of
+safety layers by name that training and evaluation build from."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from cbfqp import CascadeFilter, FilterConfig, QuasiStaticModel, SafetyFilter, presets
+from cbfqp.exceptions import InputError
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+
+
+def test_paper_is_the_paper_formulation_with_overrides() -> None:
+    config = presets.paper(relinearize_rounds=0)
+    assert (config.velocity_term, config.unsafe_cells) == ("signed", "paper")
+    assert config.distance_floor == "off" and config.stop_check is False
+    assert config.relinearize_rounds == 0 and config.r_min == FilterConfig().r_min
+    assert not hasattr(FilterConfig, "paper")  # one home for the presets
+
+
+def test_the_cascades_stage_configs() -> None:
+    first, second = presets.paper_with_backstop().stages
+    assert first.config == presets.paper()
+    assert second.config == FilterConfig(r_min=presets.BACKSTOP_R_MIN)
+    first, second = presets.lean().stages
+    assert first.config == presets.paper(r_min=presets.LEAN_R_MIN, t_h=0.0, alpha=1.0)
+    assert second.config == FilterConfig(r_min=presets.LEAN_R_MIN, t_h=0.0, alpha=0.5)
+
+
+@pytest.mark.parametrize("name", ["single", "cascade", "lean"])
+def test_build_layer_puts_the_world_model_in_the_first_stage(name: str) -> None:
+    model = QuasiStaticModel(0.1)
+    layer = presets.build_layer(name, model)
+    if name == "single":
+        assert isinstance(layer, SafetyFilter) and layer.world_model is model
+        return
+    reference = {"cascade": presets.paper_with_backstop, "lean": presets.lean}[name]()
+    assert isinstance(layer, CascadeFilter)
+    assert [s.config for s in layer.stages] == [s.config for s in reference.stages]
+    first, backstop = layer.stages
+    assert first.world_model is model
+    assert type(backstop.world_model) is QuasiStaticModel and backstop.world_model is not model
+
+
+def test_build_layer_takes_a_config_for_the_single_filter_only() -> None:
+    config = FilterConfig(r_min=0.4)
+    assert presets.build_layer("single", config=config).config == config
+    with pytest.raises(InputError, match="'cascade' has fixed stage configs"):
+        presets.build_layer("cascade", config=config)
+    with pytest.raises(InputError, match="unknown safety layer kind 'cbf': one of single, "):
+        presets.build_layer("cbf")
+
+
+def test_every_stored_layer_name_builds() -> None:
+    """The layer names in committed training configs (TrainConfig.layer) are preset names."""
+    stored = {
+        json.loads(path.read_text()).get("layer", "single")
+        for path in RESULTS.glob("**/config.json")
+    }
+    assert stored and stored <= set(presets.LAYERS)
+    for name in stored:
+        presets.build_layer(name)
