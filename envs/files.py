@@ -1,18 +1,23 @@
-"""Atomic file writes: a file appears complete under its name, or not at all.
+"""Atomic file writes, and the one CSV and JSON form of the project's result files.
 
 Every result, video, data shard and checkpoint of the project is written through
 :func:`atomic_path`: the writer fills a temporary file in the target directory, which is moved
 into place with ``os.replace`` only when the writer returns. A run killed mid-write leaves the
-previous file (or none) behind, never a truncated one.
+previous file (or none) behind, never a truncated one. Tables go to CSV through
+:func:`csv_text` and records to JSON through :func:`json_ready` (non-finite floats as null).
 """
 
 from __future__ import annotations
 
+import csv
+import io
+import math
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 
 @contextmanager
@@ -67,3 +72,28 @@ def check_output_dir(path: str | os.PathLike) -> None:
             pass
     except OSError as exc:
         raise ValueError(f"{existing} cannot be written to: {exc.strerror or exc}") from None
+
+
+def csv_text(rows: Iterable[Mapping[str, Any] | Sequence[Any]], columns: Sequence[str]) -> str:
+    """CSV text: a header of ``columns``, then one line per row. A row is a mapping (its keys
+    outside ``columns`` are left out, missing ones are empty) or a sequence in column order."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(columns)
+    for row in rows:
+        if isinstance(row, Mapping):
+            row = [row.get(name, "") for name in columns]
+        writer.writerow(row)
+    return buffer.getvalue()
+
+
+def json_ready(value: Any) -> Any:
+    """``value`` with every non-finite float, at any depth of its dicts, lists and tuples, as
+    None (JSON null: ``json.dumps`` would write NaN, which is not JSON); tuples become lists."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_ready(v) for v in value]
+    return value

@@ -35,3 +35,19 @@ def test_permissions_follow_the_umask(tmp_path):
     finally:
         os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_csv_text_takes_mappings_and_sequences() -> None:
+    from envs.files import csv_text
+
+    text = csv_text([{"a": 1, "b": 2.5, "extra": 9}, {"a": 3}, (4, "x")], ["a", "b"])
+    assert text.splitlines() == ["a,b", "1,2.5", "3,", "4,x"]
+
+
+def test_json_ready_nulls_non_finite_floats_at_any_depth() -> None:
+    import math
+
+    from envs.files import json_ready
+
+    value = {"x": math.nan, "y": [1.0, math.inf, (2, -math.inf)], "z": "nan"}
+    assert json_ready(value) == {"x": None, "y": [1.0, None, [2, None]], "z": "nan"}

@@ -40,8 +40,6 @@ standard-library only), so ``cbfqp --help`` loads neither gymnasium nor torch.
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import math
 import sys
@@ -121,12 +119,9 @@ def _results_csv(summaries: Sequence[dict[str, Any]]) -> str:
         "num_robot_episodes",
         "wall_time_s",
     ]
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
-    writer.writeheader()
-    for summary in summaries:
-        writer.writerow(summary)
-    return buffer.getvalue()
+    from envs.files import csv_text
+
+    return csv_text(summaries, columns)
 
 
 def method_names(requested: Sequence[str] | None, with_policy: bool) -> list[str]:

@@ -47,8 +47,6 @@ with ``EpisodeOutcome.from_dict(json.load(f)["episode"])``.
 
 from __future__ import annotations
 
-import csv
-import io
 import itertools
 import json
 import math
@@ -61,7 +59,7 @@ from typing import Any
 
 import numpy as np
 
-from envs.files import write_text_atomic
+from envs.files import csv_text, json_ready, write_text_atomic
 from models.policies.base import Policy
 
 __all__ = [
@@ -165,7 +163,7 @@ class EpisodeOutcome:
 
     def to_dict(self, *, include_log: bool = True) -> dict[str, Any]:
         """JSON-ready dict (nan becomes null); ``steps_log`` only with ``include_log``."""
-        data = _json_ready(asdict(replace(self, steps_log=None)))
+        data = json_ready(asdict(replace(self, steps_log=None)))
         del data["steps_log"]
         if include_log and self.steps_log is not None:
             data["steps_log"] = _log_to_json(self.steps_log)
@@ -201,7 +199,7 @@ def _log_to_json(log: Mapping[str, np.ndarray]) -> dict[str, Any]:
             out["status_names"] = names
             out["status"] = [[code[v] for v in row] for row in np.asarray(values).tolist()]
         else:
-            out[key] = _json_ready(np.asarray(values).tolist())
+            out[key] = json_ready(np.asarray(values).tolist())
     return out
 
 
@@ -235,16 +233,6 @@ def _rounded(values: Any, digits: int = LOG_DIGITS) -> np.ndarray:
     array = np.where(np.abs(array) < LOG_ZERO, 0.0, array)
     flat = [float(f"{v:.{digits}g}") for v in array.ravel().tolist()]
     return np.array(flat, dtype=float).reshape(array.shape)
-
-
-def _json_ready(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_ready(v) for v in value]
-    return value
 
 
 def _mean(values: Iterable[float]) -> float:
@@ -325,7 +313,7 @@ class EvaluationResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: summary, env kwargs and every episode (without the per-step logs)."""
-        return _json_ready(
+        return json_ready(
             {
                 "method": self.method,
                 "scenario": self.scenario,
@@ -347,13 +335,9 @@ class EvaluationResult:
 
     def robots_csv(self) -> str:
         """Per-robot rows as CSV text (header first)."""
-        buffer = io.StringIO()
-        columns = [f for f in RobotOutcome.__dataclass_fields__]
-        writer = csv.DictWriter(buffer, fieldnames=["method", "scenario", *columns])
-        writer.writeheader()
-        for r in self.robots:
-            writer.writerow({"method": self.method, "scenario": self.scenario, **asdict(r)})
-        return buffer.getvalue()
+        columns = ["method", "scenario", *RobotOutcome.__dataclass_fields__]
+        head = {"method": self.method, "scenario": self.scenario}
+        return csv_text(({**head, **asdict(r)} for r in self.robots), columns)
 
     def save(self, out_dir: str | os.PathLike) -> None:
         """Write ``summary.json`` (summary + episodes) and ``robots.csv`` atomically."""

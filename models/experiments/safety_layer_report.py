@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from envs.files import json_ready
+
 __all__ = ["LAYER_OF", "TRAINED_LAYER_OF", "collect", "latency_layer", "main", "mean_intervention"]
 
 LAYER_OF = {
@@ -106,16 +108,6 @@ SCENARIO_ORDER = ("sparse_4", "dense_4", "empty_8", "circle_crossing", "circle_c
 """Column order (``cbfqp evaluate``'s default scenarios); other scenarios follow by name."""
 
 
-def _json_ready(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_ready(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_ready(v) for v in value]
-    return value
-
-
 def _table(rows: list[dict[str, Any]], order: Sequence[str] | None, latency: dict) -> str:
     methods = list(order or dict.fromkeys(r["method"] for r in rows))
     found = dict.fromkeys(r["scenario"] for r in rows)
@@ -177,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         latency = read_bench(args.bench)
     print("cells: success % / collision % / done time s / mean |a* - a_nom| per driving step\n")
     print(_table(rows, args.methods, latency))
-    print(json.dumps(_json_ready({"rows": rows, "latency": latency})))
+    print(json.dumps(json_ready({"rows": rows, "latency": latency})))
     return 0
 
 

@@ -48,7 +48,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
-import io
 import json
 import math
 import os
@@ -61,7 +60,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from envs.files import atomic_path, write_text_atomic
+from envs.files import atomic_path, csv_text, json_ready, write_text_atomic
 from models.experiments.cli import DEFAULT_SCENARIOS, EVALUATE_OUT
 from models.rl.train import METHODS as TRAINING_METHODS
 from models.rl.train import MethodName
@@ -719,18 +718,7 @@ def _run_ray(
 
 
 def _json_text(data: Any) -> str:
-    return json.dumps(_finite(data), indent=2, default=str) + "\n"
-
-
-def _finite(value: Any) -> Any:
-    """``value`` with non-finite floats as None (JSON null)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Mapping):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
+    return json.dumps(json_ready(data), indent=2, default=str) + "\n"
 
 
 class _StoredResult:
@@ -780,7 +768,8 @@ def store_outcome(config: Table1Config, job: Job, outcome: JobOutcome) -> Path |
         "eval_env": dict(job.eval_env), "commands": commands,
     }  # fmt: skip
     _write_bytes_if_changed(folder / "evaluation.json", _json_text(evaluation).encode())
-    table = format_table({job.method: [_StoredResult(_finite(s)) for s in summaries]}, details=True)
+    stored = [_StoredResult(json_ready(s)) for s in summaries]
+    table = format_table({job.method: stored}, details=True)
     _write_bytes_if_changed(folder / "evaluation.md", (table + "\n").encode())
     return folder
 
@@ -934,7 +923,7 @@ def table1_table(
         "left_out": leave_out,
         "rows": rows,
     }  # fmt: skip
-    return text, _finite(data)
+    return text, json_ready(data)
 
 
 def _seeds_text(seeds: Any) -> str:
@@ -1062,20 +1051,18 @@ def plot_training_curves(curves: Sequence[Curve], path: Path, smooth: int = 10) 
 
 
 def _curves_csv(curves: Sequence[Curve]) -> str:
-    buffer = io.StringIO()
     columns = ["method", "episode", "seeds"]
     for metric in CURVE_METRICS:
         columns += [f"{metric}_mean", f"{metric}_std"]
-    writer = csv.writer(buffer)
-    writer.writerow(columns)
+    rows = []
     for curve in curves:
         for e in range(curve.episodes):
             row: list[Any] = [curve.method, e + 1, len(curve.seeds)]
             for metric in CURVE_METRICS:
                 std = curve.std[metric]
                 row += [f"{curve.mean[metric][e]:.6g}", "" if std is None else f"{std[e]:.6g}"]
-            writer.writerow(row)
-    return buffer.getvalue()
+            rows.append(row)
+    return csv_text(rows, columns)
 
 
 def _commands_md(config: Table1Config) -> str:

@@ -12,8 +12,6 @@ deterministic policy; ``--out DIR`` also writes ``returns.csv`` (episode, step, 
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -25,7 +23,7 @@ import tyro
 from torch import nn
 from tqdm import tqdm
 
-from envs.files import write_text_atomic
+from envs.files import csv_text, write_text_atomic
 from models.rl.replay import Field, ReplayBuffer
 from models.rl.td3 import TD3, TD3Config, scale_action
 
@@ -160,11 +158,9 @@ def train(args: Args) -> dict:
         "eval_return": evaluate_policy(agent, 10_000 + args.seed, args.eval_episodes, low, high),
     }
     if args.out is not None:
-        text = io.StringIO()
-        writer = csv.writer(text)
-        writer.writerow(["episode", "step", "return"])
-        writer.writerows((k, s, f"{r:.3f}") for k, (s, r) in enumerate(returns))
-        write_text_atomic(Path(args.out) / "returns.csv", text.getvalue())
+        rows = ((k, s, f"{r:.3f}") for k, (s, r) in enumerate(returns))
+        text = csv_text(rows, ["episode", "step", "return"])
+        write_text_atomic(Path(args.out) / "returns.csv", text)
     return result
 
 

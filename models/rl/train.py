@@ -57,9 +57,7 @@ uninterrupted run.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import math
 import re
@@ -81,7 +79,7 @@ from cbfqp.presets import LAYERS, build_layer
 from cbfqp.world_model import WorldModel
 from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
-from envs.files import atomic_path, check_output_dir, write_text_atomic
+from envs.files import atomic_path, check_output_dir, csv_text, write_text_atomic
 from models.checkpoint import (
     CheckpointError,
     check_checksum,
@@ -518,11 +516,7 @@ def config_json(config: TrainConfig) -> str:
 
 
 def episodes_csv(rows: list[dict[str, Any]]) -> str:
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=EPISODE_COLUMNS)
-    writer.writeheader()
-    writer.writerows(rows)
-    return text.getvalue()
+    return csv_text(rows, EPISODE_COLUMNS)
 
 
 def train(config: TrainConfig) -> dict[str, Any]:
