@@ -13,6 +13,7 @@ import pytest
 
 from cbfqp.grid import GridSpec
 from cbfqp.safety_layer import SafetyLayer, SafetyLayerResult
+from cbfqp.world_model import unicycle_arc
 from models.safety_layers import (
     BrakingLimiter,
     BrakingLimiterConfig,
@@ -445,3 +446,21 @@ def test_report_reads_the_bench_line_or_names_the_bad_file(tmp_path):
             read_bench(saved)
     with pytest.raises(SystemExit, match="cannot read it"):
         read_bench(tmp_path / "missing.json")
+
+
+def test_arc_poses_are_the_filters_unicycle_arc() -> None:
+    # one formula of the arc in the project: the practitioner layers roll out the filter's own
+    rng = np.random.default_rng(3)
+    action = np.column_stack([rng.uniform(0, 1, 50), rng.uniform(-1.5, 1.5, 50)])
+    action[:5, 1] = 0.0  # straight lines: the small-angle branch
+    times = np.array([0.05, 0.1, 0.5, 1.0])
+    x, y, theta = arc_poses(action, times)
+    for j, t in enumerate(times):
+        px, py, phi, *_ = unicycle_arc(action[:, 0], action[:, 1], float(t))
+        np.testing.assert_array_equal(x[:, j], px)
+        np.testing.assert_array_equal(y[:, j], py)
+        np.testing.assert_array_equal(theta[:, j], phi)
+    # and the closed form: sin(wt) / w, (1 - cos wt) / w
+    v, w = action[5:, :1], action[5:, 1:]
+    np.testing.assert_allclose(x[5:], v * np.sin(w * times) / w, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(y[5:], v * (1 - np.cos(w * times)) / w, rtol=0, atol=1e-12)

@@ -33,6 +33,7 @@ from typing import Any, Literal
 import numpy as np
 
 from cbfqp.grid import GridSpec
+from cbfqp.world_model import unicycle_arc
 
 __all__ = [
     "MAX_RANGE",
@@ -203,14 +204,10 @@ def within_reach(
 
 def arc_poses(action: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, ...]:
     """Poses ``(x, y, theta)``, each ``[N, T]`` (m, m, rad), after driving ``action [N, 2]``
-    for ``times [T]`` seconds from the origin facing +x, exactly along the unicycle arc."""
-    v = action[:, :1]
-    w = action[:, 1:]
+    for ``times [T]`` seconds from the origin facing +x, exactly along the unicycle arc (the
+    filter's own formula, :func:`cbfqp.world_model.unicycle_arc`, broadcast over the times)."""
     t = np.asarray(times, dtype=np.float64)[None, :]
-    angle = w * t
-    # sin(wt) / w and (1 - cos wt) / w without dividing by w (np.sinc(x) = sin(pi x) / (pi x))
-    x = v * t * np.sinc(angle / np.pi)
-    y = v * t * np.sin(angle / 2.0) * np.sinc(angle / (2.0 * np.pi))
+    x, y, angle, *_ = unicycle_arc(action[:, :1], action[:, 1:], t)
     return x, y, angle
 
 
