@@ -11,8 +11,9 @@ barrier ``h`` (metres), over the considered cells ``ij``::
 
 where ``required_ij`` is :func:`cbfqp.barrier.required_next` of the filter's config:
 ``(1 - alpha) h_ij`` (paper eq. 8, ``C_ij = min(dh_ij + alpha h_ij, 0)``) for ``h_ij >= 0``, and
-for a cell already inside the safe distance what ``config.unsafe_cells`` asks (``h_ij`` itself
-by default, the paper's ``(1 - alpha) h_ij`` with ``"paper"``): the filter's own condition.
+for a cell already inside the safe distance what ``config.condition.unsafe_cells`` asks
+(``h_ij`` itself by default, the paper's ``(1 - alpha) h_ij`` with ``"paper"``): the filter's
+own condition.
 
 Sign convention for the dynamics terms. The paper writes them as ``+lam gamma ||C_dyn||`` inside
 ``-( ... )`` and updates ``lam_1 <- lam_1 - sigma gamma ||C_up||``; read literally, a positive
@@ -46,7 +47,8 @@ the nominal is returned unchanged (the paper's "fixed steps of refinement" with 
 The problem is the filter's: :class:`ALMSettings` holds a :class:`~cbfqp.config.FilterConfig`
 (default ``FilterConfig()``, as the filter's) and takes from it ``alpha``, the condition on unsafe
 cells, the action box, the action weights ``W`` and the initial multipliers ``lam_0 =
-alm_lambda0`` (every multiplier), penalty ``sigma_0 = alm_sigma0`` and ``gamma = alm_gamma``
+reward.lambda0`` (every multiplier), penalty ``sigma_0 = reward.sigma0`` and ``gamma =
+reward.gamma``
 (the values that define ``r_c``); its own fields are the solver's: ``rho``, ``sigma_max``, the
 step counts and the tolerances. ``solve_alm(..., settings=None)`` uses ``ALMSettings()``.
 Stopping: the paper's fixed number of outer refinement steps (``tol=None``), or a convergence
@@ -120,7 +122,7 @@ class ALMSettings:
 
     @property
     def alpha(self) -> float:
-        return self.config.alpha
+        return self.config.condition.alpha
 
     @property
     def bounds(self) -> ActionBounds:
@@ -128,19 +130,19 @@ class ALMSettings:
 
     @property
     def action_weights(self) -> tuple[float, float]:
-        return self.config.action_weights
+        return self.config.objective.action_weights
 
     @property
     def lambda0(self) -> float:
-        return self.config.alm_lambda0
+        return self.config.reward.lambda0
 
     @property
     def sigma0(self) -> float:
-        return self.config.alm_sigma0
+        return self.config.reward.sigma0
 
     @property
     def gamma(self) -> float:
-        return self.config.alm_gamma
+        return self.config.reward.gamma
 
 
 @dataclass(frozen=True)

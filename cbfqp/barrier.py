@@ -8,9 +8,9 @@ points along x; ``w`` does not enter)::
     h_ij = min(r_ij - v_ij * t_h - r_min, r_max)   if the cell is occupied
     h_ij = r_max                                   if it is free
 
-as written in the paper (``config.velocity_term = "signed"``). Under the default ``"closing"``
-the velocity term is ``v * max(x / r_ij, 0) * t_h``: a cell behind the robot gets no bonus
-from its speed.
+as written in the paper (``config.barrier.velocity_term = "signed"``). Under the default
+``"closing"`` the velocity term is ``v * max(x / r_ij, 0) * t_h``: a cell behind the robot gets
+no bonus from its speed.
 
 Units: metres. Sign convention: ``h >= 0`` is safe, ``h < 0`` means the obstacle in that cell
 is (or, keeping the current velocity for ``t_h`` seconds, will be) closer than ``r_min``.
@@ -18,7 +18,7 @@ Moving towards an obstacle lowers ``h``; moving away raises it, except that unde
 ``"closing"`` a cell behind a robot driving forward stays at ``min(r_ij - r_min, r_max)``.
 The cap at ``r_max`` makes far obstacles look like free space.
 
-Occupancy: a cell is occupied when its costmap value exceeds ``config.occupancy_threshold``
+Occupancy: a cell is occupied when its costmap value exceeds ``config.barrier.occupancy_threshold``
 (hard mode, the default). ``soft=True`` blends instead, ``h = p * min(f, r_max) + (1 - p) * r_max``
 with ``p`` the value clipped to [0, 1] (for learned models predicting occupancy probabilities,
 where a threshold would kill the derivative); both modes agree on binary maps.
@@ -72,9 +72,9 @@ def required_next(h: np.ndarray, config: FilterConfig) -> np.ndarray:
     same for ``h >= 0`` and "do not make it worse" (``h_next >= h``) for a cell already inside
     the safe distance, so that braking stays admissible there.
     """
-    if config.unsafe_cells == "paper":
-        return (1.0 - config.alpha) * h
-    return h - config.alpha * np.maximum(h, 0.0)
+    if config.condition.unsafe_cells == "paper":
+        return (1.0 - config.condition.alpha) * h
+    return h - config.condition.alpha * np.maximum(h, 0.0)
 
 
 class CostmapBarrier:
@@ -85,7 +85,7 @@ class CostmapBarrier:
         x, y: float64 ``[H, W]`` robot-frame cell centres (m; x forward, y left).
         r: float64 ``[H, W]`` range of each cell centre (m, > 0).
         cos: float64 ``[H, W]`` ``x / r``, cosine of each cell's bearing (dimensionless).
-        closing_only: bool, ``config.velocity_term == "closing"``.
+        closing_only: bool, ``config.barrier.velocity_term == "closing"``.
         velocity_factor: float64 ``[H, W]``, the factor of ``v t_h`` in eq. 6: ``max(cos, 0)``
             when ``closing_only``, else ``cos``.
         cell_table: float64 ``[H * W, 4]`` ``(x, y, r, velocity_factor)`` per flat cell index
@@ -94,12 +94,12 @@ class CostmapBarrier:
 
     def __init__(self, config: FilterConfig | None = None) -> None:
         self.config = config if config is not None else FilterConfig()
-        x, y = self.config.grid.cell_centers()
+        x, y = self.config.barrier.grid.cell_centers()
         self.x = x  # [H, W] m
         self.y = y
         self.r = np.hypot(x, y)  # [H, W] m, never 0 (the robot sits on a cell corner)
         self.cos = x / self.r  # [H, W] cosine of the bearing of each cell
-        self.closing_only = self.config.velocity_term == "closing"
+        self.closing_only = self.config.barrier.velocity_term == "closing"
         # [H, W] the factor of v t_h in eq. 6: the cosine, or its closing part max(cos, 0)
         self.velocity_factor = np.maximum(self.cos, 0.0) if self.closing_only else self.cos
         # [H * W, 4] (x, y, r, velocity factor) per flat cell index i * W + j, for sparse gathers
@@ -111,7 +111,7 @@ class CostmapBarrier:
     def _check_shapes(
         self, occupancy_shape: tuple[int, ...], velocity_shape: tuple[int, ...]
     ) -> None:
-        grid = self.config.grid.shape
+        grid = self.config.barrier.grid.shape
         if tuple(occupancy_shape[-2:]) != grid:
             raise ValueError(f"occupancy must end in {grid}, got shape {tuple(occupancy_shape)}")
         if len(velocity_shape) == 0 or velocity_shape[-1] != 2:
@@ -127,7 +127,7 @@ class CostmapBarrier:
         occupancy = np.asarray(occupancy)
         velocity = np.asarray(velocity, dtype=np.float64)
         self._check_shapes(occupancy.shape, velocity.shape)
-        c = self.config
+        c = self.config.barrier
         v = velocity[..., 0][..., None, None]
         f = np.minimum(self.r - v * c.t_h * self.velocity_factor - c.r_min, c.r_max)
         if soft:
@@ -143,7 +143,7 @@ class CostmapBarrier:
         import torch
 
         self._check_shapes(tuple(occupancy.shape), tuple(velocity.shape))
-        c = self.config
+        c = self.config.barrier
         key = (velocity.dtype, velocity.device)
         if key not in self._torch_cache:
             self._torch_cache[key] = (
@@ -184,8 +184,8 @@ def plot_barrier(
         occupancy = occupancy[-1]
     if not velocities:
         raise ValueError("plot_barrier needs at least one (v, w) velocity")
-    half_h = c.grid.height / 2 * c.grid.resolution
-    half_w = c.grid.width / 2 * c.grid.resolution
+    half_h = c.barrier.grid.height / 2 * c.barrier.grid.resolution
+    half_w = c.barrier.grid.width / 2 * c.barrier.grid.resolution
     width = 4.4 * len(velocities) + 1.0
     fig = Figure(figsize=(width, 4.0), layout="constrained")  # no pyplot: backend untouched
     axes = fig.subplots(1, len(velocities), squeeze=False)
@@ -195,8 +195,8 @@ def plot_barrier(
         image = ax.imshow(
             h,
             cmap="inferno_r",
-            vmin=-c.r_min - c.bounds.v_abs_max * c.t_h,
-            vmax=c.r_max,
+            vmin=-c.barrier.r_min - c.bounds.v_abs_max * c.barrier.t_h,
+            vmax=c.barrier.r_max,
             extent=(half_w, -half_w, -half_h, half_h),
             interpolation="nearest",
         )

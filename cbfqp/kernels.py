@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: ``floor_mode`` codes of :func:`prepare_cells` (``FilterConfig.distance_floor``).
+#: ``floor_mode`` codes of :func:`prepare_cells` (``FilterConfig.condition.distance_floor``).
 FLOOR_MODES = {"off": 0, "all": 1, "moving": 2}
 #: The ``nonfinite`` codes of :func:`box_inputs`: the input with a NaN or an infinity.
 NONFINITE_INPUTS = {1: "obs['costmap']", 2: "obs['velocity']", 3: "action"}

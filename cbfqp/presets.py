@@ -2,17 +2,24 @@
 
 Filter configs:
 
+* :func:`crowd_safe`: ``FilterConfig()``, the default: the paper's formulation with the
+  crowd-safety rules (``Barrier.velocity_term``, ``Condition.unsafe_cells``,
+  ``Condition.distance_floor``, ``Solve.stop_check``; :mod:`cbfqp.config`).
 * :func:`paper`: the paper's formulation (eqs. 6-8): signed velocity term, ``(1 - alpha) h`` on
   every cell, no distance floor, no stop check; every other field as in ``FilterConfig()``.
+
+Both take overrides by their flat names (``paper(r_min=0.28, relinearize_rounds=0)``), each
+routed to its part (:meth:`FilterConfig.override <cbfqp.config.FilterConfig.override>`).
 
 Cascades (:class:`~cbfqp.cascade.CascadeFilter`, two stages each; ``world_models`` is None, a
 quasi-static model per stage, or a pair, one per stage):
 
 * :func:`paper_with_backstop`, what the evaluation runs as ``goal+cbf``: :func:`paper`, then
-  the crowd-safe rules of ``FilterConfig()`` at ``r_min = BACKSTOP_R_MIN`` (0.30 m).
+  the crowd-safe rules of ``FilterConfig()`` at ``r_min = BACKSTOP_R_MIN`` (0.30 m):
+  ``crowd_safe(r_min=BACKSTOP_R_MIN)``.
 * :func:`lean`, the least-intervening cascade, for a nominal policy that already avoids other
   robots and obstacles (``orca+cbf-lean``): ``paper(r_min, t_h=0, alpha=1)``, then
-  ``FilterConfig(r_min, t_h=0, alpha=0.5)``, at ``r_min = LEAN_R_MIN`` (0.28 m: the robot
+  ``crowd_safe(r_min, t_h=0, alpha=0.5)``, at ``r_min = LEAN_R_MIN`` (0.28 m: the robot
   radius 0.2 m, half a 0.1 m cell's diagonal, 0.071 m, and a little).
 
 Safety layers by name (:data:`LAYERS`, :func:`build_layer`): ``"single"`` (one
@@ -41,6 +48,7 @@ __all__ = [
     "LEAN_R_MIN",
     "LayerPreset",
     "build_layer",
+    "crowd_safe",
     "lean",
     "paper",
     "paper_with_backstop",
@@ -62,26 +70,33 @@ _PAPER_RULES: Mapping[str, Any] = MappingProxyType(
 )
 
 
+def crowd_safe(**overrides: Any) -> FilterConfig:
+    """``FilterConfig()`` (the crowd-safe default, module docstring) with ``overrides`` by their
+    flat names (e.g. ``r_min=0.3``), each routed to its part. Raises ``ValueError`` (naming
+    the part and field) for an invalid value, ``TypeError`` for an unknown name."""
+    return FilterConfig().override(**overrides)
+
+
 def paper(**overrides: Any) -> FilterConfig:
     """The paper's formulation (module docstring) as a :class:`FilterConfig`; ``overrides``
-    replace any field (e.g. ``relinearize_rounds=0`` for the single linearisation). Raises
-    ``ValueError`` (naming the field) for an invalid value, ``TypeError`` for an unknown
-    field."""
-    return FilterConfig(**(dict(_PAPER_RULES) | overrides))
+    replace any field by its flat name (e.g. ``relinearize_rounds=0`` for the single
+    linearisation), each routed to its part. Raises ``ValueError`` (naming the part and
+    field) for an invalid value, ``TypeError`` for an unknown name."""
+    return FilterConfig().override(**(dict(_PAPER_RULES) | overrides))
 
 
 def paper_with_backstop(
     world_models: tuple[WorldModel, WorldModel] | None = None,
     backstop_r_min: float = BACKSTOP_R_MIN,
 ) -> CascadeFilter:
-    """:func:`paper`, then ``FilterConfig(r_min=backstop_r_min)`` (m) as a backstop.
+    """:func:`paper`, then ``crowd_safe(r_min=backstop_r_min)`` (m) as a backstop.
     ``world_models``: one per stage (default: a quasi-static model each); :class:`InputError`
     unless None or a pair of world models, ``ValueError`` for an invalid ``backstop_r_min``."""
     first, second = _two_models(world_models)
     return CascadeFilter(
         [
             SafetyFilter(paper(), first),
-            SafetyFilter(FilterConfig(r_min=backstop_r_min), second),
+            SafetyFilter(crowd_safe(r_min=backstop_r_min), second),
         ]
     )
 
@@ -90,13 +105,13 @@ def lean(
     world_models: tuple[WorldModel, WorldModel] | None = None, r_min: float = LEAN_R_MIN
 ) -> CascadeFilter:
     """The least-intervening cascade at safe distance ``r_min`` (m): ``paper(r_min=r_min,
-    t_h=0, alpha=1)``, then ``FilterConfig(r_min=r_min, t_h=0, alpha=0.5)``. ``world_models``
+    t_h=0, alpha=1)``, then ``crowd_safe(r_min=r_min, t_h=0, alpha=0.5)``. ``world_models``
     and errors as for :func:`paper_with_backstop`."""
     first, second = _two_models(world_models)
     return CascadeFilter(
         [
             SafetyFilter(paper(r_min=r_min, t_h=0.0, alpha=1.0), first),
-            SafetyFilter(FilterConfig(r_min=r_min, t_h=0.0, alpha=0.5), second),
+            SafetyFilter(crowd_safe(r_min=r_min, t_h=0.0, alpha=0.5), second),
         ]
     )
 

@@ -31,7 +31,7 @@ calls these, and :func:`assemble_qp` / :func:`build_qp` compose them for one rob
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -141,11 +141,11 @@ CBFQP.G = _G = _Matrix("G", full_pattern=True)  # type: ignore[misc]
 @lru_cache(maxsize=32)
 def constant_parts(config: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Dense ``P``, ``lb``, ``ub`` of a config (shared by every QP of that config; read-only)."""
-    wv, ww = config.action_weights
-    P = np.diag([2.0 * wv * wv, 2.0 * ww * ww, 2.0 * config.slack_quadratic])
+    wv, ww = config.objective.action_weights
+    P = np.diag([2.0 * wv * wv, 2.0 * ww * ww, 2.0 * config.objective.slack_quadratic])
     b = config.bounds
     lb = np.array([b.v_min, b.w_min, 0.0])
-    ub = np.array([b.v_max, b.w_max, config.slack_max])
+    ub = np.array([b.v_max, b.w_max, config.objective.slack_max])
     P.flags.writeable = lb.flags.writeable = ub.flags.writeable = False
     return P, lb, ub
 
@@ -153,10 +153,12 @@ def constant_parts(config: FilterConfig) -> tuple[np.ndarray, np.ndarray, np.nda
 def objective_vector(nominal: np.ndarray, config: FilterConfig) -> np.ndarray:
     """``q = (-2 w_v^2 v_nom, -2 w_w^2 w_nom, rho)``, float64 ``[3]`` or ``[N, 3]`` for
     ``nominal`` ``(v m/s, w rad/s)`` ``[2]`` or ``[N, 2]``."""
-    wv, ww = config.action_weights
+    wv, ww = config.objective.action_weights
     a = np.asarray(nominal, dtype=np.float64)
     batch = a if a.ndim == 2 else a.reshape(-1, 2)
-    q = kernels.objective_vectors(batch, -2.0 * wv * wv, -2.0 * ww * ww, config.slack_weight)
+    q = kernels.objective_vectors(
+        batch, -2.0 * wv * wv, -2.0 * ww * ww, config.objective.slack_weight
+    )
     return q if a.ndim == 2 else q.reshape(*a.shape[:-1], 3)
 
 
@@ -227,7 +229,7 @@ def linearise(
     barrier of each cell, ``h_next [M]`` (m) and ``jacobian [M, 2]`` (s, m s/rad) the prediction
     at ``a_lin`` (m/s, rad/s): one action ``[2]``, one per row ``[M, 2]`` or, with
     ``by_robot``, one per robot ``[N, 2]``. The bound on ``h_next`` is
-    :func:`cbfqp.barrier.required_next`; with ``config.prune`` the rows that hold for every
+    :func:`cbfqp.barrier.required_next`; with ``config.solve.prune`` the rows that hold for every
     action in the box (exact pruning, module docstring) are dropped; one compiled pass
     (:func:`cbfqp.kernels.linear_rows`). The filter builds every round's rows of all its robots
     with this call; :func:`assemble_qp` is the same for one robot."""
@@ -236,8 +238,8 @@ def linearise(
     index, G, rhs = kernels.linear_rows(
         np.ascontiguousarray(robot, dtype=np.int64), np.ascontiguousarray(cell, dtype=np.int64),
         np.asarray(h, dtype=np.float64), np.asarray(h_next, dtype=np.float64),
-        np.asarray(jacobian, dtype=np.float64), a, by_robot, config.alpha,
-        config.unsafe_cells == "no_worse", b.low, b.high, config.prune,
+        np.asarray(jacobian, dtype=np.float64), a, by_robot, config.condition.alpha,
+        config.condition.unsafe_cells == "no_worse", b.low, b.high, config.solve.prune,
     )  # fmt: skip
     return frozen_record(LinearisedRows, {"robot": index[0], "cell": index[1], "G": G, "b": rhs})
 
@@ -255,7 +257,7 @@ def build_qp(
 
     ``nominal`` is the (box-projected) nominal action ``[2]`` (m/s, rad/s);
     ``prediction.jacobian`` must be present (``ValueError`` otherwise). Rows come from the
-    considered cells in row-major order. ``prune`` (default True) overrides ``config.prune``.
+    considered cells in row-major order. ``prune`` (default True) overrides ``config.solve.prune``.
     """
     if prediction.jacobian is None:
         raise ValueError("build_qp needs prediction.jacobian (predict with jacobian=True)")
@@ -288,11 +290,11 @@ def assemble_qp(
     current ``h [M]`` (m) (what :func:`build_qp` gathers).
 
     The filter's own path for one robot: :func:`linearise`, :func:`objective_vector`,
-    :func:`make_qp`; ``prune`` overrides ``config.prune``."""
+    :func:`make_qp`; ``prune`` overrides ``config.solve.prune``."""
     nominal = np.asarray(nominal, dtype=np.float64).reshape(2)
     a_lin = nominal if a_lin is None else np.asarray(a_lin, dtype=np.float64).reshape(2)
-    if prune != config.prune:
-        config = replace(config, prune=prune)
+    if prune != config.solve.prune:
+        config = config.override(prune=prune)
     robot = np.zeros(cells.size, dtype=np.intp)
     rows = linearise(robot, cells, h, h_next, jacobian, a_lin, config)
     return make_qp(config, objective_vector(nominal, config), rows.G, rows.b, rows.cell, a_lin)

@@ -9,8 +9,8 @@ box-projected nominal action and the raw nominal action ``a_nom`` (m/s, rad/s)::
     r_c    = -L(a_nom)
 
 ``required_ij`` is :func:`cbfqp.barrier.required_next` of the config (the filter's condition);
-``lam = config.alm_lambda0`` (every multiplier), ``sigma = config.alm_sigma0`` and ``gamma =
-config.alm_gamma``, all dimensionless. ``L`` is the initial value of the augmented Lagrangian
+``lam = config.reward.lambda0`` (every multiplier), ``sigma = config.reward.sigma0`` and ``gamma =
+config.reward.gamma``, all dimensionless. ``L`` is the initial value of the augmented Lagrangian
 (eq. 9) of :mod:`cbfqp.alm`, whose module docstring has the sign convention of the dynamics
 terms (each constraint a non-positive value, every term a penalty). ``L(a_nom) >= 0`` with
 equality iff every considered cell holds and the nominal is in the box, so ``r_c <= 0``: more
@@ -85,7 +85,7 @@ def cbf_reward_cells(
     return kernels.cbf_reward(
         np.ascontiguousarray(margin, dtype=np.float64), np.ascontiguousarray(robot, dtype=np.int64),
         np.ascontiguousarray(nominal, dtype=np.float64).reshape(-1, 2), b.low, b.high,
-        config.alm_gamma, config.alm_lambda0, config.alm_sigma0, LAGRANGIAN_CAP,
+        config.reward.gamma, config.reward.lambda0, config.reward.sigma0, LAGRANGIAN_CAP,
     )  # fmt: skip
 
 
@@ -101,10 +101,10 @@ def cbf_reward_and_worst(
     action), and each robot's worst margin ``h_next - required_next(h)`` ``[N]`` (m, ``inf``
     without cells), in one compiled pass (the filter's first step). ``nominal [N, 2]`` is
     float64 (m/s, rad/s), as given."""
-    b = config.bounds
+    b, cond, rew = config.bounds, config.condition, config.reward
     worst, r_c = kernels.worst_and_reward(
-        robot, h, h_next, nominal.shape[0], config.alpha, config.unsafe_cells == "no_worse",
-        nominal, b.low, b.high, config.alm_gamma, config.alm_lambda0, config.alm_sigma0,
+        robot, h, h_next, nominal.shape[0], cond.alpha, cond.unsafe_cells == "no_worse",
+        nominal, b.low, b.high, rew.gamma, rew.lambda0, rew.sigma0,
         LAGRANGIAN_CAP,
     )  # fmt: skip
     return r_c, worst

@@ -7,18 +7,18 @@ Per robot, given its observation (the dict of ``docs/conventions.md``) and nomin
 2. The world model predicts ``h_next(a_nom)`` on the current grid; the nonlinear condition
    ``h_next_ij >= required_ij`` (:func:`cbfqp.barrier.required_next`: ``(1 - alpha) h`` for
    ``h >= 0``, paper eq. 8 with ``eps = 0``; ``h`` itself for a cell already inside the safe
-   distance, ``config.unsafe_cells``) is checked on every considered cell and on every row of
-   the distance floor (``config.distance_floor``, :func:`cbfqp.world_model.floor_cells`). If
-   it holds everywhere the action is returned unchanged (status ``"unchanged"``, no QP:
-   minimal intervention).
+   distance, ``config.condition.unsafe_cells``) is checked on every considered cell and on
+   every row of the distance floor (``config.condition.distance_floor``,
+   :func:`cbfqp.world_model.floor_cells`). If it holds everywhere the action is returned
+   unchanged (status ``"unchanged"``, no QP: minimal intervention).
 3. Otherwise the condition is linearised at ``a_nom`` (:func:`cbfqp.qp.linearise`: the rows
    of all robots built and pruned at once; only the solves loop over robots), rows that hold
-   over the whole box are pruned exactly, and the QP is solved by ``config.solver``, then each of
-   ``config.fallback_solvers`` in turn if one raises or finds nothing. Status ``"optimal"``
-   when the slack is ``<= feasibility_tol`` AND the nonlinear condition holds within
+   over the whole box are pruned exactly, and the QP is solved by ``config.solve.solver``, then
+   each of ``config.solve.fallback_solvers`` in turn if one raises or finds nothing. Status
+   ``"optimal"`` when the slack is ``<= feasibility_tol`` AND the nonlinear condition holds within
    ``feasibility_tol`` (m) on every row at the returned action (evaluated, whatever the backend
    reported); ``"relaxed"`` otherwise. Adaptive re-linearisation, with
-   ``config.relinearize_rounds = R > 0``: after each round the nonlinear condition is
+   ``config.solve.relinearize_rounds = R > 0``: after each round the nonlinear condition is
    evaluated at every new solution (one model prediction for the batch, which also gives the
    next linearisation); a robot whose worst violation ``max(0, -(h_next - required_next(h)))``
    (m) still exceeds ``feasibility_tol`` is re-linearised at
@@ -31,7 +31,7 @@ Per robot, given its observation (the dict of ``docs/conventions.md``) and nomin
    navigated best among those tried (docs/design.md). Each robot keeps its round of
    lowest nonlinear violation (the earliest on ties), because one round alone can be worse
    than none; a round whose solve fails leaves the kept round as it is.
-4. Stop check (``config.stop_check``, not in the paper), two line searches under the
+4. Stop check (``config.solve.stop_check``, not in the paper), two line searches under the
    nonlinear condition. (a) A kept solution that still violates the nonlinear condition by
    more than ``feasibility_tol`` (relaxed, or a QP solution whose linearisation error remains)
    is compared with the stop actions ``(clip(0, v_min, v_max), w)`` for ``w`` in
@@ -95,7 +95,7 @@ Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
   instead). ``w0`` is clipped to ``[w_min, w_max]`` too: the quasi-static barrier ignores it,
   and a learned model only saw velocities in the box.
 * Contact. An occupied cell of the last frame whose centre lies within
-  ``config.robot_radius`` of the robot centre (``r <= robot_radius``) is inside the robot's
+  ``config.barrier.robot_radius`` of the robot centre (``r <= robot_radius``) is inside the robot's
   own disc: the robot already touches it. ``contact`` flags the robot, and the cell is an
   obstacle like any other: with the distance floor on (the default), every occupied cell
   inside ``r_min``, this one included, gets the contact rule's row ``h0_next >= h0``, "the
@@ -364,7 +364,7 @@ def _validate(
             keys = ", ".join(sorted(map(repr, obs))) or "none"
             raise InputError(f"obs is missing key {key!r} (has {keys})")
     costmap = _as_numeric("obs['costmap']", obs["costmap"], check_finite=False, exact=True)
-    grid = config.grid.shape
+    grid = config.barrier.grid.shape
     if costmap.ndim not in (3, 4) or costmap.shape[-2:] != grid:
         raise InputError(
             f"obs['costmap'] has the wrong shape: expected (K, {grid[0]}, {grid[1]}) or "
@@ -515,8 +515,8 @@ class SafetyFilter:
 
     Args:
         config: parameters (default :class:`FilterConfig`).
-        world_model: any :class:`WorldModel` (default ``QuasiStaticModel(config.dt)``).
-        solver: backend name overriding ``config.solver`` (the fallbacks still follow).
+        world_model: any :class:`WorldModel` (default ``QuasiStaticModel(config.condition.dt)``).
+        solver: backend name overriding ``config.solve.solver`` (the fallbacks still follow).
 
     Raises:
         InputError: (a ValueError) ``config`` is not a :class:`FilterConfig`, ``world_model``
@@ -539,23 +539,23 @@ class SafetyFilter:
         _check_arguments(config, world_model, solver)
         self.config = config if config is not None else FilterConfig()
         if solver is not None:
-            self.config = dataclasses.replace(self.config, solver=solver)
+            self.config = self.config.override(solver=solver)
         self._solvers = _solvers()
         self._array_solvers = self._solvers.ARRAY_SOLVERS
         self._checked_arrays = self._solvers.checked_arrays
         self._problem_arrays = self._solvers.ProblemArrays
-        for name in self.config.solver_chain:
+        for name in self.config.solve.chain:
             if name not in self._solvers.SOLVERS:
                 raise SolverNotFoundError(name, self._solvers.available())
         self.world_model: WorldModel = (
-            world_model if world_model is not None else QuasiStaticModel(self.config.dt)
+            world_model if world_model is not None else QuasiStaticModel(self.config.condition.dt)
         )
         self.barrier = CostmapBarrier(self.config)
         self._low, self._high = self.config.bounds.low, self.config.bounds.high
         self._box = (self._low.tolist(), self._high.tolist())  # as floats, for per-robot clips
         #: v of the documented stop action, clip(0, v_min, v_max) (m/s)
         self._stop_v = min(max(0.0, float(self._low[0])), float(self._high[0]))
-        self._weights = np.asarray(self.config.action_weights)
+        self._weights = np.asarray(self.config.objective.action_weights)
         # the QP's P and bounds of this config, writable (the array backends take memoryviews
         # and only read them)
         self._P, self._lb, self._ub = (a.copy() for a in constant_parts(self.config))
@@ -567,11 +567,11 @@ class SafetyFilter:
             model.analytic_jacobian
         )
         self._sparse = isinstance(model, CellWorldModel)
-        self._floor_barrier = CostmapBarrier(
-            dataclasses.replace(self.config, t_h=0.0, distance_floor="off")
-        )
+        self._floor_barrier = CostmapBarrier(self.config.override(t_h=0.0, distance_floor="off"))
         # flat cells whose centre is inside the robot's own disc (module doc, Contact)
-        self._inner_cells = np.flatnonzero(self.barrier.r.ravel() <= self.config.robot_radius)
+        self._inner_cells = np.flatnonzero(
+            self.barrier.r.ravel() <= self.config.barrier.robot_radius
+        )
         self._finite = isinstance(model, FinitePredictionsModel) and bool(model.finite_predictions)
 
     def __call__(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
@@ -652,8 +652,8 @@ class SafetyFilter:
         """``margin = h_next - required_next(h)`` ``[C]`` (m) of ``cells`` (sorted by robot) and
         each robot's worst margin ``[n]`` (``inf`` without cells)."""
         cfg = self.config
-        return kernels.cell_margins(cells.robot, cells.h, cells.h_next, n, cfg.alpha,
-                                    cfg.unsafe_cells == "no_worse")  # fmt: skip
+        return kernels.cell_margins(cells.robot, cells.h, cells.h_next, n, cfg.condition.alpha,
+                                    cfg.condition.unsafe_cells == "no_worse")  # fmt: skip
 
     @staticmethod
     def _predicted(call: _Call, action: np.ndarray) -> np.ndarray:
@@ -670,7 +670,7 @@ class SafetyFilter:
         :class:`CBFQP` that ``problem()`` builds (once) from the same data."""
         spent, iterations = 0.0, 0
         qp = None
-        for name in self.config.solver_chain:
+        for name in self.config.solve.chain:
             try:
                 if name in self._array_solvers:
                     sol = self._solvers.solve_arrays(arrays, name)
@@ -690,7 +690,7 @@ class SafetyFilter:
 
         Args:
             obs: mapping with ``costmap`` ``[K, H, W]`` or ``[N, K, H, W]`` (numeric, occupied
-                above ``config.occupancy_threshold``; frames oldest first, row 0 front-most,
+                above ``config.barrier.occupancy_threshold``; frames oldest first, row 0 front-most,
                 column 0 left-most) and ``velocity`` ``[2]`` / ``[N, 2]`` (measured ``v`` m/s,
                 ``w`` rad/s); a ``goal`` must be ``[2]`` / ``[N, 2]`` (m) if present; other
                 keys are ignored.
@@ -707,7 +707,7 @@ class SafetyFilter:
         start = time.perf_counter()
         call = self._begin(obs, action)
         if call is None:
-            return _empty_result(self.config.grid.shape, start)
+            return _empty_result(self.config.barrier.grid.shape, start)
         out = _RobotOutputs.unchanged(call.nominal)
         cells, dense, r_c, todo = self._at_nominal(call)
         if todo:
@@ -733,14 +733,14 @@ class SafetyFilter:
         nonfinite, nominal, projected, velocity, velocity_clipped, contact = kernels.box_inputs(
             raw, measured, self._low, self._high,
             kernels.compilable(costmap.reshape(n, costmap.shape[1], hw)), self._inner_cells,
-            float(cfg.occupancy_threshold),
+            float(cfg.barrier.occupancy_threshold),
         )  # fmt: skip
         if nonfinite:
             raise InputError(f"{kernels.NONFINITE_INPUTS[nonfinite]} contains NaN or inf")
         prepared = self.world_model.prepare(costmap, velocity, self.barrier)
         floor = None
-        if not self._sparse and cfg.distance_floor != "off":
-            rows = floor_cells(costmap, self.barrier, cfg.dt)
+        if not self._sparse and cfg.condition.distance_floor != "off":
+            rows = floor_cells(costmap, self.barrier, cfg.condition.dt)
             if rows is not None and rows.robot.size:
                 floor = (
                     self.world_model.prepare(costmap, velocity, self._floor_barrier),
@@ -827,7 +827,12 @@ class SafetyFilter:
         safe = out.action
         slack = np.array(out.slack)
         objective = kernels.weighted_objective(
-            safe, call.nominal, self._weights, slack, cfg.slack_weight, cfg.slack_quadratic
+            safe,
+            call.nominal,
+            self._weights,
+            slack,
+            cfg.objective.slack_weight,
+            cfg.objective.slack_quadratic,
         )
         grids = _DenseOutputs(
             functools.partial(self._dense_outputs, call, safe.copy(), dense, out, call.nonfinite)
@@ -872,8 +877,8 @@ class SafetyFilter:
         shape = dense.considered.shape
         h, h_next = dense.h, dense.h_next
         if not (np.isfinite(h).all() and np.isfinite(h_next).all()):
-            h = np.where(np.isfinite(h), h, cfg.r_max)  # no NaN in the result: r_max (doc)
-            h_next = np.where(np.isfinite(h_next), h_next, cfg.r_max)
+            h = np.where(np.isfinite(h), h, cfg.barrier.r_max)  # no NaN in the result: r_max (doc)
+            h_next = np.where(np.isfinite(h_next), h_next, cfg.barrier.r_max)
         duals, active = out.dense_rows(shape[1] * shape[2], bad)
         return {
             "h": h,
@@ -895,15 +900,15 @@ class SafetyFilter:
         """Steps 3-4 of the module docstring for the robots ``todo`` (in place on ``out``).
 
         ``cells`` is the prediction at ``nominal`` with its Jacobian. Round 0 linearises at the
-        nominal action; each further round (up to ``config.relinearize_rounds``) re-linearises,
-        at its last solution, every robot whose nonlinear violation there exceeds
+        nominal action; each further round (up to ``config.solve.relinearize_rounds``)
+        re-linearises, at its last solution, every robot whose nonlinear violation there exceeds
         ``feasibility_tol`` and is lower than in all its earlier rounds; a robot keeps its round
         of lowest violation (earliest on ties).
         Rows of all robots of a round are built and pruned at once; only the solves loop.
         """
         cfg = self.config
         n = nominal.shape[0]
-        rounds = cfg.relinearize_rounds
+        rounds = cfg.solve.relinearize_rounds
         safe = out.action
         q_all = objective_vector(nominal, cfg)
         a_lin = nominal.copy()
@@ -937,9 +942,9 @@ class SafetyFilter:
             for k, solution in found.items():
                 if violation[k] < best[k]:
                     best[k] = violation[k]
-                    out.keep(k, solution, cfg.feasibility_tol)
+                    out.keep(k, solution, cfg.solve.feasibility_tol)
                     kept[k] = solution
-                    if violation[k] > cfg.feasibility_tol:  # improved, not there yet: go on
+                    if violation[k] > cfg.solve.feasibility_tol:  # improved, not there yet: go on
                         todo.append(k)
             if not todo:
                 break
@@ -951,11 +956,11 @@ class SafetyFilter:
                 best[k] = max(-float(worst[k]), 0.0)
         # "optimal" promises the nonlinear condition within feasibility_tol (module doc)
         for k in kept:
-            if best[k] > cfg.feasibility_tol:
+            if best[k] > cfg.solve.feasibility_tol:
                 out.status[k] = "relaxed"
-        if cfg.stop_check and kept:
+        if cfg.solve.stop_check and kept:
             # a QP solution that violates the nonlinear condition vs the stop actions
-            candidates = [k for k in kept if best[k] > cfg.feasibility_tol]
+            candidates = [k for k in kept if best[k] > cfg.solve.feasibility_tol]
             if candidates:
                 self._compare_stop(call, nominal, candidates, best, out)
             turning = self._turning(kept, nominal, safe)
@@ -1050,7 +1055,7 @@ class SafetyFilter:
                 d_new = (trial[k] - nominal[k]) * self._weights
                 d_old = (kept - nominal[k]) * self._weights
                 if violation < kept_violation - 1e-9 or (
-                    violation <= max(kept_violation, cfg.feasibility_tol)
+                    violation <= max(kept_violation, cfg.solve.feasibility_tol)
                     and d_new @ d_new < d_old @ d_old
                 ):
                     choices[i] = (trial[k].copy(), violation)
@@ -1062,12 +1067,12 @@ class SafetyFilter:
         idx = rows[moved]
         start = np.array([choices[i][0] for i in moved])
         end = safe[idx].copy()
-        limit = np.array([max(choices[i][1], cfg.feasibility_tol) for i in moved])
+        limit = np.array([max(choices[i][1], cfg.solve.feasibility_tol) for i in moved])
         lo_t = self._largest_step(call, safe, idx, start, end, limit, try_full=False)
         for j, i in enumerate(moved):
             k = unsafe[i]
             status = "stop" if lo_t[j] == 0.0 else "scaled"
-            if choices[i][1] > cfg.feasibility_tol:  # the least bad, still violating
+            if choices[i][1] > cfg.solve.feasibility_tol:  # the least bad, still violating
                 status = "relaxed"
             out.stop(k, start[j] + lo_t[j] * (end[j] - start[j]), status)
             best[k] = choices[i][1]
@@ -1090,9 +1095,9 @@ class SafetyFilter:
         idx = np.array(robots)
         start, end = safe[idx].copy(), safe[idx].copy()
         end[:, 1] = nominal[idx, 1]
-        limit = np.maximum(np.array([best[k] for k in robots]), self.config.feasibility_tol)
+        limit = np.maximum(np.array([best[k] for k in robots]), self.config.solve.feasibility_tol)
         step = self._largest_step(call, safe, idx, start, end, limit, try_full=True)
-        tol = self.config.feasibility_tol
+        tol = self.config.solve.feasibility_tol
         for j, k in enumerate(robots):
             if step[j] > 0.0:
                 status = "scaled" if best[k] <= tol else "relaxed"
@@ -1200,6 +1205,8 @@ def _empty_result(grid: tuple[int, int], start: float) -> FilterResult:
 
 
 _DEFAULT_FILTERS: dict[tuple[FilterConfig, str | None, int], SafetyFilter] = {}
+#: the config of ``filter(..., config=None)``, built (and hashed) once: it is frozen
+_DEFAULT_CONFIG = FilterConfig()
 
 
 def filter(
@@ -1237,7 +1244,7 @@ def filter(
     'unchanged'
     """
     _check_arguments(config, world_model, solver)  # before they are hashed
-    cfg = config if config is not None else FilterConfig()
+    cfg = config if config is not None else _DEFAULT_CONFIG
     key = (cfg, solver, id(world_model))
     flt = _DEFAULT_FILTERS.get(key)
     if flt is None:  # the cache holds world_model, so its id stays unique while cached

@@ -162,11 +162,12 @@ def _arc_scalar(v: float, w: float, dt: float) -> tuple[float, ...]:
     return kernels.arc(float(v), float(w), float(dt), _TAYLOR_PHI)
 
 
-def unicycle_arc(v: Any, w: Any, dt: float, xp: ModuleType = np) -> tuple[Any, ...]:
+def unicycle_arc(v: Any, w: Any, dt: Any, xp: ModuleType = np) -> tuple[Any, ...]:
     """Exact unicycle displacement over ``dt`` and its derivatives, stable at ``w -> 0``.
 
     Returns ``(px, py, phi, dpx_dv, dpy_dv, dpx_dw, dpy_dw)`` (metres, radians; derivatives in
-    m per (m/s) and m per (rad/s)) for arrays ``v`` (m/s) and ``w`` (rad/s) of one shape: the
+    m per (m/s) and m per (rad/s)) for arrays ``v`` (m/s), ``w`` (rad/s) and ``dt`` (s; a
+    float, or an array, e.g. of several horizons) that broadcast together: the
     robot starts at the origin heading along +x (its own frame), drives at ``v`` and turns at
     ``w`` (counter-clockwise positive) for ``dt`` seconds, ending at ``(px, py)`` with heading
     ``phi = w dt``. With ``A = sin(phi) / phi`` and ``B = (1 - cos(phi)) / phi``: ``p = v dt
@@ -297,10 +298,10 @@ def floor_cells(costmap: np.ndarray, barrier: CostmapBarrier, dt: float) -> Floo
     another robot doing the same (both close in; docs/design.md, crowd safety). ``h0`` cannot
     be traded, and its condition bounds each robot's own approach to ``alpha h0`` per step, so two
     robots that both hold it close in by at most ``2 alpha h0`` (``alpha <= 0.5`` keeps ``h0 >=
-    0``). ``config.distance_floor``: ``"all"`` occupied cells of the last frame, ``"moving"``
-    those not occupied in every earlier frame of the stack (static obstacles keep their cells in
-    the ego-motion-compensated stack, so they are left to eq. 6 alone) and every cell inside
-    ``r_min``, ``"off"`` none.
+    0``). ``config.condition.distance_floor``: ``"all"`` occupied cells of the last frame,
+    ``"moving"`` those not occupied in every earlier frame of the stack (static obstacles keep
+    their cells in the ego-motion-compensated stack, so they are left to eq. 6 alone) and every
+    cell inside ``r_min``, ``"off"`` none.
 
     The contact rule: every occupied cell inside ``r_min`` (``h0 < 0``), static or moving, the
     robot's own disc included, gets a floor row. Under ``unsafe_cells = "no_worse"`` its
@@ -313,14 +314,14 @@ def floor_cells(costmap: np.ndarray, barrier: CostmapBarrier, dt: float) -> Floo
     ``y`` (m) of the returned :class:`FloorCells` are flat lists sorted by robot, then cell.
     """
     c = barrier.config
-    if c.distance_floor == "off":
+    if c.condition.distance_floor == "off":
         return None
     n, _, height, width = costmap.shape
-    occupied = costmap[:, -1].reshape(n, height * width) > c.occupancy_threshold
+    occupied = costmap[:, -1].reshape(n, height * width) > c.barrier.occupancy_threshold
     robot, cell = np.divmod(np.flatnonzero(occupied), height * width)
     x, y, r, _ = barrier.cell_table[cell].T
-    h0 = np.minimum(r - c.r_min, c.r_max)
-    violable = r - c.bounds.v_abs_max * dt - c.r_min < required_next(h0, c)
+    h0 = np.minimum(r - c.barrier.r_min, c.barrier.r_max)
+    violable = r - c.bounds.v_abs_max * dt - c.barrier.r_min < required_next(h0, c)
     return _floor_rows(costmap, robot, cell, x, y, r, violable, c)
 
 
@@ -339,12 +340,14 @@ def _floor_rows(
     ``candidate [P]``, the cells whose floor can fail; the ``"moving"`` test is applied here
     (cells inside ``r_min`` pass it)."""
     keep = np.flatnonzero(candidate)
-    if config.distance_floor == "moving" and keep.size:  # not occupied in every earlier frame
+    if (
+        config.condition.distance_floor == "moving" and keep.size
+    ):  # not occupied in every earlier frame
         n, frames, height, width = costmap.shape
         earlier = costmap.reshape(n, frames, height * width)[robot[keep], :-1, cell[keep]]
-        static = (earlier > config.occupancy_threshold).all(axis=1)
-        keep = keep[~static | (r[keep] < config.r_min)]
-    h0 = np.minimum(r[keep] - config.r_min, config.r_max)
+        static = (earlier > config.barrier.occupancy_threshold).all(axis=1)
+        keep = keep[~static | (r[keep] < config.barrier.r_min)]
+    h0 = np.minimum(r[keep] - config.barrier.r_min, config.barrier.r_max)
     return FloorCells(robot[keep], cell[keep], x[keep], y[keep], h0)
 
 
@@ -355,7 +358,7 @@ class QuasiStaticModel:
     box, by an exact bound: the robot moves at most ``|v| dt`` and the velocity term is at most
     ``|v| t_h``, so ``f >= r - v_abs_max (dt + t_h) - r_min``; a cell with that lower bound
     ``>= required_next(h)`` holds for every admissible action and is left out. A cell inside
-    the robot's own disc (``r <= config.robot_radius``) is an obstacle like any other: with
+    the robot's own disc (``r <= config.barrier.robot_radius``) is an obstacle like any other: with
     the distance floor on it gets the contact rule's row (:func:`floor_cells`), so the robot
     may not move closer to it. Returns from the robot's own body are the sensor's to remove
     (a minimum range, or a footprint mask), not the filter's.
@@ -386,7 +389,7 @@ class QuasiStaticModel:
     ) -> QuasiStaticPrepared:
         """Occupied cells of the last frame, current ``h`` (m) and ``considered`` for a batch
         ``costmap [N, K, H, W]``, ``velocity [N, 2]`` (m/s, rad/s; only ``v`` enters ``h``)."""
-        c = barrier.config
+        c, cond = barrier.config.barrier, barrier.config.condition
         n, frames, height, width = costmap.shape
         hw = height * width
         table, floor_candidate = self._cell_table(barrier)
@@ -394,13 +397,14 @@ class QuasiStaticModel:
         maps = kernels.compilable(costmap.reshape(n, frames, hw))
         occupied, occupied_xyh, row_index, rows, selected = kernels.prepare_cells(
             maps, float(c.occupancy_threshold), table, floor_candidate, velocity, c.t_h, c.r_min,
-            c.r_max, c.alpha, c.unsafe_cells == "no_worse", kernels.FLOOR_MODES[c.distance_floor],
+            c.r_max, cond.alpha, cond.unsafe_cells == "no_worse",
+            kernels.FLOOR_MODES[cond.distance_floor],
         )  # fmt: skip
         row_index.setflags(write=False)  # the rows are shared by every prediction of the batch
         rows.setflags(write=False)
         row_robot, row_cell = row_index[0], row_index[1]
         floor = None
-        if c.distance_floor != "off":
+        if cond.distance_floor != "off":
             n_sel = selected.shape[0]  # one robot: its floor rows come last
             pick = slice(n_sel, None) if n == 1 else np.flatnonzero(rows[3] == 0.0)
             floor = frozen_record(FloorCells, {
@@ -436,9 +440,9 @@ class QuasiStaticModel:
             return cached[1], cached[2]
         c = barrier.config
         x, y, r, factor = barrier.cell_table.T
-        lower = r - c.bounds.v_abs_max * (self.dt + c.t_h) - c.r_min
-        h0 = np.minimum(r - c.r_min, c.r_max)
-        floor = r - c.bounds.v_abs_max * self.dt - c.r_min < required_next(h0, c)
+        lower = r - c.bounds.v_abs_max * (self.dt + c.barrier.t_h) - c.barrier.r_min
+        h0 = np.minimum(r - c.barrier.r_min, c.barrier.r_max)
+        floor = r - c.bounds.v_abs_max * self.dt - c.barrier.r_min < required_next(h0, c)
         # cell-major: the kernel reads the five constants of one cell together (one cache line)
         table = np.stack([x, y, r, factor, lower], axis=1)
         self._tables = (barrier, table, floor)

@@ -258,7 +258,8 @@ def check_dataclass_fields(value: Any, cls: type, where: str) -> None:
     """Check plain data that ``dataclasses.asdict`` of a ``cls`` gave (a run's config as JSON):
     a mapping whose keys are fields of ``cls`` (a file of an older ``cls`` may lack the newer
     ones) and whose values fit the fields' type hints (:func:`_matches`), nested dataclasses
-    checked the same way.
+    checked the same way; a nested dataclass stored in a flat form of its own (one with a
+    ``from_flat`` class method, :meth:`cbfqp.FilterConfig.from_flat`) is checked by reading it.
 
     Raises:
         ValueError: ``where`` and the first field that is unknown or of the wrong type.
@@ -274,5 +275,10 @@ def check_dataclass_fields(value: Any, cls: type, where: str) -> None:
         hint = hints[name]
         if not _matches(item, hint):
             raise ValueError(f"{where}.{name}: expected {_describe(hint)}, got {item!r}")
-        if dataclasses.is_dataclass(hint):
+        if dataclasses.is_dataclass(hint) and hasattr(hint, "from_flat"):
+            try:
+                hint.from_flat(item)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{where}.{name}: {exc}") from None
+        elif dataclasses.is_dataclass(hint):
             check_dataclass_fields(item, hint, f"{where}.{name}")  # type: ignore[arg-type]

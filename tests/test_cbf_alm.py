@@ -12,7 +12,7 @@ import cbfqp
 import cbfqp.solvers as solvers
 from cbfqp.alm import ALMSettings, nonlinear_violation, solve_alm
 from cbfqp.barrier import CostmapBarrier, required_next
-from cbfqp.config import FilterConfig
+from cbfqp.config import FilterConfig, Objective
 from cbfqp.qp import CBFQP
 from cbfqp.reward import cbf_reward, cbf_reward_and_worst, cbf_reward_cells
 from cbfqp.world_model import BarrierPrediction, QuasiStaticModel
@@ -56,7 +56,9 @@ def _toy(rng: np.random.Generator, n: int, p: int, curvature: float = 0.0) -> To
     h = rng.uniform(0.05, 1.0, (n, p))
     grad = rng.normal(size=(n, p, 2)) * np.array([0.4, 0.1])
     grad[..., 0] = -np.abs(grad[..., 0])  # moving forward closes in: v = 0 is always safe
-    offset = -CONFIG.alpha * h * rng.uniform(0.0, 0.9, (n, p))  # a = 0 satisfies every cell
+    offset = (
+        -CONFIG.condition.alpha * h * rng.uniform(0.0, 0.9, (n, p))
+    )  # a = 0 satisfies every cell
     return ToyModel(h, offset, grad, curvature)
 
 
@@ -64,14 +66,14 @@ def _qp_of_linear_toy(model: ToyModel, robot: int, nominal: np.ndarray) -> CBFQP
     """The exact QP of a linear toy model (its linearisation is the model itself)."""
     p = model.p
     g = -p.grad[robot, 0]
-    b = p.offset[robot, 0] + CONFIG.alpha * p.h[robot, 0]
+    b = p.offset[robot, 0] + CONFIG.condition.alpha * p.h[robot, 0]
     m = b.shape[0]
     G = sp.csc_matrix(np.hstack([g, -np.ones((m, 1))]))
-    w2 = np.square(CONFIG.action_weights)
-    P = sp.csc_matrix(np.diag([2.0 * w2[0], 2.0 * w2[1], 2.0 * CONFIG.slack_quadratic]))
-    q = np.array([-2 * w2[0] * nominal[0], -2 * w2[1] * nominal[1], CONFIG.slack_weight])
+    w2 = np.square(CONFIG.objective.action_weights)
+    P = sp.csc_matrix(np.diag([2.0 * w2[0], 2.0 * w2[1], 2.0 * CONFIG.objective.slack_quadratic]))
+    q = np.array([-2 * w2[0] * nominal[0], -2 * w2[1] * nominal[1], CONFIG.objective.slack_weight])
     lb = np.array([*CONFIG.bounds.low, 0.0])
-    ub = np.array([*CONFIG.bounds.high, CONFIG.slack_max])
+    ub = np.array([*CONFIG.bounds.high, CONFIG.objective.slack_max])
     return CBFQP(P, q, G, b, lb, ub, np.arange(m), nominal)
 
 
@@ -143,7 +145,7 @@ def test_cbf_reward_sign() -> None:
 
 
 def _costmap_batch(rng: np.random.Generator, n: int) -> np.ndarray:
-    height, width = CONFIG.grid.shape
+    height, width = CONFIG.barrier.grid.shape
     costmap = np.zeros((n, 4, height, width), dtype=np.float32)
     for k in range(n):
         for _ in range(rng.integers(2, 10)):
@@ -160,7 +162,7 @@ def _costmap_batch(rng: np.random.Generator, n: int) -> np.ndarray:
 def test_alm_on_quasi_static_model_and_reward_matches_filter() -> None:
     rng = np.random.default_rng(5)
     n = 40
-    model = QuasiStaticModel(CONFIG.dt)
+    model = QuasiStaticModel(CONFIG.condition.dt)
     velocity = rng.uniform(CONFIG.bounds.low, CONFIG.bounds.high, (n, 2))
     nominal = rng.uniform(CONFIG.bounds.low, CONFIG.bounds.high, (n, 2))
     prepared = model.prepare(_costmap_batch(rng, n), velocity, CostmapBarrier(CONFIG))
@@ -178,7 +180,7 @@ def test_reward_is_minus_the_solvers_lagrangian_at_the_nominal_action() -> None:
     # two code paths: cbf_reward_cells (the filter's r_c) and solve_alm's L with zero steps
     rng = np.random.default_rng(6)
     n = 12
-    model = QuasiStaticModel(CONFIG.dt)
+    model = QuasiStaticModel(CONFIG.condition.dt)
     velocity = rng.uniform(CONFIG.bounds.low, CONFIG.bounds.high, (n, 2))
     nominal = rng.uniform(CONFIG.bounds.low, CONFIG.bounds.high, (n, 2))
     prepared = model.prepare(_costmap_batch(rng, n), velocity, CostmapBarrier(CONFIG))
@@ -219,7 +221,7 @@ def test_default_alm_and_default_filter_solve_the_same_problem(distance, nominal
     alm = solve_alm(model, prepared, np.array([nominal]))
     assert alm.converged[0]
     np.testing.assert_allclose(alm.action[0], result.action, atol=2e-3)
-    equal = ALMSettings(config=FilterConfig(action_weights=(1.0, 1.0)))
+    equal = ALMSettings(config=FilterConfig(objective=Objective(action_weights=(1.0, 1.0))))
     other = solve_alm(model, prepared, np.array([nominal]), equal)
     assert np.abs(other.action[0] - result.action).max() > 2e-2
 

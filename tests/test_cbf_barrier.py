@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from cbfqp import ActionBounds, CostmapBarrier, FilterConfig, GridSpec, plot_barrier
+from cbfqp.config import Barrier
 
 
 def single_cell(i: int, j: int) -> np.ndarray:
@@ -43,8 +44,8 @@ def test_action_map_round_trip_and_ends() -> None:
     "kwargs", [{"alpha": 0.0}, {"r_max": -1.0}, {"relinearize_rounds": 4}, {"dt": 0.0}]
 )
 def test_config_rejects_bad_values(kwargs: dict) -> None:
-    with pytest.raises(ValueError, match="FilterConfig"):
-        FilterConfig(**kwargs)
+    with pytest.raises(ValueError, match=r"^(Barrier|Condition|Solve)\.\w+ must be"):
+        FilterConfig().override(**kwargs)
     with pytest.raises(ValueError):
         ActionBounds(v_min=1.0, v_max=0.0)
 
@@ -58,7 +59,7 @@ def test_free_and_far_cells_give_r_max() -> None:
 
 def test_obstacle_within_r_min_is_unsafe() -> None:
     h = CostmapBarrier().values(single_cell(30, 31), np.zeros(2))  # centre (0.15, 0.05)
-    assert h[30, 31] == pytest.approx(np.hypot(0.15, 0.05) - FilterConfig().r_min)
+    assert h[30, 31] == pytest.approx(np.hypot(0.15, 0.05) - FilterConfig().barrier.r_min)
     assert h[30, 31] < 0
 
 
@@ -75,7 +76,7 @@ def test_moving_towards_lowers_h_and_away_raises_it() -> None:
     assert (
         bar.values(behind, np.array([1.0, 0.0]))[42, 31] == bar.values(behind, np.zeros(2))[42, 31]
     )
-    signed = CostmapBarrier(FilterConfig(velocity_term="signed"))
+    signed = CostmapBarrier(FilterConfig(barrier=Barrier(velocity_term="signed")))
     moving_behind = signed.values(behind, np.array([1.0, 0.0]))[42, 31]
     assert moving_behind > signed.values(behind, np.zeros(2))[42, 31]
     # w does not enter (unicycle: the velocity vector is (v, 0))

@@ -6,11 +6,12 @@ import numpy as np
 
 import cbfqp
 from cbfqp import CascadeFilter, FilterConfig, SafetyFilter, SafetyLayer, presets
+from cbfqp.config import Barrier, Condition
 
 
 def _wall_obs(distance: float, n: int = 3) -> dict[str, np.ndarray]:
     """A wall across the front at ``distance`` m for robot 0; empty maps for the others."""
-    grid = FilterConfig().grid
+    grid = FilterConfig().barrier.grid
     costmap = np.zeros((n, 4, *grid.shape), dtype=np.float32)
     row = int(grid.shape[0] / 2 - distance / grid.resolution)
     costmap[0, :, row, 20:44] = 1.0
@@ -40,7 +41,7 @@ def test_merged_result_is_stage_two_of_stage_one_with_stage_one_r_c():
         assert merged.status[k] == decided.status[k]
         assert merged.slack[k] == decided.slack[k]
     assert merged.status[0] != "unchanged" and merged.status[1:] == ["unchanged", "unchanged"]
-    assert second.config.r_min == presets.BACKSTOP_R_MIN and first.config == presets.paper()
+    assert second.config.barrier.r_min == presets.BACKSTOP_R_MIN and first.config == presets.paper()
     np.testing.assert_array_equal(merged.h, a2.h)  # the grids are the last stage's
     assert isinstance(cascade, SafetyLayer)
 
@@ -56,7 +57,7 @@ def test_unbatched_input_gives_an_unbatched_result():
 def test_backstop_catches_what_the_paper_formulation_lets_through():
     """Robot at rest 0.25 m from a ring of cells (inside r_min): the paper's rule asks h to
     grow, which no action does, so its relaxed QP drives on; the backstop stops the closing."""
-    grid = FilterConfig().grid
+    grid = FilterConfig().barrier.grid
     costmap = np.zeros((4, *grid.shape), dtype=np.float32)
     x, y = grid.cell_centers()
     r = np.hypot(x, y)
@@ -72,7 +73,9 @@ def test_lean_cascade_intervenes_later_and_still_stops_at_its_margin():
     lean = presets.lean()
     first, second = lean.stages
     assert first.config == presets.paper(r_min=presets.LEAN_R_MIN, t_h=0.0, alpha=1.0)
-    assert second.config == FilterConfig(r_min=presets.LEAN_R_MIN, t_h=0.0, alpha=0.5)
+    assert second.config == FilterConfig(
+        barrier=Barrier(r_min=presets.LEAN_R_MIN, t_h=0.0), condition=Condition(alpha=0.5)
+    )
     nominal = np.tile([1.0, 0.0], (3, 1))
     # a wall 0.6 m ahead: the paper cascade brakes, the lean one (t_h = 0, alpha = 1) need not
     far = _wall_obs(0.6)

@@ -15,10 +15,11 @@ import pytest
 import cbfqp
 from cbfqp import CostmapBarrier, FilterConfig, QuasiStaticModel, SafetyFilter, presets
 from cbfqp.barrier import required_next
+from cbfqp.config import Solve
 from cbfqp.world_model import unicycle_arc
 
 CFG = FilterConfig()
-X, Y = CFG.grid.cell_centers()
+X, Y = CFG.barrier.grid.cell_centers()
 R = np.hypot(X, Y)
 
 
@@ -43,8 +44,8 @@ def distances_now_and_after(costmap: np.ndarray, action: np.ndarray) -> tuple[np
     """(now, after one step of ``action``) robot-centre distance (m) of each occupied cell of
     the last frame, under the quasi-static model (the obstacles stay, the robot drives the
     unicycle arc for ``dt``)."""
-    occupied = costmap[-1] > CFG.occupancy_threshold
-    px, py, *_ = unicycle_arc(action[0], action[1], CFG.dt)
+    occupied = costmap[-1] > CFG.barrier.occupancy_threshold
+    px, py, *_ = unicycle_arc(action[0], action[1], CFG.condition.dt)
     after = np.hypot(X[occupied] - float(px), Y[occupied] - float(py))
     return R[occupied], after
 
@@ -55,7 +56,7 @@ def contact_rule_breaks(maps: np.ndarray, actions: np.ndarray, r_min: float) -> 
     for k in range(maps.shape[0]):
         now, after = distances_now_and_after(maps[k], actions[k])
         close = now < r_min
-        if np.any(after[close] < now[close] - CFG.feasibility_tol):
+        if np.any(after[close] < now[close] - CFG.solve.feasibility_tol):
             broken.append(k)
     return broken
 
@@ -69,13 +70,13 @@ def test_static_cell_beside_the_robot_does_not_come_closer(v0: float) -> None:
     result = cbfqp.filter({"costmap": costmap, "velocity": np.array([v0, 0.0])}, [1.0, 0.0])
     assert result.status != "unchanged"
     now, after = distances_now_and_after(costmap, result.action)
-    assert after[0] >= now[0] - CFG.feasibility_tol
+    assert after[0] >= now[0] - CFG.solve.feasibility_tol
 
 
 @pytest.mark.parametrize(
     ("name", "make", "r_min"),
     [
-        ("default", SafetyFilter, CFG.r_min),
+        ("default", SafetyFilter, CFG.barrier.r_min),
         ("evaluated cascade", presets.paper_with_backstop, presets.BACKSTOP_R_MIN),
         ("lean cascade", presets.lean, presets.LEAN_R_MIN),
     ],
@@ -96,7 +97,7 @@ def nonlinear_violation(config: FilterConfig, obs: dict, action: np.ndarray) -> 
     distance floor) at ``action [N, 2]``, recomputed from the quasi-static model."""
     barrier = CostmapBarrier(config)
     velocity = np.clip(obs["velocity"], config.bounds.low, config.bounds.high)
-    model = QuasiStaticModel(config.dt)
+    model = QuasiStaticModel(config.condition.dt)
     cells = model.predict_cells(model.prepare(obs["costmap"], velocity, barrier), action)
     violation = np.zeros(action.shape[0])
     np.maximum.at(violation, cells.robot, required_next(cells.h, config) - cells.h_next)
@@ -107,10 +108,12 @@ def nonlinear_violation(config: FilterConfig, obs: dict, action: np.ndarray) -> 
     "config",
     [
         CFG,
-        FilterConfig(relinearize_rounds=0, stop_check=False),
+        FilterConfig(solve=Solve(relinearize_rounds=0, stop_check=False)),
         presets.paper(),
-        FilterConfig(solver="osqp", fallback_solvers=()),  # first order: inexact solutions
-        FilterConfig(solver="highs", fallback_solvers=(), relinearize_rounds=1),
+        FilterConfig(
+            solve=Solve(solver="osqp", fallback_solvers=())
+        ),  # first order: inexact solutions
+        FilterConfig(solve=Solve(solver="highs", fallback_solvers=(), relinearize_rounds=1)),
     ],
     ids=["default", "one-linearisation", "paper", "osqp-only", "highs-only"],
 )
@@ -122,7 +125,7 @@ def test_optimal_means_the_nonlinear_condition_holds(config: FilterConfig) -> No
     holds = ("unchanged", "optimal", "stop", "scaled")
     for k, status in enumerate(result.status):
         if status in holds:
-            assert violation[k] <= config.feasibility_tol + 1e-12, (k, status, violation[k])
+            assert violation[k] <= config.solve.feasibility_tol + 1e-12, (k, status, violation[k])
     assert "optimal" in result.status
 
 
@@ -137,5 +140,5 @@ def test_a_violating_single_linearisation_is_reported_relaxed_not_optimal() -> N
     result = SafetyFilter(config)(obs, [1.0, 1.5])
     batch = {"costmap": costmap[None], "velocity": obs["velocity"][None]}
     violation = nonlinear_violation(config, batch, result.action[None])[0]
-    assert violation > config.feasibility_tol and result.slack <= config.feasibility_tol
+    assert violation > config.solve.feasibility_tol and result.slack <= config.solve.feasibility_tol
     assert result.status == "relaxed"

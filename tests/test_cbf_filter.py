@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 import cbfqp
 import cbfqp.solvers
 from cbfqp import FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter, presets
+from cbfqp.config import Solve
 from cbfqp.exceptions import InputError, SolverFailedError
 from cbfqp.qp import build_qp
 from cbfqp.safety_filter import STATUSES
@@ -155,17 +156,21 @@ def test_relinearisation_does_not_hurt_the_nonlinear_margin() -> None:
     obs, action = random_obs(14, 8)
     # without the stop check, a single linearisation's QP solution is returned as it is:
     # "relaxed" where it violates the nonlinear condition, although its slack is 0
-    base = cbfqp.filter(obs, action, config=FilterConfig(relinearize_rounds=0, stop_check=False))
+    base = cbfqp.filter(
+        obs, action, config=FilterConfig(solve=Solve(relinearize_rounds=0, stop_check=False))
+    )
     relin = cbfqp.filter(obs, action)  # the default: 2 rounds
-    assert CFG.relinearize_rounds == 2
+    assert CFG.solve.relinearize_rounds == 2
     repaired = 0
     for k in range(8):
-        solved = base.status[k] in ("optimal", "relaxed") and base.slack[k] <= CFG.feasibility_tol
+        solved = (
+            base.status[k] in ("optimal", "relaxed") and base.slack[k] <= CFG.solve.feasibility_tol
+        )
         if solved and relin.status[k] == "optimal":
             worst_base = base.margin[k][base.considered[k]].min()
             worst_relin = relin.margin[k][relin.considered[k]].min()
             assert worst_relin >= min(worst_base, 0.0) - 1e-9
-            repaired += worst_base < -1e-6 and worst_relin >= -CFG.feasibility_tol
+            repaired += worst_base < -1e-6 and worst_relin >= -CFG.solve.feasibility_tol
     assert repaired >= 1  # the single linearisation left a violation that the rounds remove
     assert CFG.bounds.contains(relin.action).all()
 
@@ -182,7 +187,7 @@ def test_fallback_chain_and_stop_action(route_solves) -> None:
 
     route_solves(first_fails)
     result = SafetyFilter()(obs, [1.0, 0.4])
-    second = CFG.solver_chain[1]
+    second = CFG.solve.chain[1]
     assert calls[:2] == ["daqp", second] and result.solver == second
     assert result.status == "optimal"
 
@@ -298,7 +303,7 @@ def test_property_safe_action_in_box_and_rows_hold(seed, density, v, w, v0, roun
     rng = np.random.default_rng(seed)
     costmap = (rng.random((4, 64, 64)) < density).astype(np.float32)
     obs = obs_for(costmap, [v0, 0.0])
-    result = cbfqp.filter(obs, [v, w], config=FilterConfig(relinearize_rounds=rounds))
+    result = cbfqp.filter(obs, [v, w], config=FilterConfig(solve=Solve(relinearize_rounds=rounds)))
     assert result.status in STATUSES
     assert CFG.bounds.contains(result.action)
     assert np.all(np.isfinite(result.action)) and np.all(np.isfinite(result.margin))
@@ -308,7 +313,7 @@ def test_property_safe_action_in_box_and_rows_hold(seed, density, v, w, v0, roun
         np.testing.assert_array_equal(result.action, nominal)
         assert result.margin[result.considered].min(initial=0.0) >= 0.0
     if result.status == "optimal":
-        assert result.slack <= CFG.feasibility_tol
+        assert result.slack <= CFG.solve.feasibility_tol
     if rounds == 0:
         check_rows(result, obs)
 
@@ -317,7 +322,7 @@ def test_property_safe_action_in_box_and_rows_hold(seed, density, v, w, v0, roun
 def test_backends_agree_on_the_safe_action(solver: str) -> None:
     # one QP round: the backends solve the same QP; with re-linearisation, differences at the
     # feasibility tolerance may choose different rounds
-    one_round = FilterConfig(relinearize_rounds=0)
+    one_round = FilterConfig(solve=Solve(relinearize_rounds=0))
     for seed in range(3):
         obs, action = random_obs(40 + seed, 8)
         ref = cbfqp.filter(obs, action, config=one_round)
@@ -325,7 +330,7 @@ def test_backends_agree_on_the_safe_action(solver: str) -> None:
         np.testing.assert_allclose(other.action, ref.action, atol=1e-4)
         assert other.status == ref.status
         used = {s for s in other.solver if s}
-        assert used <= {solver, *CFG.fallback_solvers}  # the chain may step in (OSQP)
+        assert used <= {solver, *CFG.solve.fallback_solvers}  # the chain may step in (OSQP)
         assert not used or solver in used
 
 
@@ -334,7 +339,7 @@ def test_failed_relinearisation_round_keeps_the_first_solution(route_solves) -> 
     # (by ~6e-6 m, above feasibility_tol), so round 1 runs
     obs, nominal = obs_for(wall_ahead(0.6), [1.0, 0.0]), [1.0, 1.5]
     first = SafetyFilter(presets.paper(relinearize_rounds=0))(obs, nominal)
-    assert -first.margin[first.considered].min() > CFG.feasibility_tol
+    assert -first.margin[first.considered].min() > CFG.solve.feasibility_tol
     calls: list[str] = []
 
     def only_first_call_works(name, solve):
@@ -347,7 +352,7 @@ def test_failed_relinearisation_round_keeps_the_first_solution(route_solves) -> 
     result = SafetyFilter(presets.paper(relinearize_rounds=1))(obs, nominal)
     # round 1 tried the whole chain; round 0's solution, kept, violates the nonlinear condition
     # by more than feasibility_tol, so it is not "optimal"
-    assert result.status == "relaxed" and result.slack <= CFG.feasibility_tol
+    assert result.status == "relaxed" and result.slack <= CFG.solve.feasibility_tol
     assert len(calls) == 4
     np.testing.assert_allclose(result.action, first.action)
 
@@ -361,8 +366,8 @@ def test_relinearisation_stops_once_the_nonlinear_condition_holds(route_solves) 
         return solve()
 
     route_solves(counting)
-    result = SafetyFilter(FilterConfig(relinearize_rounds=3))(obs, [1.0, 0.0])
-    assert result.margin[result.considered].min() >= -CFG.feasibility_tol
+    result = SafetyFilter(FilterConfig(solve=Solve(relinearize_rounds=3)))(obs, [1.0, 0.0])
+    assert result.margin[result.considered].min() >= -CFG.solve.feasibility_tol
     assert calls == ["daqp"]  # round 0 already satisfies it: no re-linearisation
 
 
@@ -381,9 +386,12 @@ class DenseOnlyModel:
 
 def test_dense_protocol_path_equals_the_fast_path() -> None:
     obs, action = random_obs(8, 6)
-    fast = cbfqp.filter(obs, action, config=FilterConfig(relinearize_rounds=1))
+    fast = cbfqp.filter(obs, action, config=FilterConfig(solve=Solve(relinearize_rounds=1)))
     dense = cbfqp.filter(
-        obs, action, config=FilterConfig(relinearize_rounds=1), world_model=DenseOnlyModel()
+        obs,
+        action,
+        config=FilterConfig(solve=Solve(relinearize_rounds=1)),
+        world_model=DenseOnlyModel(),
     )
     np.testing.assert_array_equal(fast.action, dense.action)
     np.testing.assert_array_equal(fast.margin, dense.margin)

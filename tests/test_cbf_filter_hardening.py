@@ -12,6 +12,7 @@ import pytest
 
 import cbfqp
 from cbfqp import CostmapBarrier, FilterConfig, FilterResult, QuasiStaticModel, SafetyFilter
+from cbfqp.config import Barrier, Condition, Solve
 from cbfqp.reward import cbf_reward_cells
 from cbfqp.world_model import BarrierPrediction, unicycle_arc
 
@@ -45,7 +46,7 @@ class CorruptModel:
     written into ``field`` of robot ``robot`` wherever ``when(action of that robot)`` holds."""
 
     def __init__(self, robot: int, field: str = "h_next", when: Any = None) -> None:
-        self.inner = QuasiStaticModel(CFG.dt)
+        self.inner = QuasiStaticModel(CFG.condition.dt)
         self.robot, self.field = robot, field
         self.when = when if when is not None else (lambda a: True)
 
@@ -68,7 +69,7 @@ class CorruptCellsModel(QuasiStaticModel):
     """The fast path (``predict_cells``) with NaN in ``h_next`` of robot ``robot``'s cells."""
 
     def __init__(self, robot: int) -> None:
-        super().__init__(CFG.dt)
+        super().__init__(CFG.condition.dt)
         self.robot = robot
 
     def predict_cells(self, prepared: Any, action: np.ndarray, *, jacobian: bool = True) -> Any:
@@ -94,7 +95,7 @@ def two_walls() -> tuple[dict[str, np.ndarray], np.ndarray]:
         # ... and at a QP solution seen first by the final dense prediction
         (
             CorruptModel(0, when=lambda a: a[0] < 0.9),
-            FilterConfig(relinearize_rounds=0, stop_check=False),
+            FilterConfig(solve=Solve(relinearize_rounds=0, stop_check=False)),
         ),
         (CorruptCellsModel(0), CFG),  # the predict_cells fast path
     ],
@@ -121,14 +122,14 @@ def test_nonfinite_dense_entries_off_the_considered_cells_are_danger() -> None:
     result = SafetyFilter(world_model=model)(obs_for(np.zeros((4, 64, 64)), [0.5, 0.0]), [1, 0])
     assert result.status == "fallback"  # a model that fails is not free space
     np.testing.assert_array_equal(result.action, [0.0, 0.0])
-    np.testing.assert_array_equal(result.h_next, CFG.r_max)
+    np.testing.assert_array_equal(result.h_next, CFG.barrier.r_max)
     assert_no_nan(result)
 
 
 # ---------------------------------------------------------- 2. measured velocity off the box
 
 
-@pytest.mark.parametrize("config", [CFG, FilterConfig(distance_floor="off")])
+@pytest.mark.parametrize("config", [CFG, FilterConfig(condition=Condition(distance_floor="off"))])
 def test_measured_speed_above_v_max_is_clipped(config: FilterConfig) -> None:
     flt = SafetyFilter(config)
     at_max = flt(obs_for(wall(), [1.0, 0.0]), [1.0, 0.0])
@@ -146,7 +147,7 @@ def test_negative_measured_speed_is_treated_as_rest() -> None:
     assert backwards.velocity_clipped and not rest.velocity_clipped
     np.testing.assert_array_equal(backwards.action, rest.action)
     x, y = CostmapBarrier().x[WALL_ROW, 31], CostmapBarrier().y[WALL_ROW, 31]
-    assert backwards.h[WALL_ROW, 31] == pytest.approx(np.hypot(x, y) - CFG.r_min)  # at rest
+    assert backwards.h[WALL_ROW, 31] == pytest.approx(np.hypot(x, y) - CFG.barrier.r_min)  # at rest
 
 
 def test_velocity_clipped_flags_each_robot_of_a_batch() -> None:
@@ -207,16 +208,16 @@ def test_cbf_reward_stays_finite_for_huge_margins() -> None:
 
 
 def test_robot_radius_is_validated() -> None:
-    assert CFG.robot_radius == 0.2
+    assert CFG.barrier.robot_radius == 0.2
     for bad in (0.0, -0.1, float("nan")):
-        with pytest.raises(ValueError, match=r"FilterConfig\.robot_radius must be"):
-            FilterConfig(robot_radius=bad)
+        with pytest.raises(ValueError, match=r"^Barrier\.robot_radius must be"):
+            FilterConfig(barrier=Barrier(robot_radius=bad))
 
 
 def _distance_after(cell: tuple[int, int], action: np.ndarray) -> tuple[float, float]:
     """(now, after one step of ``action``) robot-centre distance (m) of ``cell``'s centre."""
-    x, y = CFG.grid.cell_centers()
-    px, py, *_ = unicycle_arc(action[0], action[1], CFG.dt)
+    x, y = CFG.barrier.grid.cell_centers()
+    px, py, *_ = unicycle_arc(action[0], action[1], CFG.condition.dt)
     d = np.array([x[cell], y[cell]])
     return float(np.hypot(*d)), float(np.hypot(*(d - [float(px), float(py)])))
 
@@ -227,7 +228,7 @@ def test_cell_inside_the_robot_is_reported_and_may_not_come_closer() -> None:
     assert touching.contact and touching.status != "fallback"
     assert touching.considered[INNER] and touching.h[INNER] < 0.0
     now, after = _distance_after(INNER, touching.action)
-    assert after >= now - CFG.feasibility_tol  # the contact rule: no closer than it is
+    assert after >= now - CFG.solve.feasibility_tol  # the contact rule: no closer than it is
 
 
 def test_quasi_static_model_gives_cells_inside_the_robot_a_floor_row() -> None:
@@ -242,7 +243,7 @@ class DenseOnlyModel:
     """The quasi-static model through the dense protocol alone (no ``predict_cells``)."""
 
     def __init__(self) -> None:
-        self.inner = QuasiStaticModel(CFG.dt)
+        self.inner = QuasiStaticModel(CFG.condition.dt)
 
     def prepare(self, costmap: np.ndarray, velocity: np.ndarray, barrier: CostmapBarrier) -> Any:
         return self.inner.prepare(costmap, velocity, barrier)

@@ -19,6 +19,7 @@ from cbfqp import (
     presets,
 )
 from cbfqp.barrier import required_next
+from cbfqp.config import Barrier, Condition, Solve
 from cbfqp.exceptions import SolverFailedError
 from cbfqp.world_model import BarrierPrediction
 
@@ -53,7 +54,7 @@ class CountingModel(QuasiStaticModel):
     """The quasi-static model, counting its dense predictions."""
 
     def __init__(self) -> None:
-        super().__init__(CFG.dt)
+        super().__init__(CFG.condition.dt)
         self.dense_calls = 0
 
     def predict(self, prepared: Any, action: np.ndarray, *, jacobian: bool = True) -> Any:
@@ -65,7 +66,7 @@ class OffNominalNaN(QuasiStaticModel):
     """NaN in ``h_next`` of robot 0 wherever its ``v < 0.9`` (fast path and dense alike)."""
 
     def __init__(self) -> None:
-        super().__init__(CFG.dt)
+        super().__init__(CFG.condition.dt)
 
     def predict(self, prepared: Any, action: np.ndarray, *, jacobian: bool = True) -> Any:
         pred = super().predict(prepared, action, jacobian=jacobian)
@@ -106,8 +107,8 @@ def eager(
     velocity = np.clip(obs["velocity"], config.bounds.low, config.bounds.high)
     prepared = model.prepare(obs["costmap"], velocity.astype(np.float64), barrier)
     pred = model.predict(prepared, np.asarray(result.action), jacobian=False)
-    h = np.where(np.isfinite(pred.h), pred.h, config.r_max)
-    h_next = np.where(np.isfinite(pred.h_next), pred.h_next, config.r_max)
+    h = np.where(np.isfinite(pred.h), pred.h, config.barrier.r_max)
+    h_next = np.where(np.isfinite(pred.h_next), pred.h_next, config.barrier.r_max)
     return {"h": h, "h_next": h_next, "margin": h_next - required_next(h, config),
             "considered": pred.considered}  # fmt: skip
 
@@ -132,20 +133,27 @@ def read_now_and_later(
 @pytest.mark.parametrize(
     ("config", "seed"),
     [
-        (FilterConfig(relinearize_rounds=0), 0),
+        (FilterConfig(solve=Solve(relinearize_rounds=0)), 0),
         (FilterConfig(), 1),
         (presets.paper(), 2),
-        (FilterConfig(stop_check=False, relinearize_rounds=0), 3),
-        (FilterConfig(distance_floor="all", velocity_term="signed"), 4),
+        (FilterConfig(solve=Solve(stop_check=False, relinearize_rounds=0)), 3),
+        (
+            FilterConfig(
+                condition=Condition(distance_floor="all"), barrier=Barrier(velocity_term="signed")
+            ),
+            4,
+        ),
     ],
 )
 def test_lazy_dense_outputs_equal_eager_ones_on_random_batches(
     config: FilterConfig, seed: int
 ) -> None:
     obs, action = random_batch(seed, 8)
-    result, now, later = read_now_and_later(config, QuasiStaticModel(config.dt), obs, action)
+    result, now, later = read_now_and_later(
+        config, QuasiStaticModel(config.condition.dt), obs, action
+    )
     assert set(result.status) - {"unchanged"}  # some robots had a QP
-    reference = eager(result, obs, QuasiStaticModel(config.dt), config)
+    reference = eager(result, obs, QuasiStaticModel(config.condition.dt), config)
     for name in DENSE:
         assert now[name].shape == (8, 64, 64)
         np.testing.assert_array_equal(later[name], now[name], err_msg=name)
@@ -162,11 +170,11 @@ def test_lazy_dense_outputs_of_fallback_robots(route_solves: Any) -> None:
 
     route_solves(failing)
     obs, action = random_batch(5, 8)
-    result, now, later = read_now_and_later(CFG, QuasiStaticModel(CFG.dt), obs, action)
+    result, now, later = read_now_and_later(CFG, QuasiStaticModel(CFG.condition.dt), obs, action)
     fallback = np.array([s == "fallback" for s in result.status])
     assert fallback.any() and {"unchanged", "fallback"} >= set(result.status)
     np.testing.assert_array_equal(result.action[fallback, 0], 0.0)  # the stop action
-    reference = eager(result, obs, QuasiStaticModel(CFG.dt))
+    reference = eager(result, obs, QuasiStaticModel(CFG.condition.dt))
     for name in DENSE:
         np.testing.assert_array_equal(later[name], now[name], err_msg=name)
     for name, value in reference.items():
@@ -177,7 +185,7 @@ def test_lazy_dense_outputs_of_fallback_robots(route_solves: Any) -> None:
 @pytest.mark.parametrize("model", [OffNominalNaN(), DenseOnly()], ids=["fast_path", "dense"])
 def test_nonfinite_at_the_safe_action_falls_back_and_reads_r_max(model: Any) -> None:
     # rounds 0 and no stop check: the QP solution is first predicted after the rounds
-    config = FilterConfig(relinearize_rounds=0, stop_check=False)
+    config = FilterConfig(solve=Solve(relinearize_rounds=0, stop_check=False))
     obs, action = wall_pair()
     result, now, later = read_now_and_later(config, model, obs, action)
     assert result.status[0] == "fallback" and result.num_rows[0] == 0
@@ -190,7 +198,7 @@ def test_nonfinite_at_the_safe_action_falls_back_and_reads_r_max(model: Any) -> 
         np.testing.assert_array_equal(later[name], now[name], err_msg=name)
     for name, value in reference.items():
         np.testing.assert_array_equal(now[name], value, err_msg=name)
-    assert np.isfinite(now["h_next"]).all() and (now["h_next"][0] == CFG.r_max).all()
+    assert np.isfinite(now["h_next"]).all() and (now["h_next"][0] == CFG.barrier.r_max).all()
     assert not now["active"][0].any() and now["active"][1].any()
 
 

@@ -16,6 +16,7 @@ import cbfqp
 from cbfqp import FilterConfig, QuasiStaticModel, SafetyFilter, presets
 from cbfqp.actions import ActionBounds
 from cbfqp.cascade import CascadeFilter
+from cbfqp.config import Barrier
 from cbfqp.exceptions import InputError, SolverNotFoundError
 from cbfqp.grid import GridSpec
 
@@ -48,24 +49,24 @@ def obs_with(costmap: Any = None, velocity: Any = None, **extra: Any) -> dict[st
 @pytest.mark.parametrize(
     "make",
     [
-        lambda: FilterConfig(robot_radius=1.0),  # a wall 0.65 m ahead would be "contact"
-        lambda: FilterConfig(robot_radius=0.36),
-        lambda: FilterConfig(r_min=0.1),  # below the default robot radius 0.2 m
-        lambda: FilterConfig(r_min=0, r_max=1.0),
+        lambda: Barrier(robot_radius=1.0),  # a wall 0.65 m ahead would be "contact"
+        lambda: Barrier(robot_radius=0.36),
+        lambda: Barrier(r_min=0.1),  # below the default robot radius 0.2 m
+        lambda: Barrier(r_min=0, r_max=1.0),
         lambda: presets.paper(r_min=0.15),
         lambda: presets.lean(r_min=0.1),
         lambda: presets.paper_with_backstop(backstop_r_min=0.1),
     ],
 )
 def test_robot_radius_above_r_min_is_refused(make: Callable[[], Any]) -> None:
-    with pytest.raises(ValueError, match=r"^FilterConfig\.robot_radius must be <= r_min = "):
+    with pytest.raises(ValueError, match=r"^Barrier\.robot_radius must be <= r_min = "):
         make()
 
 
 def test_robot_radius_up_to_r_min_is_accepted() -> None:
-    assert FilterConfig(robot_radius=0.35).robot_radius == FilterConfig().r_min
-    assert FilterConfig(r_min=0.2, robot_radius=0.2).r_min == 0.2
-    assert FilterConfig(r_min=1.0, r_max=2.0, robot_radius=1.0).robot_radius == 1.0
+    assert Barrier(robot_radius=0.35).robot_radius == FilterConfig().barrier.r_min
+    assert Barrier(r_min=0.2, robot_radius=0.2).r_min == 0.2
+    assert Barrier(r_min=1.0, r_max=2.0, robot_radius=1.0).robot_radius == 1.0
 
 
 # --- GridSpec and ActionBounds ----------------------------------------------------------------
@@ -165,10 +166,10 @@ def test_safety_filter_refuses_arguments_of_the_wrong_type(
 
 
 def test_good_arguments_are_accepted() -> None:
-    model = QuasiStaticModel(FilterConfig().dt)
+    model = QuasiStaticModel(FilterConfig().condition.dt)
     result = cbfqp.filter(obs_with(), ACTION, config=FilterConfig(), world_model=model)
     assert result.status == "optimal"
-    assert SafetyFilter(FilterConfig(), model, "piqp").config.solver == "piqp"
+    assert SafetyFilter(FilterConfig(), model, "piqp").config.solve.solver == "piqp"
     with pytest.raises(SolverNotFoundError, match="nope"):
         cbfqp.filter(obs_with(), ACTION, solver="nope")
 

@@ -9,6 +9,7 @@ import cbfqp
 from cbfqp import CostmapBarrier, FilterConfig, QuasiStaticModel, kernels
 from cbfqp.alm import _box_excess
 from cbfqp.barrier import required_next
+from cbfqp.config import Condition, Objective, Solve
 from cbfqp.exceptions import InputError
 from cbfqp.qp import linearise, objective_vector
 from cbfqp.reward import LAGRANGIAN_CAP
@@ -29,11 +30,13 @@ def _batch(seed: int, n: int, frames: int = 4, density: float = 0.06) -> tuple[n
 @pytest.mark.parametrize("unsafe_cells", ["no_worse", "paper"])
 @pytest.mark.parametrize(("n", "frames"), [(1, 4), (5, 4), (3, 1)])
 def test_prepare_matches_numpy(distance_floor: str, unsafe_cells: str, n: int, frames: int) -> None:
-    config = FilterConfig(distance_floor=distance_floor, unsafe_cells=unsafe_cells)
+    config = FilterConfig(
+        condition=Condition(distance_floor=distance_floor, unsafe_cells=unsafe_cells)
+    )
     barrier = CostmapBarrier(config)
     costmap, velocity, _ = _batch(RNG_SEED + n, n, frames)
-    prepared = QuasiStaticModel(config.dt).prepare(costmap, velocity, barrier)
-    occupied = costmap[:, -1] > config.occupancy_threshold
+    prepared = QuasiStaticModel(config.condition.dt).prepare(costmap, velocity, barrier)
+    occupied = costmap[:, -1] > config.barrier.occupancy_threshold
     robot, i, j = np.nonzero(occupied)
     np.testing.assert_array_equal(prepared.robot, robot)
     np.testing.assert_array_equal(prepared.cell, i * 64 + j)
@@ -42,11 +45,15 @@ def test_prepare_matches_numpy(distance_floor: str, unsafe_cells: str, n: int, f
     x, y, r, _ = barrier.cell_table[prepared.cell].T
     np.testing.assert_array_equal(prepared.x, x)
     np.testing.assert_array_equal(prepared.y, y)
-    lower = r - config.bounds.v_abs_max * (config.dt + config.t_h) - config.r_min
+    lower = (
+        r
+        - config.bounds.v_abs_max * (config.condition.dt + config.barrier.t_h)
+        - config.barrier.r_min
+    )
     considered = lower < required_next(h[robot, i, j], config)  # the robot's disc included
     np.testing.assert_array_equal(prepared.considered[robot, i, j], considered)
     assert prepared.considered.sum() == considered.sum()
-    floor = floor_cells(costmap, barrier, config.dt)
+    floor = floor_cells(costmap, barrier, config.condition.dt)
     rows = prepared.rows
     barrier_rows = rows.weight == 1.0
     np.testing.assert_array_equal(rows.robot[barrier_rows], robot[considered])
@@ -122,7 +129,7 @@ def test_cell_margins_and_nonfinite_flags() -> None:
     config = FilterConfig()
     robot = np.sort(rng.integers(0, 4, 50))
     h, h_next = rng.uniform(-0.5, 2, (2, 50))
-    margin, worst = kernels.cell_margins(robot, h, h_next, 5, config.alpha, True)
+    margin, worst = kernels.cell_margins(robot, h, h_next, 5, config.condition.alpha, True)
     np.testing.assert_array_equal(margin, h_next - required_next(h, config))
     for k in range(5):
         expect = margin[robot == k].min() if np.any(robot == k) else np.inf
@@ -144,14 +151,14 @@ def test_cbf_reward_matches_numpy() -> None:
     margin = rng.uniform(-0.3, 0.3, 80)
     margin[0] = -1e300  # capped
     nominal = rng.uniform(-2, 2, (6, 2))
-    b = config.bounds
-    got = kernels.cbf_reward(margin, robot, nominal, b.low, b.high, config.alm_gamma,
-                             config.alm_lambda0, config.alm_sigma0, LAGRANGIAN_CAP)  # fmt: skip
+    b, rew = config.bounds, config.reward
+    got = kernels.cbf_reward(margin, robot, nominal, b.low, b.high, rew.gamma,
+                             rew.lambda0, rew.sigma0, LAGRANGIAN_CAP)  # fmt: skip
     c = np.clip(margin, -LAGRANGIAN_CAP, 0.0)
     sum_c = np.bincount(robot, weights=c, minlength=6)
     sum_c2 = np.bincount(robot, weights=c * c, minlength=6)
-    up, low = _box_excess(nominal, b, config.alm_gamma)
-    lam, sigma = config.alm_lambda0, config.alm_sigma0
+    up, low = _box_excess(nominal, b, config.reward.gamma)
+    lam, sigma = config.reward.lambda0, config.reward.sigma0
     value = -lam * (sum_c - up - low) + 0.5 * sigma * (sum_c2 + up**2 + low**2)
     np.testing.assert_allclose(got, -np.minimum(value, LAGRANGIAN_CAP), rtol=1e-12)
     assert np.all(np.isfinite(got)) and np.all(got <= 0.0)
@@ -168,7 +175,7 @@ def prunable(g: np.ndarray, b: np.ndarray, low: np.ndarray, high: np.ndarray) ->
 @pytest.mark.parametrize("prune", [True, False])
 def test_linearise_matches_numpy(prune: bool) -> None:
     rng = np.random.default_rng(RNG_SEED)
-    config = FilterConfig(prune=prune)
+    config = FilterConfig(solve=Solve(prune=prune))
     m, n = 120, 3
     robot = np.sort(rng.integers(0, n, m))
     cell = rng.integers(0, 4096, m)
@@ -260,12 +267,12 @@ def test_box_inputs_and_objective_match_numpy() -> None:
     measured = rng.uniform(-2, 2, (9, 2))
     raw[0], measured[0] = (0.5, 0.1), (0.3, -0.2)  # inside the box: unchanged, not flagged
     maps = (rng.random((9, 3, 64 * 64)) < 0.02).astype(np.float32)
-    inner = np.flatnonzero(CostmapBarrier(config).r.ravel() <= config.robot_radius)
+    inner = np.flatnonzero(CostmapBarrier(config).r.ravel() <= config.barrier.robot_radius)
     maps[:, -1, inner] = 0.0
     maps[2, -1, inner[3]] = 1.0  # contact in the last frame
     maps[3, 0, inner[3]] = 1.0  # an earlier frame: no contact
     nonfinite, nominal, projected, velocity, clipped, contact = kernels.box_inputs(
-        raw, measured, low, high, maps, inner, config.occupancy_threshold
+        raw, measured, low, high, maps, inner, config.barrier.occupancy_threshold
     )
     assert nonfinite == 0
     np.testing.assert_array_equal(nominal, np.clip(raw, low, high))
@@ -275,11 +282,18 @@ def test_box_inputs_and_objective_match_numpy() -> None:
     assert not projected[0] and not clipped[0] and projected[1:].any()
     np.testing.assert_array_equal(contact, np.arange(9) == 2)
     slack = rng.uniform(0, 1, 9)
-    weights = np.asarray(config.action_weights)
+    weights = np.asarray(config.objective.action_weights)
     d = (velocity - nominal) * weights
-    expected = (d * d).sum(axis=1) + (config.slack_weight + config.slack_quadratic * slack) * slack
+    expected = (d * d).sum(axis=1) + (
+        config.objective.slack_weight + config.objective.slack_quadratic * slack
+    ) * slack
     objective = kernels.weighted_objective(
-        velocity, nominal, weights, slack, config.slack_weight, config.slack_quadratic
+        velocity,
+        nominal,
+        weights,
+        slack,
+        config.objective.slack_weight,
+        config.objective.slack_quadratic,
     )
     np.testing.assert_array_equal(objective, expected)
 
@@ -288,7 +302,7 @@ def test_box_inputs_and_objective_match_numpy() -> None:
 def test_box_inputs_names_the_first_nonfinite_input(dtype: type) -> None:
     config = FilterConfig()
     low, high = config.bounds.low, config.bounds.high
-    inner = np.flatnonzero(CostmapBarrier(config).r.ravel() <= config.robot_radius)
+    inner = np.flatnonzero(CostmapBarrier(config).r.ravel() <= config.barrier.robot_radius)
 
     def code(maps: np.ndarray, measured: np.ndarray, raw: np.ndarray) -> int:
         return kernels.box_inputs(raw, measured, low, high, maps, inner, 0.5)[0]
@@ -319,7 +333,7 @@ def test_any_at() -> None:
 
 
 def test_objective_vector_matches_numpy() -> None:
-    config = FilterConfig(action_weights=(1.0, 0.3), slack_weight=50.0)
+    config = FilterConfig(objective=Objective(action_weights=(1.0, 0.3), slack_weight=50.0))
     nominal = np.random.default_rng(RNG_SEED).uniform(-1, 1, (6, 2))
     expected = np.column_stack(
         [-2.0 * 1.0 * 1.0 * nominal[:, 0], -2.0 * 0.3 * 0.3 * nominal[:, 1], np.full(6, 50.0)]

@@ -55,7 +55,7 @@ def test_envs_constants_are_cbfqps() -> None:
     bounds = ActionBounds()
     simulator = {"v_min": core.V_MIN, "v_max": core.V_MAX, "w_min": core.W_MIN, "w_max": core.W_MAX}
     assert simulator == {name: getattr(bounds, name) for name in simulator}
-    assert core.DT == DT == FilterConfig().dt == QuasiStaticModel().dt
+    assert core.DT == DT == FilterConfig().condition.dt == QuasiStaticModel().dt
 
 
 @pytest.mark.parametrize("heading", [0.0, 0.7, -2.9])

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from cbfqp import CascadeFilter, FilterConfig, QuasiStaticModel, SafetyFilter, presets
+from cbfqp.config import Barrier, Condition
 from cbfqp.exceptions import InputError
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
@@ -16,19 +17,37 @@ RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 def test_paper_is_the_paper_formulation_with_overrides() -> None:
     config = presets.paper(relinearize_rounds=0)
-    assert (config.velocity_term, config.unsafe_cells) == ("signed", "paper")
-    assert config.distance_floor == "off" and config.stop_check is False
-    assert config.relinearize_rounds == 0 and config.r_min == FilterConfig().r_min
+    assert (config.barrier.velocity_term, config.condition.unsafe_cells) == ("signed", "paper")
+    assert config.condition.distance_floor == "off" and config.solve.stop_check is False
+    assert (
+        config.solve.relinearize_rounds == 0
+        and config.barrier.r_min == FilterConfig().barrier.r_min
+    )
     assert not hasattr(FilterConfig, "paper")  # one home for the presets
+
+
+def test_preset_overrides_go_to_their_part() -> None:
+    config = presets.paper(r_min=0.3, alpha=0.5, slack_weight=50.0, alm_gamma=2.0)
+    assert config.barrier.r_min == 0.3 and config.condition.alpha == 0.5
+    assert config.objective.slack_weight == 50.0 and config.reward.gamma == 2.0
+    assert config.barrier.velocity_term == "signed"  # the paper's rules stay
+    assert presets.paper(stop_check=True).solve.stop_check is True  # a rule can be overridden
+    assert presets.crowd_safe(r_min=0.3) == FilterConfig(barrier=Barrier(r_min=0.3))
+    with pytest.raises(TypeError, match=r"no field\(s\) \['lambda0'\]"):
+        presets.paper(lambda0=1.0)
+    with pytest.raises(ValueError, match=r"^Condition\.alpha must be"):
+        presets.crowd_safe(alpha=0.0)
 
 
 def test_the_cascades_stage_configs() -> None:
     first, second = presets.paper_with_backstop().stages
     assert first.config == presets.paper()
-    assert second.config == FilterConfig(r_min=presets.BACKSTOP_R_MIN)
+    assert second.config == FilterConfig(barrier=Barrier(r_min=presets.BACKSTOP_R_MIN))
     first, second = presets.lean().stages
     assert first.config == presets.paper(r_min=presets.LEAN_R_MIN, t_h=0.0, alpha=1.0)
-    assert second.config == FilterConfig(r_min=presets.LEAN_R_MIN, t_h=0.0, alpha=0.5)
+    assert second.config == FilterConfig(
+        barrier=Barrier(r_min=presets.LEAN_R_MIN, t_h=0.0), condition=Condition(alpha=0.5)
+    )
 
 
 @pytest.mark.parametrize("name", ["single", "cascade", "lean"])
@@ -47,7 +66,7 @@ def test_build_layer_puts_the_world_model_in_the_first_stage(name: str) -> None:
 
 
 def test_build_layer_takes_a_config_for_the_single_filter_only() -> None:
-    config = FilterConfig(r_min=0.4)
+    config = FilterConfig(barrier=Barrier(r_min=0.4))
     assert presets.build_layer("single", config=config).config == config
     with pytest.raises(InputError, match="'cascade' has fixed stage configs"):
         presets.build_layer("cascade", config=config)

@@ -47,7 +47,7 @@ def test_structure_and_objective() -> None:
     np.testing.assert_array_equal(qp.lb, [0.0, -1.5, 0.0])
     # 1/2 x'Px + q'x + ||W a_nom||^2 = ||W (a - a_nom)||^2 + rho eps + mu eps^2
     x = np.array([0.3, -0.4, 0.2])
-    weights = np.asarray(CFG.action_weights)
+    weights = np.asarray(CFG.objective.action_weights)
     expected = np.sum((weights * (x[:2] - nominal[0])) ** 2) + 1e3 * 0.2 + 1.0 * 0.04
     assert qp.objective(x) + np.sum((weights * nominal[0]) ** 2) == pytest.approx(expected)
 

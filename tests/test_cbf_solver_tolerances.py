@@ -28,10 +28,10 @@ CONFIG = FilterConfig()
 def _wall_qp(row: int, half: int, velocity: float, nominal: float) -> CBFQP:
     """QP of a wall of cells ``row`` (x = (31.5 - row) * 0.1 m), ``|y| < half * 0.1`` m,
     symmetric about the x axis, at speed ``velocity`` (m/s) and nominal ``(nominal, 0)``."""
-    occupancy = np.zeros((1, 4, *CONFIG.grid.shape), dtype=np.float32)
+    occupancy = np.zeros((1, 4, *CONFIG.barrier.grid.shape), dtype=np.float32)
     occupancy[0, -1, row, 32 - half : 32 + half] = 1.0
     assert np.array_equal(occupancy, occupancy[..., ::-1])  # mirror image about y = 0
-    model = QuasiStaticModel(CONFIG.dt)
+    model = QuasiStaticModel(CONFIG.condition.dt)
     prepared = model.prepare(occupancy, np.array([[velocity, 0.0]]), CostmapBarrier(CONFIG))
     action = np.array([nominal, 0.0])
     return build_qp(model.predict(prepared, action[None]), 0, action, CONFIG)
@@ -66,14 +66,14 @@ def test_every_backend_is_acceptable_and_agrees_on_the_slow_wall(name: str) -> N
 def test_daqp_is_exact_on_mirror_rows_with_a_tiny_w_coefficient() -> None:
     """Rows ``0.1618 v +- 6.7e-5 w - eps <= 0.1356``; at primal_tol 1e-6 daqp gave w = -6.7e-3."""
     G = np.array([[0.161758, 6.73769e-05, -1.0], [0.161758, -6.73769e-05, -1.0]])
-    wv, ww = CONFIG.action_weights
+    wv, ww = CONFIG.objective.action_weights
     qp = CBFQP(
-        P=sp.csc_matrix(np.diag([2 * wv**2, 2 * ww**2, 2 * CONFIG.slack_quadratic])),
-        q=np.array([-2 * wv**2, 0.0, CONFIG.slack_weight]),
+        P=sp.csc_matrix(np.diag([2 * wv**2, 2 * ww**2, 2 * CONFIG.objective.slack_quadratic])),
+        q=np.array([-2 * wv**2, 0.0, CONFIG.objective.slack_weight]),
         G=G,
         h=np.array([0.13563, 0.13563]),
         lb=np.array([*CONFIG.bounds.low, 0.0]),
-        ub=np.array([*CONFIG.bounds.high, CONFIG.slack_max]),
+        ub=np.array([*CONFIG.bounds.high, CONFIG.objective.slack_max]),
         cells=np.arange(2),
         a_lin=np.array([1.0, 0.0]),
     )

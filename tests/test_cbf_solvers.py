@@ -42,12 +42,13 @@ def _qp(g: np.ndarray, b: np.ndarray, nominal: np.ndarray, config: FilterConfig 
     """A CBF QP from rows ``g . a - eps <= b`` with the filter's objective and bounds."""
     m = b.shape[0]
     G = sp.csc_matrix(np.hstack([g, -np.ones((m, 1))])) if m else sp.csc_matrix((0, 3))
-    wv, ww = config.action_weights
-    P = sp.csc_matrix(np.diag([2 * wv**2, 2 * ww**2, 2 * config.slack_quadratic]))
-    q = np.array([-2 * wv**2 * nominal[0], -2 * ww**2 * nominal[1], config.slack_weight])
+    wv, ww = config.objective.action_weights
+    P = sp.csc_matrix(np.diag([2 * wv**2, 2 * ww**2, 2 * config.objective.slack_quadratic]))
+    q = np.array([-2 * wv**2 * nominal[0], -2 * ww**2 * nominal[1], config.objective.slack_weight])
     low, high = config.bounds.low, config.bounds.high
     return CBFQP(
-        P, q, G, b.astype(float), np.array([*low, 0.0]), np.array([*high, config.slack_max]),
+        P, q, G, b.astype(float), np.array([*low, 0.0]),
+        np.array([*high, config.objective.slack_max]),
         np.arange(m), nominal.astype(float),
     )  # fmt: skip
 
@@ -60,7 +61,7 @@ def _random_problem(rng: np.random.Generator, m: int) -> CBFQP:
 
 def _costmap_problem(rng: np.random.Generator) -> CBFQP:
     """A realistic QP: random circular obstacles, quasi-static model, exact pruning."""
-    height, width = CONFIG.grid.shape
+    height, width = CONFIG.barrier.grid.shape
     occupancy = np.zeros((1, 4, height, width), dtype=np.float32)
     for _ in range(rng.integers(1, 10)):
         centre = rng.uniform(-2.0, 2.0, 2)
@@ -74,7 +75,7 @@ def _costmap_problem(rng: np.random.Generator) -> CBFQP:
         occupancy[0, -1, i[ok], j[ok]] = 1.0
     velocity = rng.uniform([0.0, -1.5], [1.0, 1.5])[None]
     nominal = rng.uniform([0.0, -1.5], [1.0, 1.5])
-    model = QuasiStaticModel(CONFIG.dt)
+    model = QuasiStaticModel(CONFIG.condition.dt)
     prepared = model.prepare(occupancy, velocity, CostmapBarrier(CONFIG))
     return build_qp(model.predict(prepared, nominal[None]), 0, nominal, CONFIG)
 

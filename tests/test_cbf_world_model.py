@@ -16,6 +16,7 @@ from cbfqp import (
     kernels,
 )
 from cbfqp.barrier import required_next
+from cbfqp.config import Barrier, Condition
 from cbfqp.safety_filter import SafetyFilter
 from cbfqp.world_model import (
     _TAYLOR_PHI,
@@ -111,7 +112,7 @@ def test_prediction_is_geometric_motion() -> None:
     pred = MODEL.predict(prepared, np.array([[1.0, 0.0]]))
     x, y = 1.05 - 0.1, 0.05
     r = np.hypot(x, y)
-    assert pred.h_next[0, 21, 31] == pytest.approx(r - 0.3 * x / r - BAR.config.r_min)
+    assert pred.h_next[0, 21, 31] == pytest.approx(r - 0.3 * x / r - BAR.config.barrier.r_min)
     assert pred.h_next[0, 21, 31] < pred.h[0, 21, 31]  # moving towards lowers h
 
 
@@ -124,7 +125,7 @@ def test_degenerate_cell_has_no_nan() -> None:
     model = QuasiStaticModel(dt=0.1)
     f, jac = model.barrier_next(prepared, np.array([[0.5, 0.0]]))
     assert np.all(np.isfinite(f)) and np.all(np.isfinite(jac))
-    assert f[0] == pytest.approx(-FilterConfig().r_min, abs=1e-6)
+    assert f[0] == pytest.approx(-FilterConfig().barrier.r_min, abs=1e-6)
 
 
 def test_considered_is_an_exact_superset_of_violable_cells() -> None:
@@ -135,7 +136,7 @@ def test_considered_is_an_exact_superset_of_violable_cells() -> None:
     for a in grid.reshape(-1, 2):
         pred = MODEL.predict(prepared, np.tile(a, (2, 1)), jacobian=False)
         fails = pred.h_next - required_next(pred.h, BAR.config) < 0
-        fails &= BAR.r > BAR.config.robot_radius  # cells inside the robot are left out
+        fails &= BAR.r > BAR.config.barrier.robot_radius  # cells inside the robot are left out
         assert not np.any(fails & ~pred.considered)
         assert not np.any(fails & ~occupied)
 
@@ -148,7 +149,9 @@ def test_stopping_moves_no_obstacle_closer() -> None:
         a = np.tile([0.0, w], (3, 1))
         f, _ = MODEL.barrier_next(prepared, a)
         r = BAR.r.reshape(-1)[prepared.cell]
-        np.testing.assert_allclose(f, r - BAR.config.r_min, atol=1e-12)  # |d'| = |d|, no v term
+        np.testing.assert_allclose(
+            f, r - BAR.config.barrier.r_min, atol=1e-12
+        )  # |d'| = |d|, no v term
         pred = MODEL.predict(prepared, a, jacobian=False)
         ahead = (BAR.x[None] * velocity[:, 0, None, None] >= 0) & occupied
         assert np.all(pred.h_next[ahead] >= pred.h[ahead] - 1e-12)
@@ -190,7 +193,7 @@ def test_cell_prediction_matches_the_dense_one() -> None:
     costmap, velocity = random_batch(9, n=5, density=0.04)
     costmap[2] = 0  # a robot with no obstacle at all
     action = np.column_stack([np.linspace(0, 1, 5), np.linspace(-1.5, 1.5, 5)])
-    no_floor = CostmapBarrier(FilterConfig(distance_floor="off"))
+    no_floor = CostmapBarrier(FilterConfig(condition=Condition(distance_floor="off")))
     prepared = MODEL.prepare(costmap, velocity, no_floor)
     cells = MODEL.predict_cells(prepared, action)
     dense = cells_from_dense(MODEL.predict(prepared, action))
@@ -209,7 +212,9 @@ def test_cell_prediction_matches_the_dense_one() -> None:
         got = getattr(with_floor, name)[barrier_rows]
         np.testing.assert_array_equal(got, getattr(cells, name))
     np.testing.assert_array_equal(with_floor.cell[~barrier_rows], floor.cell)
-    bar0 = CostmapBarrier(FilterConfig(t_h=0.0, distance_floor="off"))
+    bar0 = CostmapBarrier(
+        FilterConfig(barrier=Barrier(t_h=0.0), condition=Condition(distance_floor="off"))
+    )
     dense0 = MODEL.predict(MODEL.prepare(costmap, velocity, bar0), action)
     flat = floor.robot * 64 * 64 + floor.cell
     rest = ~barrier_rows

@@ -241,4 +241,4 @@ def test_layer_and_filter_keywords_are_exclusive() -> None:
     with pytest.raises(ValueError, match="either layer"):
         SafetyFilterWrapper(FakeTeamEnv(), layer=HalfSpeedNearObstacles(), solver="daqp")
     env = SafetyFilterParallelWrapper(FakeParallelEnv(), solver="piqp")
-    assert env.layer.config.solver == "piqp"
+    assert env.layer.config.solve.solver == "piqp"

@@ -433,3 +433,179 @@ def test_train_names_a_checkpoint_that_does_not_load_and_writes_nothing(tmp_path
     argv = ["train", "--out", str(out), "--no-progress"]
     _assert_refused(capsys, argv, "cbfqp train: ", "latest.json")
     assert sorted(p.name for p in out.iterdir()) == ["checkpoint"]  # no config.json, no tb/
+
+
+# --- every command line: tyro, --help, one-line errors ------------------------------------------
+
+BENCHES = ["env", "filter", "solvers", "world", "scale", "safety-layers", "td3-update"]
+ENTRY_POINTS = {  # python -m <module>: its main(argv)
+    "models.experiments.failure_modes": "python -m models.experiments.failure_modes",
+    "models.experiments.safety_layer_report": "python -m models.experiments.safety_layer_report",
+    "models.experiments.safety_layer_variants": (
+        "python -m models.experiments.safety_layer_variants"
+    ),
+    "models.experiments.bench.__main__": "cbfqp bench",
+    "models.world.data": "python -m models.world.data",
+    "models.world.train_world_model": "python -m models.world.train_world_model",
+    "models.world.validate": "python -m models.world.validate",
+    "models.rl.train": "python -m models.rl.train",
+    "models.rl.pendulum": "python -m models.rl.pendulum",
+}
+COMMAND_LINES = [
+    [],
+    *([name] for name in ["evaluate", "train", "table1", "figures", "demo", "bench"]),
+    *(["bench", name] for name in BENCHES),
+]
+
+
+def _entry(module: str):
+    import importlib
+
+    return importlib.import_module(module).main
+
+
+def _exit_code(call) -> int:
+    try:
+        code = call()
+    except SystemExit as exc:
+        code = exc.code
+    return 0 if code is None else int(code)
+
+
+@pytest.mark.parametrize("argv", COMMAND_LINES, ids=" ".join)
+def test_every_command_and_subcommand_answers_help(capsys, argv):
+    assert _exit_code(lambda: main([*argv, "--help"])) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: {' '.join(['cbfqp', *argv])} ")
+
+
+@pytest.mark.parametrize("module", list(ENTRY_POINTS))
+def test_every_module_entry_point_answers_help(capsys, module):
+    assert _exit_code(lambda: _entry(module)(["--help"])) == 0
+    assert capsys.readouterr().out.startswith(f"usage: {ENTRY_POINTS[module]} ")
+
+
+@pytest.mark.parametrize("argv", [a for a in COMMAND_LINES if a[:1] != ["table1"]], ids=" ".join)
+def test_an_unknown_option_of_every_command_is_one_line(tmp_path, capsys, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)
+    line = _assert_refused(capsys, [*argv, "--nope", "3"], "cbfqp", "--nope", "--help")
+    assert "unrecognized arguments" in line or "invalid choice" in line
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("module", list(ENTRY_POINTS))
+def test_an_unknown_option_of_every_module_entry_point_is_one_line(
+    tmp_path, capsys, monkeypatch, module
+):
+    monkeypatch.chdir(tmp_path)
+    first = {"models.experiments.safety_layer_report": ["folder"],
+             "models.experiments.safety_layer_variants": ["--out", "x"],
+             "models.experiments.bench.__main__": ["env"]}.get(module, [])  # fmt: skip
+    code, lines = _run_entry(capsys, module, [*first, "--nope", "3"])
+    assert code == 2 and len(lines) == 1, lines
+    assert lines[0].startswith(f"{ENTRY_POINTS[module]}: ") and "--nope" in lines[0]
+    assert not any(tmp_path.iterdir())
+
+
+def _run_entry(capsys, module: str, argv: list[str]) -> tuple[int, list[str]]:
+    code = _exit_code(lambda: _entry(module)(argv))
+    return code, [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+
+
+@pytest.mark.parametrize(
+    ("module", "argv", "names"),
+    [
+        ("models.experiments.bench.__main__", ["filter", "--repeats", "0"],
+         ["argument --repeats: '0': expected an integer >= 1"]),
+        ("models.experiments.bench.__main__", ["filter", "--write-docs", "a.md", "b.md"],
+         ["argument --write-docs", "at most one PATH"]),
+        ("models.experiments.bench.__main__", ["env", "--seconds", "nan"],
+         ["argument --seconds: 'nan': expected a finite number > 0"]),
+        ("models.experiments.failure_modes", [], ["expected at least one evaluation folder"]),
+        ("models.experiments.safety_layer_variants", ["--out", "x", "--seeds", "5:5"],
+         ["argument --seeds: '5:5': the range A:B is empty"]),
+        ("models.experiments.safety_layer_variants", ["--out", "x", "--variants", "nope"],
+         ["argument --variants: invalid choice: 'nope'"]),
+        ("models.world.data", ["--episodes", "0"], ["argument --episodes: '0'"]),
+        ("models.world.train_world_model", ["--variant", "c"], ["--variant", "'c'"]),
+        ("models.world.validate", ["--references", "nope"], ["--references", "'nope'"]),
+    ],
+)  # fmt: skip
+def test_a_bad_value_of_a_module_entry_point_is_one_line(
+    tmp_path, capsys, monkeypatch, module, argv, names
+):
+    monkeypatch.chdir(tmp_path)
+    code, lines = _run_entry(capsys, module, argv)
+    assert code == 2 and len(lines) == 1, lines
+    assert "Traceback" not in lines[0] and all(name in lines[0] for name in names), lines[0]
+    assert not any(tmp_path.iterdir())
+
+
+def test_tyro_boxes_are_flattened_when_no_hook_reports_the_error():
+    from models.cli_util import _flatten
+
+    box = (
+        "╭─ Value error ──────────────╮\n"
+        "│ Error parsing --episodes:  │\n"
+        "│ invalid literal 'x'        │\n"
+        "│ ────────────────────────── │\n"
+        "│ Argument helptext:         │\n"
+        "╰────────────────────────────╯\n"
+    )
+    assert _flatten(box) == "Error parsing --episodes: invalid literal 'x'"
+    assert _flatten("") == "invalid command line"
+
+
+def test_no_module_of_the_repository_imports_argparse():
+    import ast
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    files = subprocess.run(
+        ["git", "ls-files", "*.py"], cwd=root, capture_output=True, text=True, check=True
+    ).stdout.split()
+    found = []
+    for name in files:
+        if not (root / name).is_file():
+            continue
+        for node in ast.walk(ast.parse((root / name).read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                modules = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                modules = [node.module or ""]
+            else:
+                continue
+            if any(m.split(".")[0] == "argparse" for m in modules):
+                found.append(f"{name}:{node.lineno}")
+    assert files and not found, found
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["evaluate", "--help"], ["demo", "--help"]])
+def test_cbfqp_help_loads_neither_the_simulator_nor_torch(argv):
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from models.experiments.cli import main\n"
+        f"try: main({argv!r})\n"
+        "except SystemExit: pass\n"
+        "heavy = {'torch', 'gymnasium', 'matplotlib'} & set(sys.modules)\n"
+        "assert not heavy, heavy"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_a_missing_tyro_is_one_line_naming_the_install():
+    import subprocess
+    import sys
+
+    for argv, prog in ((["--help"], "cbfqp"), (["evaluate"], "cbfqp evaluate")):
+        code = (
+            "import sys; sys.modules['tyro'] = None; from models.experiments.cli import main; "
+            f"sys.exit(main({argv!r}))"
+        )
+        run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert run.returncode == 2, run.stderr
+        assert run.stderr.strip() == (
+            f"{prog}: needs tyro, which is not installed: pip install 'cbfqp[all]'"
+        )

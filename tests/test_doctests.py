@@ -6,9 +6,10 @@ import doctest
 
 import pytest
 
+import cbfqp.config
 import cbfqp.safety_filter
 
-MODULES = [cbfqp.safety_filter]
+MODULES = [cbfqp.config, cbfqp.safety_filter]
 
 
 @pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__)

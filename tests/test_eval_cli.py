@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
@@ -55,11 +54,13 @@ def test_cli_module_does_not_import_the_simulator_or_torch():
 
 
 def test_scratch_output_defaults_to_runs():
-    from models.experiments.cli import _parser
+    from pathlib import Path
 
-    args = _parser().parse_args(["evaluate"])
-    assert args.out == "runs/evaluate"
-    assert _parser().parse_args(["demo"]).out == "runs/demo.gif"
+    from models.cli_util import parse
+    from models.experiments.cli import DemoConfig, EvaluateConfig
+
+    assert parse(EvaluateConfig, [], "cbfqp evaluate").out == Path("runs/evaluate")
+    assert parse(DemoConfig, [], "cbfqp demo").out == Path("runs/demo.gif")
     from models.experiments.table1 import Table1Config
 
     assert str(Table1Config().baselines) == "runs/evaluate/results.json"
@@ -87,7 +88,7 @@ def test_parse_seeds(text, seeds):
     ],
 )
 def test_parse_seeds_rejects(text, match):
-    with pytest.raises(argparse.ArgumentTypeError, match=match):
+    with pytest.raises(ValueError, match=match):
         parse_seeds(text)
 
 

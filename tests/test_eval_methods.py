@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from cbfqp import CascadeFilter, FilterConfig, presets
+from cbfqp.config import Barrier
 from cbfqp.world_model import QuasiStaticModel
 from cbfqp.wrappers import SafetyFilterWrapper
 from models.experiments.evaluation import make_env
@@ -84,7 +85,7 @@ def test_built_methods_wrap_the_env_with_their_layer():
         assert isinstance(env.layer, CascadeFilter)  # the paper's formulation + backstop
         assert [stage.config for stage in env.layer.stages] == [
             presets.paper(),
-            FilterConfig(r_min=presets.BACKSTOP_R_MIN),
+            FilterConfig(barrier=Barrier(r_min=presets.BACKSTOP_R_MIN)),
         ]
         assert all(isinstance(s.world_model, QuasiStaticModel) for s in env.layer.stages)
     finally:

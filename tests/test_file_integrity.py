@@ -15,13 +15,21 @@ import numpy as np
 import pytest
 import torch
 
+from cbfqp import FilterConfig
 from models.checkpoint import CheckpointError, tree_checksum
 from models.experiments.methods import policy_method
 from models.rl.networks import Actor, NetConfig, TwinCritic
 from models.rl.policy import POLICY_VERSION, TD3Policy
 from models.rl.replay import Field, ReplayBuffer
 from models.rl.td3 import TD3, TD3Config
-from models.rl.train import EPISODE_COLUMNS, FILTERED, load_checkpoint, save_checkpoint
+from models.rl.train import (
+    EPISODE_COLUMNS,
+    FILTERED,
+    TrainConfig,
+    config_json,
+    load_checkpoint,
+    save_checkpoint,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -212,7 +220,9 @@ def test_filtered_policy_runs_filtered_unless_the_user_says_none(tmp_path):
     [([1, 2], "config must be a mapping"), ("rl", "config must be a mapping"),
      ({"layer": "bogus"}, r"config\.layer: expected 'cascade' or 'single' or 'lean'"),
      ({"world_model": 3}, r"config\.world_model"), ({"typo": 1}, r"unknown field\(s\) \['typo'\]"),
-     ({"filter": {"r_min": "x"}}, r"config\.filter\.r_min: expected float"),
+     ({"filter": {"r_min": "x"}}, r"config\.filter: Barrier\.r_min must be a finite number"),
+     ({"filter": {"lambda0": 1.0}}, r"config\.filter: unknown FilterConfig field\(s\)"),
+     ({"filter": {"barrier": {"r_min": 0.3}}}, r"config\.filter: unknown FilterConfig"),
      ({"filter": [1]}, r"config\.filter: expected FilterConfig"),
      ({"net": {**CONFIG, "frames": 4}}, r"config\.net: unknown field"),
      ({"net": {"frames": 9}}, r"config\.net .* is not the policy's net"),
@@ -320,6 +330,16 @@ def test_committed_policies_are_version_2_and_filtered_as_trained(path):
     assert _blob(Path(path))["version"] == POLICY_VERSION
     policy = TD3Policy.load(path)
     assert (policy_method(path).env_wrapper is not None) == (policy.method in FILTERED)
+
+
+@pytest.mark.parametrize("path", COMMITTED, ids=lambda p: str(Path(p).relative_to(ROOT)))
+def test_committed_policies_keep_the_flat_filter_config_and_it_loads(path):
+    """The stored ``filter`` is the flat form (:meth:`FilterConfig.to_flat`): it reads back to
+    a FilterConfig and writes back unchanged, and a new run stores the same form."""
+    stored = TD3Policy.load(path).info["config"]["filter"]
+    config = FilterConfig.from_flat(stored)
+    assert json.loads(json.dumps(config.to_flat())) == stored
+    assert json.loads(config_json(TrainConfig(filter=config)))["filter"] == stored
 
 
 # --------------------------------------------------------------------------- state.pt

@@ -187,7 +187,7 @@ def test_the_core_install_is_the_filter_and_its_default_solver_chain() -> None:
 
     core = _names(PYPROJECT["project"]["dependencies"])
     assert core == CORE
-    assert set(FilterConfig().solver_chain) <= core
+    assert set(FilterConfig().solve.chain) <= core
     # what cbfqp's modules import when they load, but the wrappers and the backends of the
     # other solvers (loaded by name, cbfqp.solvers); lazy imports (plots) come with the extras
     paths = [

@@ -97,7 +97,7 @@ def test_jacobian_matches_finite_differences(variant: str, resample: bool, batch
     model = _model(variant, torch.float64, **({"resample": resample} if resample else {}))
     prepared = model.prepare(costmap, velocity, CostmapBarrier())
     pred = model.predict(prepared, action)
-    r_max = prepared.config.r_max
+    r_max = prepared.config.barrier.r_max
     for k in range(2):
         e = np.zeros(2)
         e[k] = 1e-6
@@ -116,7 +116,7 @@ def test_jacobian_matches_finite_differences(variant: str, resample: bool, batch
 def test_smooth_barrier_is_costmap_barrier_on_binary_maps(batch: tuple) -> None:
     costmap, velocity, _ = batch
     barrier = CostmapBarrier()
-    x, y = (torch.from_numpy(g) for g in barrier.config.grid.cell_centers())
+    x, y = (torch.from_numpy(g) for g in barrier.config.barrier.grid.cell_centers())
     v = torch.from_numpy(velocity[:, 0]).double()
     occ = costmap[:, -1]
     smooth = smooth_barrier_torch(torch.from_numpy(occ).double(), x, y, v, barrier.config)
@@ -172,7 +172,7 @@ def test_nearest_reference_matches_a_distance_transform(batch: tuple) -> None:
     free &= ~occ
     h_now = barrier.values(costmap[:, -1], velocity)
     h_ref = model._reference(h_now, occ, free, barrier.config)
-    radius = model.match_radius / barrier.config.grid.resolution + 1e-6  # 0.3 m is 3 cells
+    radius = model.match_radius / barrier.config.barrier.grid.resolution + 1e-6  # 0.3 m is 3 cells
     for k in range(N):
         dist = ndimage.distance_transform_edt(~occ[k])
         near = free[k] & (dist <= radius)

@@ -1,7 +1,7 @@
 """quadprog backend: Goldfarb-Idnani dual active-set, exact, dense matrices.
 
 quadprog needs P strictly positive definite: the CBF QP has ``P = diag(2, 2, 2 mu)`` so the slack
-quadratic weight ``mu`` must be > 0 (FilterConfig.slack_quadratic). quadprog has no
+quadratic weight ``mu`` must be > 0 (FilterConfig.objective.slack_quadratic). quadprog has no
 tolerance or iteration settings (its active set is exact to round-off), so DEFAULTS is empty.
 """
 

@@ -25,38 +25,52 @@ only the committed, curated results):
 ``--seeds`` takes a count ``20`` (seeds 0..19), a half-open range ``100:120`` (seeds 100..119)
 or a comma list ``1,5,9``; at most :data:`models.experiments.evaluation.MAX_ROUNDS`.
 
+Every command reads its options with tyro from a typed config whose field docstrings are its
+``--help`` (:class:`EvaluateConfig`, :class:`DemoConfig`, ``models.rl.train.TrainConfig``,
+``models.experiments.figures.FiguresConfig``, each benchmark's ``Config``;
+:func:`models.cli_util.parse`). ``cbfqp table1`` still hands its command line to
+:func:`models.experiments.table1.main`, which parses its own typed config with tyro.
+
 Bad input fails before anything is written: ``cbfqp evaluate`` and ``cbfqp demo`` check their
 options, the output location (by a probe write, removed again), every policy file and every
 scenario (loaded, its env built and reset once with the first seed) first. An error prints one
 line on stderr, ``cbfqp <command>: <the option and value>: <the problem>``, and exits with
-status 2, leaving ``--out`` as it was; so do the parser's own errors. ``cbfqp train`` does the
-same (:func:`models.rl.train.main`). An error during a run is a bug and keeps its traceback.
+status 2, leaving ``--out`` as it was; so do the parser's own errors (an unknown option, a bad
+value: ``... (see cbfqp <command> --help)``). ``cbfqp train`` does the same
+(:func:`models.rl.train.main`). An error during a run is a bug and keeps its traceback.
 
-This module imports only the standard library at import time: the simulator (``envs``) and the
-rest of ``models`` are imported inside the commands and the parser (the method registry, itself
-standard-library only), so ``cbfqp --help`` loads neither gymnasium nor torch.
+This module imports only the standard library at import time (and the method registry and
+:mod:`models.cli_util`, standard-library only themselves): each command is imported when it
+runs (:data:`COMMANDS`), so ``cbfqp --help`` loads neither gymnasium nor torch, and a missing
+package of the extras (tyro included) is one line naming the install.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
+import importlib
 import json
-import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, Literal
 
-__all__ = ["DEFAULT_SCENARIOS", "main", "parse_seeds"]
+from models.cli_util import NonNegativeInt, PositiveFloat, TextValue
+from models.experiments.methods import DEFAULT_METHODS, METHODS, POLICY_LAYERS
+from models.experiments.protocol import DEFAULT_SCENARIOS, EVALUATE_OUT
 
-DEFAULT_SCENARIOS = ("sparse_4", "dense_4", "empty_8", "circle_crossing", "circle_crossing_16")
-"""The paper's three evaluation scenarios and circle crossing with N = 8 and N = 16 robots: the
-default of ``cbfqp evaluate`` and the columns of Table I
-(:data:`models.experiments.table1.EVAL_SCENARIOS` is this tuple)."""
+__all__ = [
+    "COMMANDS",
+    "DEFAULT_SCENARIOS",
+    "DemoConfig",
+    "EvaluateConfig",
+    "Seeds",
+    "main",
+    "parse_seeds",
+]
 
-EVALUATE_OUT = Path("runs/evaluate")
-"""Default ``cbfqp evaluate --out``: scratch output, ignored by git."""
 
 DEMO_OUT = Path("runs/demo.gif")
 """Default ``cbfqp demo --out``."""
@@ -68,14 +82,6 @@ _INPUT_ERRORS = (OSError, ValueError, RuntimeError)
 """What the checks before a run raise on bad input: OSError (a file), ValueError (a value, a
 scenario file, a policy file's ``CheckpointError``) and RuntimeError (a scenario whose reset
 cannot place its obstacles or robots)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """An ``ArgumentParser`` whose errors are one line on stderr and exit status 2."""
-
-    def error(self, message: str) -> NoReturn:
-        """Print ``<prog>: <message> (see <prog> --help)`` on stderr and exit with status 2."""
-        self.exit(2, f"{self.prog}: {' '.join(message.split())} (see {self.prog} --help)\n")
 
 
 def _fail(command: str, message: object) -> int:
@@ -143,7 +149,7 @@ def parse_seeds(text: str) -> range | list[int]:
     count and the range are lazy ``range`` objects.
 
     Raises:
-        argparse.ArgumentTypeError: anything else (negative, empty range, repeated seed), or
+        ValueError: anything else (negative, empty range, repeated seed), or
             more than :data:`models.experiments.evaluation.MAX_ROUNDS` seeds.
     """
     from models.experiments.evaluation import MAX_ROUNDS
@@ -157,16 +163,14 @@ def parse_seeds(text: str) -> range | list[int]:
         try:
             value = int(part.strip())
         except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{text!r}: {part.strip()!r} is not an integer; {usage}"
-            ) from None
+            raise ValueError(f"{text!r}: {part.strip()!r} is not an integer; {usage}") from None
         if value < 0:
-            raise argparse.ArgumentTypeError(f"{text!r}: {value} is negative; {usage}")
+            raise ValueError(f"{text!r}: {value} is negative; {usage}")
         return value
 
     def bounded(seeds: range | list[int]) -> range | list[int]:
         if len(seeds) > MAX_ROUNDS:
-            raise argparse.ArgumentTypeError(
+            raise ValueError(
                 f"{text!r}: {len(seeds)} seeds; at most {MAX_ROUNDS} rounds per evaluation"
             )
         return seeds
@@ -174,10 +178,10 @@ def parse_seeds(text: str) -> range | list[int]:
     if ":" in text:
         parts = text.split(":")
         if len(parts) != 2:
-            raise argparse.ArgumentTypeError(f"{text!r}: {usage}")
+            raise ValueError(f"{text!r}: {usage}")
         first, stop = (integer(p) for p in parts)
         if stop <= first:
-            raise argparse.ArgumentTypeError(
+            raise ValueError(
                 f"{text!r}: the range A:B is empty (B must be > A; B itself is not included)"
             )
         return bounded(range(first, stop))
@@ -185,45 +189,37 @@ def parse_seeds(text: str) -> range | list[int]:
         seeds = [integer(p) for p in text.split(",")]
         repeated = sorted({s for s in seeds if seeds.count(s) > 1})
         if repeated:
-            raise argparse.ArgumentTypeError(f"{text!r}: seed(s) {repeated} given twice")
+            raise ValueError(f"{text!r}: seed(s) {repeated} given twice")
         return bounded(seeds)
     count = integer(text)
     if count < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: the count must be >= 1")
+        raise ValueError(f"{text!r}: the count must be >= 1")
     return bounded(range(count))
 
 
-def _positive_number(text: str) -> float:
-    """A finite number > 0 (``--fps``).
+class Seeds(tuple, TextValue):  # type: ignore[type-arg]
+    """The seeds of ``--seeds``, read by :func:`parse_seeds` from ``N``, ``A:B`` or ``A,B,C``
+    (a tuple of ints that prints as it was typed)."""
 
-    Raises:
-        argparse.ArgumentTypeError: anything else.
-    """
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
-    return value
+    metavar = "N|A:B|A,B,.."
 
+    def __new__(cls, text: object) -> Seeds:
+        self = super().__new__(cls, parse_seeds(str(text)))
+        self.text = str(text)
+        return self
 
-def _seed(text: str) -> int:
-    """A reset seed: an integer >= 0 (``--seed``).
+    def __str__(self) -> str:
+        return self.text
 
-    Raises:
-        argparse.ArgumentTypeError: anything else.
-    """
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 0")
-    return value
+    @classmethod
+    def count(cls, count: int) -> Seeds:
+        """Seeds ``0..count-1`` (a default: built without importing the evaluation's bound)."""
+        self = super().__new__(cls, range(count))
+        self.text = str(count)
+        return self
 
 
-def _cmd_evaluate(args: argparse.Namespace) -> int:
+def _cmd_evaluate(args: EvaluateConfig) -> int:
     from envs.files import check_output_dir, write_text_atomic
     from models.experiments.evaluation import (
         EvaluationResult,
@@ -251,7 +247,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     results: dict[str, list[EvaluationResult]] = {}
     skipped: list[str] = []
     builds = []
-    for name in method_names(args.methods, bool(args.policy)):
+    for name in method_names(args.methods or None, bool(args.policy)):
         try:
             builds.append(build_method(name))
         except ImportError as exc:
@@ -277,7 +273,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         name = built.name
         for scenario, label in zip(args.scenarios, labels, strict=True):
             gif_seed = None
-            if not args.no_gif and (name, label) == _GIF_SETUP[:2] and _GIF_SETUP[2] in seeds:
+            if args.gif and (name, label) == _GIF_SETUP[:2] and _GIF_SETUP[2] in seeds:
                 gif_seed = _GIF_SETUP[2]
             result = evaluate(
                 built.policy,
@@ -286,7 +282,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 env_wrapper=built.env_wrapper,
                 out_dir=out / name / label,
                 record_gif_seed=gif_seed,
-                progress=not args.no_progress,
+                progress=args.progress,
                 method=name,
                 resume=not args.fresh,
                 **built.env_kwargs,
@@ -327,7 +323,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
+def _cmd_demo(args: DemoConfig) -> int:
     from envs.files import check_output_dir
     from envs.render import plot_core, save_episode
     from models.experiments.evaluation import make_env, run_episode
@@ -375,105 +371,145 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parser() -> argparse.ArgumentParser:
-    from models.experiments.methods import DEFAULT_METHODS, METHODS, POLICY_LAYERS
+MethodName = Literal[tuple([*METHODS, "all"])]  # type: ignore[valid-type]
+"""``--methods`` choices: the registered methods and ``all``."""
 
-    parser = _Parser(prog="cbfqp", description="CBF-QP safety filter for multi-robot navigation")
-    sub = parser.add_subparsers(dest="command", required=True)
+PolicyLayer = Literal[POLICY_LAYERS]  # type: ignore[valid-type]
+"""``--policy-layer`` choices."""
 
-    ev = sub.add_parser(
-        "evaluate",
-        help="run the evaluation protocol (docs/conventions.md) and print a Table I-style table",
-        description="Evaluate methods on scenarios (one round per seed, every robot an episode).",
-    )
-    ev.add_argument(
-        "--scenarios",
-        nargs="+",
-        default=list(DEFAULT_SCENARIOS),
-        metavar="NAME",
-        help="built-in scenario names or TOML paths; results go to OUT/<method>/<name or file "
-        "stem>/ (default: %(default)s)",
-    )
-    ev.add_argument(
-        "--methods",
-        nargs="+",
-        default=None,
-        choices=[*METHODS, "all"],
-        help="; ".join(f"{name}: {spec.description}" for name, spec in METHODS.items())
-        + f"; all: every one, in this order (default: {' '.join(DEFAULT_METHODS)}; none when "
-        "--policy is given)",
-    )
-    ev.add_argument(
-        "--policy",
-        nargs="+",
-        default=[],
-        metavar="PATH",
-        help="trained policy files (policy.pt of `cbfqp train`), evaluated as methods named "
-        "after their training method, with the CBF filter when trained with it",
-    )
-    ev.add_argument(
-        "--policy-layer",
-        default=POLICY_LAYERS[0],
-        choices=POLICY_LAYERS,
-        help="the safety layer of --policy: the one it was trained with (default), the single "
-        "filter, the cascade (paper stage and quasi-static backstop) or the least-intervening "
-        "cascade (lean, the cbf-lean layer) on the run's world model, or none; other than "
-        "trained, the method is named <training method>+<layer>",
-    )
-    ev.add_argument(
-        "--seeds",
-        type=parse_seeds,
-        default=range(20),
-        metavar="N|A:B|A,B,..",
-        help="one round per seed: N = seeds 0..N-1, A:B = seeds A..B-1, A,B,C = those seeds "
-        "(default: 20)",
-    )
-    ev.add_argument(
-        "--out",
-        default=str(EVALUATE_OUT),
-        help="results directory (resumable; default: %(default)s)",
-    )
-    ev.add_argument("--no-gif", action="store_true", help="skip the episode GIF and plot")
-    ev.add_argument(
-        "--fresh", action="store_true", help="rerun every round instead of resuming from --out"
-    )
-    ev.add_argument("--no-progress", action="store_true", help="no progress bars")
-    ev.set_defaults(func=_cmd_evaluate)
 
-    sub.add_parser(
-        "train",
-        add_help=False,
-        help="train a TD3 policy (python -m models.rl.train; `cbfqp train --help` lists its "
-        "typed config)",
+@dataclass
+class EvaluateConfig:
+    """Evaluate methods on scenarios (one round per seed, every robot an episode) and print a
+    Table I-style table (the protocol of docs/conventions.md)."""
+
+    scenarios: list[str] = field(default_factory=lambda: list(DEFAULT_SCENARIOS))
+    """built-in scenario names or TOML paths; results go to OUT/<method>/<name or file stem>/"""
+    methods: list[MethodName] = field(default_factory=list)
+    """methods (listed above; all: every one); default: the Table I set, none with --policy"""
+    policy: list[Path] = field(default_factory=list)
+    """trained policy files (policy.pt of cbfqp train), each a method named after its training"""
+    policy_layer: PolicyLayer = POLICY_LAYERS[0]
+    """safety layer of --policy (trained: its own; else the method is <method>+<layer>)"""
+    seeds: Seeds = field(default_factory=lambda: Seeds.count(20))
+    """one round per seed: N = seeds 0..N-1, A:B = seeds A..B-1, A,B,C = those seeds"""
+    out: Path = EVALUATE_OUT
+    """results directory (resumable)"""
+    gif: bool = True
+    """record the GIF and trajectory plot of goal+cbf on dense_4, seed 0"""
+    fresh: bool = False
+    """rerun every round instead of resuming from --out"""
+    progress: bool = True
+    """progress bars"""
+
+
+@dataclass
+class DemoConfig:
+    """Record one episode as a GIF (or .mp4) and a trajectory plot."""
+
+    scenario: str = "dense_4"
+    """built-in scenario name or TOML path"""
+    method: Literal[tuple(METHODS)] = "goal+cbf"  # type: ignore[valid-type]
+    """the method (cbfqp evaluate --help lists them)"""
+    seed: NonNegativeInt = 0
+    """reset seed"""
+    out: Path = DEMO_OUT
+    """.gif or .mp4 path (the plot: the same path with .png)"""
+    fps: PositiveFloat = 10.0
+    """frames per second"""
+
+
+def _evaluate_description() -> str:
+    methods = "; ".join(f"{name}: {spec.description}" for name, spec in METHODS.items())
+    return (
+        f"{' '.join(str(EvaluateConfig.__doc__).split())}\n\nMethods: {methods}; all: every "
+        f"one. Without --methods: {' '.join(DEFAULT_METHODS)}. --policy-layer: the layer a "
+        "policy was trained with (trained), the single filter, the cascade (paper stage and "
+        "quasi-static backstop), the least-intervening cascade (lean, the cbf-lean layer) on "
+        "the run's world model, or none."
     )
-    sub.add_parser(
-        "table1",
-        add_help=False,
-        help="the Table I reproduction: train every learned method on every seed, evaluate "
-        "them and write results/table1/ (`cbfqp table1 --help` lists its typed config)",
+
+
+def evaluate_main(argv: Sequence[str], prog: str = "cbfqp evaluate") -> int:
+    """``cbfqp evaluate`` (module docstring)."""
+    from models.cli_util import parse
+
+    return _cmd_evaluate(parse(EvaluateConfig, argv, prog, _evaluate_description()))
+
+
+def demo_main(argv: Sequence[str], prog: str = "cbfqp demo") -> int:
+    """``cbfqp demo``: one episode as a GIF and a plot."""
+    from models.cli_util import parse
+
+    return _cmd_demo(parse(DemoConfig, argv, prog))
+
+
+@dataclass(frozen=True)
+class Command:
+    """A command of ``cbfqp``: ``entry`` (``module:function``, imported when the command
+    runs) is called with the rest of the command line and the program name, and parses it
+    itself (tyro, :func:`models.cli_util.parse`)."""
+
+    entry: str
+    help: str
+
+    def load(self) -> Callable[..., int | None]:
+        module, name = self.entry.split(":")
+        return getattr(importlib.import_module(module), name)
+
+
+COMMANDS: dict[str, Command] = {
+    "evaluate": Command(
+        "models.experiments.cli:evaluate_main",
+        "run the evaluation protocol (docs/conventions.md) and print a Table I-style table",
+    ),
+    "train": Command("models.rl.train:main", "train a TD3 policy (python -m models.rl.train)"),
+    "table1": Command(
+        "models.experiments.table1:main",
+        "the Table I reproduction: train every learned method on every seed, evaluate them "
+        "and write results/table1/",
+    ),
+    "figures": Command(
+        "models.experiments.figures:main",
+        "regenerate the README's figures into docs/img/ from the committed results",
+    ),
+    "demo": Command(
+        "models.experiments.cli:demo_main", "record one episode as a GIF (or .mp4) and a plot"
+    ),
+    "bench": Command(
+        "models.experiments.bench.__main__:main",
+        "the benchmarks: cbfqp bench env|filter|solvers|world|scale|safety-layers|td3-update",
+    ),
+}
+"""The commands of ``cbfqp``. Each is imported only when it runs, so that ``cbfqp --help``
+loads neither the simulator nor torch (a single tyro parser over every command's config would
+import them all)."""
+
+
+def _command_list(argv: list[str]) -> int:
+    """``cbfqp``, ``cbfqp --help`` and a command line without a command: tyro over one empty
+    subcommand per command, for the help and the one-line error."""
+    import typing
+
+    import tyro
+
+    from models.cli_util import parse
+
+    choices = [
+        typing.Annotated[
+            dataclasses.make_dataclass(name, [], namespace={"__doc__": command.help}),
+            tyro.conf.subcommand(name, description=command.help),
+        ]
+        for name, command in COMMANDS.items()
+    ]
+    parse(
+        typing.Union[tuple(choices)],  # noqa: UP007 (a Union built at run time)
+        argv,
+        "cbfqp",
+        "CBF-QP safety filter for multi-robot navigation. `cbfqp <command> --help` lists the "
+        "options of a command.",
     )
-    sub.add_parser(
-        "figures",
-        add_help=False,
-        help="regenerate the README's figures into docs/img/ from the committed results "
-        "(`cbfqp figures --help`)",
-    )
-    demo = sub.add_parser("demo", help="record one episode as a GIF (or .mp4) and a plot")
-    demo.add_argument("--scenario", default="dense_4")
-    demo.add_argument("--method", default="goal+cbf", choices=list(METHODS))
-    demo.add_argument("--seed", type=_seed, default=0, help="reset seed, >= 0 (default: 0)")
-    demo.add_argument(
-        "--out", default=str(DEMO_OUT), help=".gif or .mp4 path (default: %(default)s)"
-    )
-    demo.add_argument("--fps", type=_positive_number, default=10.0, help="frames per second")
-    demo.set_defaults(func=_cmd_demo)
-    sub.add_parser(
-        "bench",
-        add_help=False,
-        help="the benchmarks: cbfqp bench env|filter|solvers|world|scale|safety-layers|"
-        "td3-update [--quick] [--json PATH] [--write-docs [PATH]] (`cbfqp bench --help`)",
-    )
-    return parser
+    return 2  # unreachable: a known command is dispatched before, anything else is refused
 
 
 _EXTRAS_MODULES = frozenset({
@@ -486,38 +522,30 @@ install it needs instead of a traceback."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``cbfqp`` console script; returns the exit status (2, with one line
-    on stderr, when a package of the extras is not installed: ``pip install 'cbfqp[all]'``)."""
+    """Entry point of the ``cbfqp`` console script: run ``cbfqp <command> ...``
+    (:data:`COMMANDS`); returns the exit status (2, with one line on stderr, when a package of
+    the extras is not installed: ``pip install 'cbfqp[all]'``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    command = COMMANDS.get(argv[0]) if argv else None
+    prog = f"cbfqp {argv[0]}" if command is not None else "cbfqp"
     try:
-        return _main(argv)
+        if command is None:
+            if argv and not argv[0].startswith("-"):
+                choices = ", ".join(repr(name) for name in COMMANDS)
+                print(
+                    f"cbfqp: argument command: invalid choice: {argv[0]!r} (choose from "
+                    f"{choices}) (see cbfqp --help)",
+                    file=sys.stderr,
+                )
+                return 2
+            return _command_list(argv)
+        return int(command.load()(argv[1:], prog=prog) or 0)
     except ModuleNotFoundError as exc:
         if (exc.name or "").split(".")[0] not in _EXTRAS_MODULES:
             raise
-        command = argv[0] if argv else "cbfqp"
-        return _fail(command, f"needs {exc.name}, which is not installed: pip install 'cbfqp[all]'")
-
-
-def _main(argv: list[str]) -> int:
-    if argv[:1] == ["train"]:  # its typed config parses its own options (tyro)
-        from models.rl.train import main as train_main
-
-        train_main(argv[1:], prog="cbfqp train")
-        return 0
-    if argv[:1] == ["figures"]:
-        from models.experiments.figures import main as figures_main
-
-        return figures_main(argv[1:], prog="cbfqp figures")
-    if argv[:1] == ["table1"]:  # typed config too (tyro)
-        from models.experiments.table1 import main as table1_main
-
-        return table1_main(argv[1:], prog="cbfqp table1")
-    if argv[:1] == ["bench"]:  # a parser per benchmark (models.experiments.bench)
-        from models.experiments.bench.__main__ import main as bench_main
-
-        return bench_main(argv[1:])
-    args = _parser().parse_args(argv)
-    return int(args.func(args))
+        message = f"needs {exc.name}, which is not installed: pip install 'cbfqp[all]'"
+        print(f"{prog}: {message}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

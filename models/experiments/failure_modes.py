@@ -26,16 +26,19 @@ drive and the filter stops it. A policy trained against ``r_c`` that learned to 
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections import Counter
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tyro
 
-__all__ = ["classify_timeout", "deadlock_holder", "failure_modes", "main"]
+from models.cli_util import fail, parse
+
+__all__ = ["FailureModesConfig", "classify_timeout", "deadlock_holder", "failure_modes", "main"]
 
 DT = 0.1
 """s, control step of the logs."""
@@ -145,14 +148,26 @@ def _markdown(records: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+@dataclass
+class FailureModesConfig:
+    """Why robot-episodes fail: collisions by kind, and timeouts split into deadlocks,
+    oscillating refinements and the rest."""
+
+    folders: tyro.conf.Positional[tuple[Path, ...]]
+    """evaluation output folders (an evaluation's out_dir, or a folder above several)"""
+
+
+PROG = "python -m models.experiments.failure_modes"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Print the failure modes of each folder (markdown), then one JSON line."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("folders", nargs="+", type=Path, help="evaluation output folders")
-    args = parser.parse_args(argv)
+    args = parse(FailureModesConfig, argv, PROG)
+    if not args.folders:
+        fail(PROG, f"expected at least one evaluation folder (see {PROG} --help)")
     records = [r for folder in args.folders for r in failure_modes(folder)]
     if not records:
-        parser.exit(2, f"no episodes/seed_*.json under {[str(f) for f in args.folders]}\n")
+        fail(PROG, f"no episodes/seed_*.json under {[str(f) for f in args.folders]}")
     print(_markdown(records))
     print(json.dumps(records))
     return 0

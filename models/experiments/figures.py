@@ -21,15 +21,17 @@ each stays small; they play at real time.
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["FIGURES", "main", "make_figures"]
+from models.cli_util import PositiveFloat
+
+__all__ = ["FIGURES", "FiguresConfig", "main", "make_figures"]
 
 FIGURES = (
     "barrier.png",
@@ -154,20 +156,29 @@ def make_figures(
     return written
 
 
-def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
+@dataclass
+class FiguresConfig:
+    """The README's figures from the committed results, into docs/img/ (no training)."""
+
+    out: Path = Path("docs/img")
+    """figure folder"""
+    results: Path = Path("results/table1")
+    """the Table I runs (their episodes.csv and policy.pt)"""
+    bench_json: Path = Path("docs/bench/solvers.json")
+    """the JSON of cbfqp bench solvers"""
+    time_limit_s: PositiveFloat | None = None
+    """shorter episodes (smoke runs only)"""
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "cbfqp figures") -> int:
     """``cbfqp figures``: parse the folders, write the figures, print their paths and sizes."""
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("docs/img"), help="figure folder")
-    parser.add_argument("--results", type=Path, default=Path("results/table1"))
-    parser.add_argument("--bench-json", type=Path, default=Path("docs/bench/solvers.json"))
-    parser.add_argument(
-        "--time-limit-s", type=float, default=None, help="shorter episodes (smoke runs only)"
-    )
-    args = parser.parse_args(argv)
+    from models.cli_util import fail, parse
+
+    args = parse(FiguresConfig, argv, prog)
     try:
         paths = make_figures(args.out, args.results, args.bench_json, args.time_limit_s)
     except FileNotFoundError as exc:
-        parser.exit(2, f"{parser.prog}: {exc}\n")
+        fail(prog, exc)
     for path in paths:
         print(f"{path} ({path.stat().st_size / 1024:.0f} kB)")
     return 0

@@ -19,16 +19,18 @@ LAST line, one JSON object with every figure.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tyro
 
 from envs.files import json_ready
+from models.cli_util import parse
 
 __all__ = ["LAYER_OF", "TRAINED_LAYER_OF", "collect", "latency_layer", "main", "mean_intervention"]
 
@@ -156,13 +158,21 @@ def read_bench(path: Path) -> dict[str, Any]:
     return layers
 
 
+@dataclass
+class ReportConfig:
+    """The comparison table of docs/practitioner_layers.md from a cbfqp evaluate folder."""
+
+    results_dir: tyro.conf.Positional[Path]
+    """the cbfqp evaluate folder (RESULTS_DIR/<method>/<scenario>/)"""
+    bench: Path | None = None
+    """a file with the JSON line of cbfqp bench safety-layers (adds each layer's latency)"""
+    methods: list[str] | None = None
+    """rows, in this order (default: every method of the folder)"""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line (module docstring)."""
-    parser = argparse.ArgumentParser(prog="python -m models.experiments.safety_layer_report")
-    parser.add_argument("results_dir", type=Path)
-    parser.add_argument("--bench", type=Path, help="JSON line of cbfqp bench safety-layers")
-    parser.add_argument("--methods", nargs="+", help="rows, in this order (default: all)")
-    args = parser.parse_args(argv)
+    args = parse(ReportConfig, argv, "python -m models.experiments.safety_layer_report")
     rows = collect(args.results_dir, args.methods)
     latency = {}
     if args.bench is not None:

@@ -20,15 +20,32 @@ folders alike.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-__all__ = ["VARIANTS", "main", "make_variant"]
+from models.experiments.cli import Seeds
+from models.experiments.protocol import DEFAULT_SCENARIOS
+
+__all__ = ["VARIANTS", "VariantsConfig", "main", "make_variant"]
 
 VARIANTS = ("goal+approach+zones", "goal+brake-noyaw")
+
+
+@dataclass
+class VariantsConfig:
+    """Extra rows of the practitioner-layer comparison, outside the method registry."""
+
+    out: Path
+    """results directory: DIR/<variant>/<scenario>/ (resumable)"""
+    seeds: Seeds = field(default_factory=lambda: Seeds.count(20))
+    """one round per seed: N = seeds 0..N-1, A:B = seeds A..B-1, A,B,C = those seeds"""
+    scenarios: list[str] = field(default_factory=lambda: list(DEFAULT_SCENARIOS))
+    """built-in scenario names or TOML paths"""
+    variants: list[Literal[VARIANTS]] = field(default_factory=lambda: list(VARIANTS))  # type: ignore[valid-type]
+    """the variants to run"""
 
 
 def make_variant(name: str) -> tuple[str, str, Any]:
@@ -50,17 +67,12 @@ def make_variant(name: str) -> tuple[str, str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line (module docstring)."""
-    from models.experiments.cli import DEFAULT_SCENARIOS, parse_seeds
+    from models.cli_util import parse
     from models.experiments.evaluation import evaluate
     from models.experiments.methods import SafetyLayerWrapper
     from models.policies import make_policy
 
-    parser = argparse.ArgumentParser(prog="python -m models.experiments.safety_layer_variants")
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--seeds", type=parse_seeds, default=range(20))
-    parser.add_argument("--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS))
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
-    args = parser.parse_args(argv)
+    args = parse(VariantsConfig, argv, "python -m models.experiments.safety_layer_variants")
     for name in args.variants:
         policy, layer_name, layer = make_variant(name)
         wrapper = SafetyLayerWrapper(layer_name, layer)

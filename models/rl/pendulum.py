@@ -19,11 +19,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-import tyro
 from torch import nn
 from tqdm import tqdm
 
 from envs.files import csv_text, write_text_atomic
+from models import cli_util
 from models.rl.replay import Field, ReplayBuffer
 from models.rl.td3 import TD3, TD3Config, scale_action
 
@@ -164,8 +164,10 @@ def train(args: Args) -> dict:
     return result
 
 
-def main() -> None:
-    print(json.dumps(train(tyro.cli(Args))))
+def main(argv: list[str] | None = None) -> None:
+    """``python -m models.rl.pendulum``: parse :class:`Args`, train, print one JSON line."""
+    args = cli_util.parse(Args, argv, "python -m models.rl.pendulum")
+    print(json.dumps(train(args)))
 
 
 if __name__ == "__main__":

@@ -70,7 +70,6 @@ from typing import Any, Literal, NoReturn
 
 import numpy as np
 import torch
-import tyro
 from tqdm import tqdm
 
 from cbfqp import CascadeFilter, FilterConfig, SafetyFilter
@@ -80,6 +79,7 @@ from cbfqp.world_model import WorldModel
 from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
 from envs.files import atomic_path, check_output_dir, csv_text, write_text_atomic
+from models import cli_util
 from models.checkpoint import (
     CheckpointError,
     check_checksum,
@@ -319,7 +319,8 @@ def make_env(config: TrainConfig) -> Any:
     if config.method == "rl_cbf_joint":  # r_g: the goal terms (and the optional proximity term)
         reward = {"collision_penalty": 0.0, "proximity_weight": config.joint_proximity_weight}
     env = MultiRobotNavGymEnv(
-        config.scenario, time_limit_s=config.max_episode_steps * config.filter.dt, reward=reward,
+        config.scenario, time_limit_s=config.max_episode_steps * config.filter.condition.dt,
+        reward=reward,
         **env_options(config.net),
     )  # fmt: skip
     if config.method in FILTERED:
@@ -512,7 +513,11 @@ def save_policy(path: Path, agent: TD3, config: TrainConfig, progress: dict[str,
 
 
 def config_json(config: TrainConfig) -> str:
-    return json.dumps(asdict(config), indent=2, default=str) + "\n"
+    """``config`` as the JSON of ``config.json`` and of a policy's ``info["config"]``; ``filter``
+    in its flat stored form (:meth:`cbfqp.FilterConfig.to_flat`), as every stored run has it."""
+    data = asdict(config)
+    data["filter"] = config.filter.to_flat()
+    return json.dumps(data, indent=2, default=str) + "\n"
 
 
 def episodes_csv(rows: list[dict[str, Any]]) -> str:
@@ -688,17 +693,15 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> None:
     a run directory (``--out``) that cannot be written, a training scenario that is unknown,
     malformed or cannot be laid out (:func:`prepare_env`), or a checkpoint in the run
     directory that does not load (``CheckpointError``). tyro's own errors (an unknown
-    option, a value of the wrong type, a nested config's check) exit with status 2 too.
+    option, a value of the wrong type, a nested config's check) are one line with status 2
+    too (:func:`models.cli_util.parse`).
     """
-    import sys
-
-    name = prog or "models.rl.train"
+    name = prog or "python -m models.rl.train"
 
     def fail(message: object) -> NoReturn:
-        print(f"{name}: {' '.join(str(message).split())}", file=sys.stderr)
-        raise SystemExit(2)
+        cli_util.fail(name, message)
 
-    parsed = tyro.cli(_ParsedTrainConfig, args=argv, prog=prog)
+    parsed = cli_util.parse(_ParsedTrainConfig, argv, name)
     try:
         config = TrainConfig(
             **{f.name: getattr(parsed, f.name) for f in dataclasses.fields(TrainConfig)}

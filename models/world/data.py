@@ -27,9 +27,8 @@ through ``cbfqp.safety_filter`` with the quasi-static model).
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -39,6 +38,7 @@ from tqdm import tqdm
 
 from envs.core import V_MAX, V_MIN, W_MAX, W_MIN
 from envs.files import atomic_path
+from models.cli_util import NonNegativeInt, PositiveInt, parse
 
 BEHAVIOURS = ("goal", "random", "orca", "filtered")
 KEYS = (
@@ -225,15 +225,25 @@ def collect(config: CollectConfig, out_dir: str | Path, *, progress: bool = True
     return paths
 
 
+@dataclass
+class CollectCommand:
+    """Collect world-model transitions (npz shards)."""
+
+    out: Path = Path("data/world_model")
+    """output directory"""
+    scenarios: list[str] = field(default_factory=lambda: list(CollectConfig.scenarios))
+    """scenario names"""
+    episodes: PositiveInt = CollectConfig.episodes
+    """episodes per scenario"""
+    max_steps: PositiveInt = CollectConfig.max_steps
+    """steps per episode (it also ends when every robot is done)"""
+    seed: NonNegativeInt = CollectConfig.seed
+    """base seed (episode e of scenario s uses seed + 1000 s + e)"""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m models.world.data``: collect shards into ``--out``; returns the exit status."""
-    parser = argparse.ArgumentParser(description="Collect world-model transitions (npz shards).")
-    parser.add_argument("--out", default="data/world_model", help="output directory")
-    parser.add_argument("--scenarios", nargs="+", default=list(CollectConfig.scenarios))
-    parser.add_argument("--episodes", type=int, default=CollectConfig.episodes)
-    parser.add_argument("--max-steps", type=int, default=CollectConfig.max_steps)
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
+    args = parse(CollectCommand, argv, "python -m models.world.data")
     cfg = CollectConfig(tuple(args.scenarios), args.episodes, args.max_steps, args.seed)
     paths = collect(cfg, args.out)
     print(f"{len(paths)} shards in {args.out}")

@@ -77,7 +77,7 @@ def smooth_barrier_torch(
     (m), robot speed v [N] (m/s); p / x / y broadcast to [N, H, W]; returns metres."""
     r = torch.sqrt(x**2 + y**2)
     bearing = x / r
-    if config.velocity_term == "closing":
+    if config.barrier.velocity_term == "closing":
         bearing = torch.relu(bearing)
-    h_occ = r - v.reshape(-1, 1, 1) * config.t_h * bearing - config.r_min
-    return config.r_max - p * torch.relu(config.r_max - h_occ)
+    h_occ = r - v.reshape(-1, 1, 1) * config.barrier.t_h * bearing - config.barrier.r_min
+    return config.barrier.r_max - p * torch.relu(config.barrier.r_max - h_occ)

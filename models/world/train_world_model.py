@@ -16,58 +16,62 @@ Ship the default checkpoint (collect, then train)::
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
 from envs.files import write_text_atomic
+from models.cli_util import NonNegativeInt, PositiveFloat, PositiveInt, parse
 from models.world.data import load_shards
 from models.world.world_model import NetConfig, WorldNet, load_checkpoint, save_checkpoint
 
 
-def _doc(text: str, default: object) -> object:
-    return field(default=default, metadata={"help": text})
-
-
 @dataclass(frozen=True)
 class TrainConfig:
-    """Training run settings (every field is a command-line flag)."""
+    """Train the deep world transition model on collected shards (every field is a
+    command-line flag)."""
 
-    data: str = _doc("directory of training shards (models.world.data)", "data/world_model/train")
-    val_data: str = _doc("directory of validation shards ('' = none)", "data/world_model/val")
-    out: str = _doc("run directory: config, log, last.pt (resume), final.pt", "runs/world_model")
-    export: str = _doc("also write the final model here, with a .json sidecar ('' = no)", "")
-    variant: str = _doc("'b' action-free (default) or 'a' action as network input", "b")
-    channels: int = _doc("base conv width of the network", 8)
-    steps: int = _doc("optimiser steps", 2000)
-    batch_size: int = _doc("samples per step", 32)
-    lr: float = _doc("Adam learning rate", 2e-3)
-    pos_weight: float = _doc("BCE weight of occupied target cells (sparse maps)", 2.0)
-    velocity_weight: float = _doc("weight of the next-velocity MSE (variant a), per (m/s)^2", 1.0)
-    eval_every: int = _doc("steps between validation + checkpoint", 500)
-    seed: int = _doc("seed of init and batch sampling", 0)
-    threads: int = _doc("torch CPU threads", 1)
+    data: str = "data/world_model/train"
+    """directory of training shards (models.world.data)"""
+    val_data: str = "data/world_model/val"
+    """directory of validation shards ('' = none)"""
+    out: str = "runs/world_model"
+    """run directory: config, log, last.pt (resume), final.pt"""
+    export: str = ""
+    """also write the final model here, with a .json sidecar ('' = no)"""
+    variant: Literal["a", "b"] = "b"
+    """b: action-free (default); a: the action as a network input"""
+    channels: PositiveInt = 8
+    """base conv width of the network"""
+    steps: PositiveInt = 2000
+    """optimiser steps"""
+    batch_size: PositiveInt = 32
+    """samples per step"""
+    lr: PositiveFloat = 2e-3
+    """Adam learning rate"""
+    pos_weight: PositiveFloat = 2.0
+    """BCE weight of occupied target cells (sparse maps)"""
+    velocity_weight: float = 1.0
+    """weight of the next-velocity MSE (variant a), per (m/s)^2"""
+    eval_every: PositiveInt = 500
+    """steps between validation + checkpoint"""
+    seed: NonNegativeInt = 0
+    """seed of init and batch sampling"""
+    threads: PositiveInt = 1
+    """torch CPU threads"""
 
 
 def parse_args(argv: Sequence[str] | None = None) -> TrainConfig:
     """The run settings from the command line (one flag per :class:`TrainConfig` field)."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(TrainConfig):
-        parser.add_argument(
-            f"--{f.name.replace('_', '-')}",
-            type=type(f.default),
-            default=f.default,
-            help=f"{f.metadata['help']} (default: {f.default})",
-        )
-    return TrainConfig(**vars(parser.parse_args(argv)))
+    return parse(TrainConfig, argv, "python -m models.world.train_world_model")
 
 
 def to_tensors(data: dict[str, np.ndarray], idx: np.ndarray) -> dict[str, torch.Tensor]:

@@ -24,11 +24,11 @@ predicted map next to the truth).
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -36,6 +36,7 @@ from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
 from cbfqp.world_model import QuasiStaticModel, QuasiStaticPrepared, WorldModel
 from envs.files import atomic_path
+from models.cli_util import PositiveInt, parse
 from models.world.data import load_shards
 
 
@@ -45,7 +46,7 @@ def true_h_next(
     """True ``h_next`` [N, H, W] on the current grid from the next scan in the current frame."""
     cfg = barrier.config
     n, height, width = next_current.shape
-    robot, i, j = np.nonzero(next_current > cfg.occupancy_threshold)
+    robot, i, j = np.nonzero(next_current > cfg.barrier.occupancy_threshold)
     prep = QuasiStaticPrepared(
         n,
         robot,
@@ -54,13 +55,13 @@ def true_h_next(
         barrier.y[i, j],
         np.zeros((n, height, width)),
         np.zeros((n, height, width), bool),
-        cfg.t_h,
-        cfg.r_min,
-        cfg.r_max,
+        cfg.barrier.t_h,
+        cfg.barrier.r_min,
+        cfg.barrier.r_max,
     )
-    f, _ = QuasiStaticModel(cfg.dt).barrier_next(prep, action, jacobian=False)
-    out = np.full((n, height * width), cfg.r_max)
-    out[robot, i * width + j] = np.minimum(f, cfg.r_max)
+    f, _ = QuasiStaticModel(cfg.condition.dt).barrier_next(prep, action, jacobian=False)
+    out = np.full((n, height * width), cfg.barrier.r_max)
+    out[robot, i * width + j] = np.minimum(f, cfg.barrier.r_max)
     return out.reshape(n, height, width)
 
 
@@ -90,7 +91,7 @@ def evaluate_model(
         truth = true_h_next(rows["next_current"][sl], action, barrier)
         prepared = model.prepare(costmap, rows["velocity"][sl], barrier)
         pred = model.predict(prepared, action, jacobian=False)
-        relevant = truth < cfg.r_max
+        relevant = truth < cfg.barrier.r_max
         sums["h_next_mae"] += float(np.abs(pred.h_next - truth)[relevant].sum())
         cells += float(relevant.sum())
         sums["min_h_err"] += float(
@@ -99,12 +100,12 @@ def evaluate_model(
         feasible = np.zeros(len(action), dtype=bool)
         for a in grid:
             p = model.predict(prepared, np.repeat(a[None], len(action), 0), jacobian=False)
-            margin = np.where(p.considered, p.h_next - (1 - cfg.alpha) * p.h, np.inf)
+            margin = np.where(p.considered, p.h_next - (1 - cfg.condition.alpha) * p.h, np.inf)
             feasible |= margin.min(axis=(1, 2)) >= 0
         sums["infeasible"] += float((~feasible).sum())
         h_now = barrier.values(costmap[:, -1], rows["velocity"][sl])
-        bad = truth.min(axis=(1, 2)) < (1 - cfg.alpha) * h_now.min(axis=(1, 2))
-        margin = np.where(pred.considered, pred.h_next - (1 - cfg.alpha) * pred.h, np.inf)
+        bad = truth.min(axis=(1, 2)) < (1 - cfg.condition.alpha) * h_now.min(axis=(1, 2))
+        margin = np.where(pred.considered, pred.h_next - (1 - cfg.condition.alpha) * pred.h, np.inf)
         flagged = margin.min(axis=(1, 2)) < 0
         violating += float(bad.sum())
         missed += float((bad & ~flagged).sum())
@@ -221,22 +222,31 @@ def plot_example(model: Any, data: str | Path, path: str | Path, scenario: str =
         fig.savefig(tmp, dpi=110)
 
 
+@dataclass
+class ValidateConfig:
+    """Deep vs quasi-static world model, per scenario."""
+
+    data: str = "data/world_model/val"
+    """validation shards"""
+    checkpoint: str | None = None
+    """variant-b checkpoint (default: the shipped one)"""
+    checkpoint_a: str | None = None
+    """optional variant-a checkpoint"""
+    per_scenario: PositiveInt = 400
+    """rows per scenario"""
+    references: list[Literal["nearest", "raw", "softmin"]] = field(
+        default_factory=lambda: ["nearest"]
+    )
+    """free-now/predicted-occupied handling(s)"""
+    figure: str | None = None
+    """save a bar chart here (png), and one predicted map next to the truth beside it"""
+    json: bool = False
+    """print only the JSON line"""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m models.world.validate`` (module docstring); returns the exit status."""
-    parser = argparse.ArgumentParser(description="Deep vs quasi-static world model, per scenario.")
-    parser.add_argument("--data", default="data/world_model/val", help="validation shards")
-    parser.add_argument("--checkpoint", default=None, help="variant-b checkpoint (default shipped)")
-    parser.add_argument("--checkpoint-a", default=None, help="optional variant-a checkpoint")
-    parser.add_argument("--per-scenario", type=int, default=400, help="rows per scenario")
-    parser.add_argument(
-        "--references",
-        nargs="+",
-        default=["nearest"],
-        help="free-now/predicted-occupied handling(s): nearest raw softmin",
-    )
-    parser.add_argument("--figure", default=None, help="save a bar chart here (png)")
-    parser.add_argument("--json", action="store_true", help="print only the JSON line")
-    args = parser.parse_args(argv)
+    args = parse(ValidateConfig, argv, "python -m models.world.validate")
     results = validate(
         args.data, args.checkpoint, args.checkpoint_a, args.per_scenario, args.references
     )

@@ -345,7 +345,7 @@ class DeepWorldModel:
             raise ValueError(
                 f"costmap must be [N, {self.net.config.frames}, H, W], got {costmap.shape}"
             )
-        occupied = costmap[:, -1] > barrier.config.occupancy_threshold
+        occupied = costmap[:, -1] > barrier.config.barrier.occupancy_threshold
         h_now = barrier.values(costmap[:, -1], velocity)
         return self._prepare(costmap, velocity, barrier, occupied, h_now)
 
@@ -416,7 +416,7 @@ class DeepWorldModel:
     def _match_radius_cells(self, cfg: FilterConfig) -> float:
         """``match_radius`` in cells; the relative 1e-9 keeps 0.3 m / 0.1 m (= 2.9999999999999996)
         at 3 cells."""
-        return self.match_radius / cfg.grid.resolution * (1.0 + 1e-9)
+        return self.match_radius / cfg.barrier.grid.resolution * (1.0 + 1e-9)
 
     def _softmin(
         self, h: np.ndarray, h_next: np.ndarray, jac: np.ndarray | None, cfg: FilterConfig
@@ -425,21 +425,21 @@ class DeepWorldModel:
         n, height, width = h.shape
 
         def smin(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            g = (cfg.r_max - z.reshape(n, -1)) / self.tau
+            g = (cfg.barrier.r_max - z.reshape(n, -1)) / self.tau
             top = np.maximum(g.max(axis=1, keepdims=True), 0.0)
             e = np.exp(g - top)
             total = np.exp(-top[:, 0]) + (e - np.exp(-top)).sum(axis=1)
-            return cfg.r_max - self.tau * (top[:, 0] + np.log(total)), e / total[:, None]
+            return cfg.barrier.r_max - self.tau * (top[:, 0] + np.log(total)), e / total[:, None]
 
         h_s, _ = smin(h)
         hn_s, weights = smin(h_next)
         cell = np.argmin(h_next.reshape(n, -1), axis=1)
-        out_h = np.full((n, height * width), cfg.r_max)
-        out_hn = np.full((n, height * width), cfg.r_max)
+        out_h = np.full((n, height * width), cfg.barrier.r_max)
+        out_hn = np.full((n, height * width), cfg.barrier.r_max)
         considered = np.zeros((n, height * width), dtype=bool)
         rows = np.arange(n)
         out_h[rows, cell], out_hn[rows, cell] = h_s, hn_s
-        considered[rows, cell] = ~(h_s >= cfg.r_max)  # NaN is considered: danger
+        considered[rows, cell] = ~(h_s >= cfg.barrier.r_max)  # NaN is considered: danger
         out_jac = None
         if jac is not None:
             out_jac = np.zeros((n, height * width, 2))
@@ -492,17 +492,18 @@ class ActionFreeWorldModel(DeepWorldModel):
         x, y, r, _ = barrier.cell_table[cell].T
         q = np.minimum(p.ravel()[flat].astype(np.float64) / self.p_sat, 1.0)
         # exact action-independent bound (QuasiStaticModel docstring), weighted like g below
-        lower = q * (r - cfg.bounds.v_abs_max * (cfg.dt + cfg.t_h) - cfg.r_min)
-        lower += (1.0 - q) * cfg.r_max
+        bar, dt = cfg.barrier, cfg.condition.dt
+        lower = q * (r - cfg.bounds.v_abs_max * (dt + bar.t_h) - bar.r_min)
+        lower += (1.0 - q) * bar.r_max
         selected = np.flatnonzero(~(lower >= required_next(h_ref.ravel()[flat], cfg)))
         considered = np.zeros((n, height, width), dtype=bool)
         considered.ravel()[flat[selected]] = True
         cells = QuasiStaticPrepared(
-            n, robot, cell, x, y, h_ref, considered, cfg.t_h, cfg.r_min, cfg.r_max, selected,
-            barrier.closing_only, floor_cells(costmap, barrier, cfg.dt),
+            n, robot, cell, x, y, h_ref, considered, bar.t_h, bar.r_min, bar.r_max, selected,
+            barrier.closing_only, floor_cells(costmap, barrier, dt),
         )  # fmt: skip
-        if self._qs.dt != cfg.dt:
-            self._qs = QuasiStaticModel(cfg.dt)
+        if self._qs.dt != dt:
+            self._qs = QuasiStaticModel(dt)
         return ActionFreePrepared(cfg, h_ref, p, cells, q)
 
     def _predict_dense(
@@ -514,9 +515,9 @@ class ActionFreeWorldModel(DeepWorldModel):
         g, jac_cells = self._qs.barrier_next(prepared.cells, action, jacobian=jacobian)
         q, cells = prepared.p_cells, prepared.cells
         flat = cells.robot * (height * width) + cells.cell
-        h_next = np.full((n, height, width), cfg.r_max)
+        h_next = np.full((n, height, width), cfg.barrier.r_max)
         # uncapped smooth barrier of the moved points, then the cap
-        h_next.ravel()[flat] = np.minimum(q * g + (1.0 - q) * cfg.r_max, cfg.r_max)
+        h_next.ravel()[flat] = np.minimum(q * g + (1.0 - q) * cfg.barrier.r_max, cfg.barrier.r_max)
         jac = None
         if jac_cells is not None:
             jac = np.zeros((n, height, width, 2))
@@ -539,7 +540,7 @@ class ActionFreeWorldModel(DeepWorldModel):
             )
         q = prepared.p_cells[prepared.cells.selected]
         m = q.size  # the distance-floor rows follow, on cells observed now (q = 1)
-        r_max = prepared.config.r_max
+        r_max = prepared.config.barrier.r_max
         h_next = cells.h_next.copy()
         # min(q f + (1 - q) r_max, r_max) = q min(f, r_max) + (1 - q) r_max for q in [0, 1]
         h_next[:m] = q * cells.h_next[:m] + (1.0 - q) * r_max
@@ -608,12 +609,12 @@ class ActionInputWorldModel(DeepWorldModel):
         """The network at ``action``; considered: the cells below ``r_max``, and the non-finite
         ones (a failed prediction is danger: the filter falls back)."""
         h_next, jac = self._h_next(prepared, action, jacobian)
-        return h_next, jac, ~(h_next >= prepared.config.r_max - 1e-9)
+        return h_next, jac, ~(h_next >= prepared.config.barrier.r_max - 1e-9)
 
     def _grid(self, cfg: FilterConfig) -> tuple[torch.Tensor, torch.Tensor]:
-        key = cfg.grid.shape
+        key = cfg.barrier.grid.shape
         if key not in self._grid_cache:
-            x, y = cfg.grid.cell_centers()
+            x, y = cfg.barrier.grid.cell_centers()
             self._grid_cache[key] = (torch.from_numpy(x), torch.from_numpy(y))
         return self._grid_cache[key]
 
@@ -625,7 +626,7 @@ class ActionInputWorldModel(DeepWorldModel):
         xs, ys = (g.to(action.dtype) for g in self._grid(cfg))
         logits, v_next = self.net(maps, velocity, action)
         p = torch.sigmoid(logits)
-        motion = ego_motion_torch(action, cfg.dt)
+        motion = ego_motion_torch(action, cfg.condition.dt)
         tx, ty, th = (motion[:, k, None, None] for k in range(3))
         ct, st = torch.cos(th), torch.sin(th)
         ux, uy = xs - tx, ys - ty  # current cell d sits at d' = R(-th) (d - t) in the next frame
@@ -634,11 +635,11 @@ class ActionInputWorldModel(DeepWorldModel):
             q = torch.clamp(p / self.p_sat, max=1.0)
             return smooth_barrier_torch(q, xn, yn, v_next[:, 0], cfg)
         # next-frame cell centre d' sits at d = R(th) d' + t in the current frame
-        res = cfg.grid.resolution
+        res = cfg.barrier.grid.resolution
         p_next_frame = bilinear_sample(p, ct * xs - st * ys + tx, st * xs + ct * ys + ty, 0.0, res)
         q = torch.clamp(p_next_frame / self.p_sat, max=1.0)
         h_next_frame = smooth_barrier_torch(q, xs, ys, v_next[:, 0], cfg)
-        return bilinear_sample(h_next_frame, xn, yn, cfg.r_max, res)
+        return bilinear_sample(h_next_frame, xn, yn, cfg.barrier.r_max, res)
 
     def _h_next(
         self, prepared: ActionInputPrepared, action: np.ndarray, jacobian: bool

@@ -18,7 +18,8 @@ Commands (each module's docstring says what is measured and how):
                    on one robot (models.experiments.bench.safety_layers).
     td3-update     one TD3 update of each network variant (models.experiments.bench.td3_update).
 
-Options every command takes:
+Options every command takes (:class:`~models.experiments.bench.options.BenchOptions`; each
+command's own options are the fields of its ``Config``, ``cbfqp bench <command> --help``):
     --quick               tiny budget: a smoke test of the whole pipeline; its figures say
                           nothing about speed or accuracy.
     --json PATH           also write the JSON object of the last printed line to PATH
@@ -37,16 +38,16 @@ machine runs: compare figures of one run.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shlex
 import sys
+import typing
 from collections.abc import Sequence
 from datetime import date
-from pathlib import Path
 
-DOCS_PATH = Path("docs/benchmarks.md")
-"""Default ``--write-docs`` target, relative to the working directory (the repository root)."""
+from models.experiments.bench.options import DOCS_PATH
+
+__all__ = ["DOCS_PATH", "command_line", "main"]
 
 
 def command_line(argv: Sequence[str]) -> str:
@@ -71,8 +72,12 @@ def _docs_section(argv: Sequence[str], quick: bool, tables: str) -> str:
     return f"`{command_line(argv)}`, {run} on {date.today().isoformat()}:\n\n{tables}"
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Parse ``argv``, run one benchmark, print its tables and its JSON line; exit status."""
+def main(argv: Sequence[str] | None = None, prog: str = "cbfqp bench") -> int:
+    """Parse ``argv`` (one tyro subcommand per benchmark, its ``Config``), run one benchmark,
+    print its tables and its JSON line; exit status."""
+    import tyro
+
+    from models.cli_util import one_line, parse
     from models.experiments.bench import env as env_bench
     from models.experiments.bench import filter as filter_bench
     from models.experiments.bench import safety_layers as safety_layers_bench
@@ -80,14 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from models.experiments.bench import solvers as solvers_bench
     from models.experiments.bench import td3_update as td3_bench
     from models.experiments.bench import world as world_bench
+    from models.experiments.bench.report import write_json, write_section
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(
-        prog="cbfqp bench",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    commands = parser.add_subparsers(dest="command", required=True)
     modules = {
         "env": env_bench,
         "filter": filter_bench,
@@ -97,26 +97,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         "safety-layers": safety_layers_bench,
         "td3-update": td3_bench,
     }
-    for name, module in modules.items():
-        sub = commands.add_parser(name, help=module.__doc__.splitlines()[0])
-        sub.add_argument("--quick", action="store_true", help="tiny budget (smoke test)")
-        sub.add_argument("--json", type=Path, metavar="PATH", help="also write the JSON here")
-        sub.add_argument(
-            "--write-docs",
-            type=Path,
-            nargs="?",
-            const=DOCS_PATH,
-            metavar="PATH",
-            help=f"replace this bench's section of PATH (default {DOCS_PATH})",
+    commands = typing.Union[  # noqa: UP007 (a Union built at run time)
+        tuple(
+            typing.Annotated[
+                module.Config,
+                tyro.conf.subcommand(name, description=one_line(module.__doc__.split("\n\n")[0])),
+            ]
+            for name, module in modules.items()
         )
-        module.add_arguments(sub)
-    args = parser.parse_args(argv)
-    results, tables = modules[args.command].run(args)
-    from models.experiments.bench.report import write_json, write_section
-
+    ]
+    args = parse(commands, argv, prog, description=__doc__)
+    command = next(name for name, module in modules.items() if type(args) is module.Config)
+    results, tables = modules[command].run(args)
     if args.write_docs is not None:
         section = _docs_section(argv, args.quick, tables)
-        write_section(args.write_docs, args.command, section)
+        write_section(args.write_docs, command, section)
     if args.json is not None:
         write_json(args.json, results)
     print(tables)

@@ -21,17 +21,19 @@ Timings are wall-clock on whatever else the machine is running: compare numbers 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from models.cli_util import PositiveFloat
+from models.experiments.bench.options import BenchOptions
 from models.experiments.bench.report import markdown_table
 
-__all__ = ["IRSIM_WORLD_YAML", "add_arguments", "bench_irsim", "bench_ours", "run"]
+__all__ = ["IRSIM_WORLD_YAML", "Config", "bench_irsim", "bench_ours", "run"]
 
 IRSIM_WORLD_YAML = """\
 world:
@@ -142,22 +144,25 @@ def bench_irsim(seconds: float) -> dict[str, Any]:
     }
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
-    parser.add_argument("--seconds", type=float, default=5.0, help="wall time per measurement, s")
-    parser.add_argument(
-        "--scenarios", nargs="+", default=["sparse_4", "dense_4", "empty_8"], metavar="NAME"
-    )
-    parser.add_argument("--no-irsim", action="store_true", help="skip the ir-sim comparison")
+@dataclass
+class Config(BenchOptions):
+    """Simulator throughput against ir-sim."""
+
+    seconds: PositiveFloat = 5.0
+    """wall time per measurement, s"""
+    scenarios: list[str] = field(default_factory=lambda: ["sparse_4", "dense_4", "empty_8"])
+    """scenarios to step (built-in names or TOML paths)"""
+    irsim: bool = True
+    """compare with ir-sim (--no-irsim: skip it)"""
 
 
-def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+def run(args: Config) -> tuple[dict[str, Any], str]:
     """Measure (module docstring); returns the JSON object and its markdown table."""
     seconds = 0.3 if args.quick else args.seconds
     results: dict[str, Any] = {}
     for scenario in args.scenarios:
         results[scenario] = bench_ours(scenario, seconds)
-    if not args.no_irsim:
+    if args.irsim:
         irsim_result = bench_irsim(seconds)
         results["irsim_empty_8"] = irsim_result
         if "error" not in irsim_result and "empty_8" in results:

@@ -38,12 +38,11 @@ Output: markdown tables, then, as the LAST line, one JSON object with every figu
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import importlib.util
 import os
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -51,11 +50,13 @@ from typing import Any
 import numpy as np
 
 from cbfqp.config import FilterConfig
+from models.cli_util import NonNegativeInt, PositiveInt
+from models.experiments.bench.options import BenchOptions
 
 __all__ = [
     "ANCHOR_ENV",
     "ANCHOR_PATH",
-    "add_arguments",
+    "Config",
     "anchor",
     "anchor_path",
     "random_cases",
@@ -87,7 +88,7 @@ def anchor_path(given: Path | None = None) -> Path:
 def random_cases(config: FilterConfig, count: int, batch: int, seed: int) -> list[Case]:
     """``count`` random inputs of ``batch`` robots (module docstring); batched if ``batch > 1``."""
     rng = np.random.default_rng(seed)
-    height, width = config.grid.shape
+    height, width = config.barrier.grid.shape
     low, high = config.bounds.low, config.bounds.high
     cases = []
     for _ in range(count):
@@ -202,22 +203,32 @@ def time_against_anchor(
     return out
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
-    parser.add_argument("--cases", type=int, default=300, help="inputs per set and size")
-    parser.add_argument("--repeats", type=int, default=3, help="timed passes over the inputs")
-    parser.add_argument("--rounds", type=int, nargs="+", default=[0],
-                        help="relinearize_rounds settings to time")  # fmt: skip
-    parser.add_argument("--scenarios", nargs="+", default=["dense_4", "empty_8"])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    parser.add_argument("--steps", type=int, default=300, help="env steps per rollout")
-    parser.add_argument("--cache", type=Path, default=None, help=".npz of the recording")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
-    parser.add_argument("--anchor", type=Path, default=None, metavar="PATH",
-                        help=f"timing anchor file (default: ${ANCHOR_ENV}, else {ANCHOR_PATH} "
-                        "when it exists)")  # fmt: skip
-    parser.add_argument("--anchor-cases", type=int, default=200,
-                        help="anchor maps (of its random_cases) per setting")  # fmt: skip
+@dataclass
+class Config(BenchOptions):
+    """Whole-filter latency."""
+
+    cases: PositiveInt = 300
+    """inputs per set and size"""
+    repeats: PositiveInt = 3
+    """timed passes over the inputs"""
+    rounds: list[NonNegativeInt] = field(default_factory=lambda: [NonNegativeInt(0)])
+    """relinearize_rounds settings to time"""
+    scenarios: list[str] = field(default_factory=lambda: ["dense_4", "empty_8"])
+    """scenarios of the recording"""
+    seeds: list[NonNegativeInt] = field(
+        default_factory=lambda: [NonNegativeInt(0), NonNegativeInt(1)]
+    )
+    """seeds of the recording's rollouts"""
+    steps: PositiveInt = 300
+    """env steps per rollout"""
+    cache: Path | None = None
+    """.npz of the recording (reused when it exists, else written)"""
+    threads: PositiveInt = 2
+    """torch threads"""
+    anchor: Path | None = None
+    """timing anchor file (default: $CBFQP_BENCH_ANCHOR, else ANCHOR_PATH when it exists)"""
+    anchor_cases: PositiveInt = 200
+    """anchor maps (of its random_cases) per setting"""
 
 
 def report(results: dict[str, Any]) -> str:
@@ -251,7 +262,7 @@ def report(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+def run(args: Config) -> tuple[dict[str, Any], str]:
     """Measure (module docstring); returns the JSON object and its markdown tables."""
     import torch
 
@@ -289,7 +300,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
         "anchor": None if proto is None else {},
     }
     for rounds in args.rounds:
-        flt = SafetyFilter(dataclasses.replace(config, relinearize_rounds=rounds))
+        flt = SafetyFilter(config.override(relinearize_rounds=rounds))
         results["filter"][f"relin{rounds}"] = {
             name: {str(size): time_filter(flt, inputs[size][name], args.repeats)
                    for size in (1, BATCH)}

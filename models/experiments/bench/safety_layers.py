@@ -35,15 +35,18 @@ Timings are wall clock on whatever else the machine runs: compare figures of one
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["NAV2_README_MS", "add_arguments", "layers", "record", "run", "time_layers"]
+from models.cli_util import PositiveInt
+from models.experiments.bench.options import BenchOptions
+
+__all__ = ["NAV2_README_MS", "Config", "layers", "record", "run", "time_layers"]
 
 NAV2_README_MS = {"stop/slowdown, 360-point scan": 4.45, "approach, 360-point scan": 4.93}
 """Per-frame processing time of the Nav2 Collision Monitor C++ node, ms, from its README
@@ -166,14 +169,19 @@ def _table(stats: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
-    parser.add_argument("--samples", type=int, default=200, help="recorded robot inputs")
-    parser.add_argument("--repeats", type=int, default=5, help="timed passes over the inputs")
-    parser.add_argument("--deep", action="store_true", help="also time the deep-model filter")
+@dataclass
+class Config(BenchOptions):
+    """Latency of the practitioner's safety layers against the CBF filter."""
+
+    samples: PositiveInt = 200
+    """recorded robot inputs"""
+    repeats: PositiveInt = 5
+    """timed passes over the inputs"""
+    deep: bool = False
+    """also time the deep-model filter"""
 
 
-def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+def run(args: Config) -> tuple[dict[str, Any], str]:
     """Measure (module docstring); returns the JSON object and its markdown table."""
     if args.quick:
         args.samples, args.repeats = 16, 1

@@ -41,15 +41,17 @@ where ``env_step_ms``, ``filter_ms`` and ``total_ms`` are medians (ms per step).
 
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from models.cli_util import NonNegativeInt, PositiveInt
+from models.experiments.bench.options import BenchOptions
 from models.experiments.bench.report import markdown_table
 
-__all__ = ["add_arguments", "bench_scenario", "report", "run"]
+__all__ = ["Config", "bench_scenario", "report", "run"]
 
 
 def _median_p90(values: list[float]) -> tuple[float, float]:
@@ -137,23 +139,23 @@ def bench_scenario(
     return out
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
-    parser.add_argument(
-        "--scenarios",
-        nargs="+",
-        default=["empty_8", "swarm_64", "swarm_256"],
-        metavar="NAME",
-        help="one per N (keyed by its number of robots)",
-    )
-    parser.add_argument("--steps", type=int, default=300, help="timed steps per scenario")
-    parser.add_argument("--warmup", type=int, default=5, help="untimed steps first")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the first reset")
-    parser.add_argument("--render-frames", type=int, default=3,
-                        help="frames rendered (with lidar) at the end of each run")  # fmt: skip
+@dataclass
+class Config(BenchOptions):
+    """Env step and filter time per robot at N = 8, 64 and 256."""
+
+    scenarios: list[str] = field(default_factory=lambda: ["empty_8", "swarm_64", "swarm_256"])
+    """one per N (keyed by its number of robots)"""
+    steps: PositiveInt = 300
+    """timed steps per scenario"""
+    warmup: NonNegativeInt = 5
+    """untimed steps first"""
+    seed: NonNegativeInt = 0
+    """seed of the first reset"""
+    render_frames: NonNegativeInt = 3
+    """frames rendered (with lidar) at the end of each run"""
 
 
-def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+def run(args: Config) -> tuple[dict[str, Any], str]:
     """Measure (module docstring); returns the JSON object and its markdown table."""
     if args.quick:
         args.steps, args.warmup, args.render_frames = 3, 1, min(args.render_frames, 1)

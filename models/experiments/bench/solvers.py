@@ -40,7 +40,6 @@ model is used. Timings are wall clock on a shared machine: compare medians and r
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
@@ -57,9 +56,11 @@ from cbfqp.barrier import CostmapBarrier
 from cbfqp.config import FilterConfig
 from cbfqp.qp import CBFQP, build_qp
 from cbfqp.world_model import QuasiStaticModel
+from models.cli_util import NonNegativeInt, PositiveInt
+from models.experiments.bench.options import BenchOptions
 from models.experiments.bench.report import markdown_table
 
-__all__ = ["Recording", "add_arguments", "record", "report", "run"]
+__all__ = ["Config", "Recording", "record", "report", "run"]
 
 REFERENCE = "cvxpy"
 
@@ -128,7 +129,7 @@ def record(
 
 def build_problems(rec: Recording, config: FilterConfig) -> list[CBFQP]:
     """The filter's QP of every recorded robot-step whose nominal action is unsafe."""
-    model, barrier = QuasiStaticModel(config.dt), CostmapBarrier(config)
+    model, barrier = QuasiStaticModel(config.condition.dt), CostmapBarrier(config)
     problems = []
     for t in range(len(rec.costmap)):
         obs = rec.obs(t)
@@ -193,7 +194,7 @@ def bench_filter(
 
     out: dict[str, dict[str, Any]] = {}
     for name in tqdm(names, desc="whole filter", file=sys.stderr):
-        flt = SafetyFilter(dataclasses.replace(config, solver=name, fallback_solvers=()))
+        flt = SafetyFilter(config.override(solver=name, fallback_solvers=()))
         times, fallbacks = [], 0
         for t in range(len(rec.costmap)):
             result = flt.filter(rec.obs(t), rec.nominal[t])
@@ -211,10 +212,8 @@ def bench_qp_vs_alm(
 
     from cbfqp.safety_filter import SafetyFilter
 
-    model, barrier = QuasiStaticModel(config.dt), CostmapBarrier(config)
-    filters = {
-        r: SafetyFilter(dataclasses.replace(config, relinearize_rounds=r), model) for r in rounds
-    }
+    model, barrier = QuasiStaticModel(config.condition.dt), CostmapBarrier(config)
+    filters = {r: SafetyFilter(config.override(relinearize_rounds=r), model) for r in rounds}
     qp_times: dict[int, list[float]] = {r: [] for r in rounds}
     qp_viol: dict[int, list[np.ndarray]] = {r: [] for r in rounds}
     alm_times, alm_viol, alm_iters, nominal_viol = [], [], [], []
@@ -275,7 +274,7 @@ def bench_slack_study(
 
     out: dict[str, Any] = {}
     for rho, mu in tqdm(weights, desc="slack study", file=sys.stderr):
-        cfg = dataclasses.replace(config, slack_weight=rho, slack_quadratic=mu)
+        cfg = config.override(slack_weight=rho, slack_quadratic=mu)
         problems = build_problems(rec, cfg)
         failures, disagreement, inexact, times, iterations = 0, 0.0, 0, [], []
         for p in problems:
@@ -355,17 +354,27 @@ def report(results: dict[str, Any]) -> str:
     return "\n".join(parts)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
-    parser.add_argument("--scenarios", nargs="+", default=["dense_4", "empty_8"])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    parser.add_argument("--steps", type=int, default=300, help="env steps per rollout")
-    parser.add_argument("--max-qps", type=int, default=1500, help="cap on recorded QPs")
-    parser.add_argument("--cache", type=Path, default=None, help=".npz of the recording")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+@dataclass
+class Config(BenchOptions):
+    """Every QP backend on recorded QPs."""
+
+    scenarios: list[str] = field(default_factory=lambda: ["dense_4", "empty_8"])
+    """scenarios of the recording"""
+    seeds: list[NonNegativeInt] = field(
+        default_factory=lambda: [NonNegativeInt(0), NonNegativeInt(1)]
+    )
+    """seeds of the recording's rollouts"""
+    steps: PositiveInt = 300
+    """env steps per rollout"""
+    max_qps: PositiveInt = 1500
+    """cap on recorded QPs"""
+    cache: Path | None = None
+    """.npz of the recording (reused when it exists, else written)"""
+    threads: PositiveInt = 2
+    """torch threads"""
 
 
-def load_or_record(args: argparse.Namespace, config: FilterConfig) -> Recording:
+def load_or_record(args: Config, config: FilterConfig) -> Recording:
     """The recording cached at ``args.cache``, else a new one (saved there when given)."""
     if args.cache is not None and args.cache.exists():
         return Recording.load(args.cache)
@@ -375,7 +384,7 @@ def load_or_record(args: argparse.Namespace, config: FilterConfig) -> Recording:
     return rec
 
 
-def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+def run(args: Config) -> tuple[dict[str, Any], str]:
     """Measure (module docstring); returns the JSON object and its markdown tables."""
     import torch
 
@@ -397,8 +406,8 @@ def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
             "rows_median": float(np.median([p.num_rows for p in problems])) if problems else 0.0,
             "rows_max": int(max((p.num_rows for p in problems), default=0)),
             "config": {
-                "slack_weight": config.slack_weight,
-                "slack_quadratic": config.slack_quadratic,
+                "slack_weight": config.objective.slack_weight,
+                "slack_quadratic": config.objective.slack_quadratic,
             },
             "quick": bool(args.quick),
         },

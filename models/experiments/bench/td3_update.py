@@ -8,14 +8,16 @@ maps (ms) and its ratio to the default network, all in one process so the ratios
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from models.cli_util import PositiveInt
+from models.experiments.bench.options import BenchOptions
 from models.rl.networks import Actor, NetConfig, TwinCritic
 from models.rl.td3 import TD3, TD3Config
 
@@ -51,22 +53,19 @@ def update_ms(net: NetConfig, batch: int = 64, repeats: int = 40, seed: int = 0)
     return float(np.median(times) * 1e3)
 
 
-def _positive(text: str) -> int:
-    """An integer >= 1 (``--batch``, ``--repeats``, ``--threads``)."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 1")
-    return value
+@dataclass
+class Config(BenchOptions):
+    """One TD3 update of each network variant."""
+
+    batch: PositiveInt = 64
+    """batch size"""
+    repeats: PositiveInt = 40
+    """timed updates per variant"""
+    threads: PositiveInt = 1
+    """torch threads"""
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
-    parser.add_argument("--batch", type=_positive, default=64, help="batch size (default 64)")
-    parser.add_argument("--repeats", type=_positive, default=40, help="timed updates per variant")
-    parser.add_argument("--threads", type=_positive, default=1, help="torch threads (default 1)")
-
-
-def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+def run(args: Config) -> tuple[dict[str, Any], str]:
     """Measure (module docstring); returns the JSON object and its markdown table."""
     if args.quick:
         args.batch, args.repeats = min(args.batch, 4), min(args.repeats, 2)

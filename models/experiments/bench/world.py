@@ -20,16 +20,18 @@
 
 from __future__ import annotations
 
-import argparse
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from models.cli_util import PositiveInt
+from models.experiments.bench.options import BenchOptions
 from models.experiments.bench.report import markdown_table
 
-__all__ = ["add_arguments", "bench_world", "filter_latency", "report", "run"]
+__all__ = ["Config", "bench_world", "filter_latency", "report", "run"]
 
 TORCH_THREADS = 2
 WARMUP_CALLS = 3
@@ -146,15 +148,19 @@ def report(results: dict[str, Any]) -> str:
     return "\n".join(parts)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """This benchmark's options (the shared ones: :mod:`models.experiments.bench.__main__`)."""
-    parser.add_argument("--data", type=Path, default=Path("data/world_model/val"),
-                        help="validation shards (python -m models.world.data)")  # fmt: skip
-    parser.add_argument("--per-scenario", type=int, default=150, help="validation rows each")
-    parser.add_argument("--repeats", type=int, default=40, help="timed filter calls")
+@dataclass
+class Config(BenchOptions):
+    """The deep world model: prediction errors and filter latency."""
+
+    data: Path = Path("data/world_model/val")
+    """validation shards (python -m models.world.data)"""
+    per_scenario: PositiveInt = 150
+    """validation rows per scenario"""
+    repeats: PositiveInt = 40
+    """timed filter calls"""
 
 
-def run(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+def run(args: Config) -> tuple[dict[str, Any], str]:
     """Measure (module docstring); returns the JSON object and its markdown tables."""
     if args.quick:
         args.repeats, args.per_scenario = min(args.repeats, 3), min(args.per_scenario, 10)
