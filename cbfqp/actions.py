@@ -18,11 +18,12 @@ which the tests check against these.
 from __future__ import annotations
 
 import functools
-import math
-import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 
 import numpy as np
+
+from cbfqp.specs import Interval, Real, Spec, validate_fields
 
 #: Control period (s): how long one action is applied, the step of the world models.
 DT = 0.1
@@ -35,8 +36,8 @@ class ActionBounds:
     ``v_min``, ``v_max`` (m/s) bound the linear velocity (forward positive); ``w_min``, ``w_max``
     (rad/s) the angular velocity (counter-clockwise, i.e. turning left, positive). Each a finite
     real number (ints and numpy numbers accepted and stored as ``float``; a bool or a str is
-    not), each ``min <= max``; a ``ValueError`` names the field otherwise, e.g.
-    ``ActionBounds.v_max must be a finite number (m/s), got '1'``.
+    not), each ``min <= max``; a ``ValueError`` names the field otherwise (:mod:`cbfqp.specs`),
+    e.g. ``ActionBounds.v_max must be a finite number (m/s), got '1'``.
     """
 
     v_min: float = 0.0
@@ -45,18 +46,7 @@ class ActionBounds:
     w_max: float = 1.5
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, numbers.Real)
-                or not math.isfinite(value)
-            ):
-                unit = "m/s" if f.name.startswith("v") else "rad/s"
-                raise ValueError(
-                    f"ActionBounds.{f.name} must be a finite number ({unit}), got {value!r}"
-                )
-            object.__setattr__(self, f.name, float(value))
+        validate_fields(self, _BOUNDS_SPECS)
         for axis, unit in (("v", "m/s"), ("w", "rad/s")):
             low, high = getattr(self, f"{axis}_min"), getattr(self, f"{axis}_max")
             if low > high:
@@ -118,3 +108,11 @@ def _read_only(values: list[float]) -> np.ndarray:
     array = np.array(values, dtype=np.float64)
     array.setflags(write=False)
     return array
+
+
+_BOUNDS_SPECS: Mapping[str, Spec] = {
+    "v_min": Real(Interval(unit="m/s")),
+    "v_max": Real(Interval(unit="m/s")),
+    "w_min": Real(Interval(unit="rad/s")),
+    "w_max": Real(Interval(unit="rad/s")),
+}

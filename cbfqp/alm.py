@@ -65,6 +65,7 @@ and penalty, in :mod:`cbfqp.reward` (with the caps that keep it finite).
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -73,6 +74,7 @@ import numpy as np
 from cbfqp.actions import ActionBounds
 from cbfqp.config import FilterConfig
 from cbfqp.reward import LAGRANGIAN_CAP, condition_margin
+from cbfqp.specs import Instance, Int, Interval, Optional, Real, Spec, validate_fields
 from cbfqp.world_model import BarrierPrediction, WorldModel
 
 _KINK_TOL = 1e-7  # m: a cell this close to C_ij = 0 is "at its kink" (see _slide_along_kinks)
@@ -91,7 +93,9 @@ class ALMSettings:
     """Parameters of :func:`solve_alm` (module docstring); SI units, margins in metres.
 
     ``config`` is the filter's configuration, the source of the problem (``alpha``, condition,
-    box, weights, initial multipliers and penalty); the other fields tune the solver.
+    box, weights, initial multipliers and penalty); the other fields tune the solver. Each
+    field is checked by ``_SETTINGS_SPECS`` (:mod:`cbfqp.specs`; ints given for the float
+    fields are stored as float), e.g. ``ALMSettings.rho must be a finite number > 1, got 1.0``.
     """
 
     config: FilterConfig = field(default_factory=FilterConfig)
@@ -105,15 +109,7 @@ class ALMSettings:
     step_tol: float = 1e-6
 
     def __post_init__(self) -> None:
-        if not isinstance(self.config, FilterConfig):
-            raise ValueError(f"ALMSettings: config must be a FilterConfig, got {self.config!r}")
-        if not self.rho > 1.0:
-            raise ValueError(f"ALMSettings: rho must be > 1, got {self.rho}")
-        if self.outer_steps < 0 or self.inner_steps < 1 or self.max_backtracks < 0:
-            raise ValueError(
-                "ALMSettings: need outer_steps >= 0, inner_steps >= 1 and max_backtracks >= 0, got "
-                f"{self.outer_steps}, {self.inner_steps} and {self.max_backtracks}"
-            )
+        validate_fields(self, _SETTINGS_SPECS)
 
     @classmethod
     def from_config(cls, config: FilterConfig, **overrides: Any) -> ALMSettings:
@@ -143,6 +139,18 @@ class ALMSettings:
     @property
     def gamma(self) -> float:
         return self.config.reward.gamma
+
+
+_SETTINGS_SPECS: Mapping[str, Spec] = {
+    "config": Instance(FilterConfig),
+    "rho": Real(Interval(1.0, low_open=True)),
+    "sigma_max": Real(Interval(0.0, low_open=True)),
+    "outer_steps": Int(Interval(0)),
+    "inner_steps": Int(Interval(1)),
+    "max_backtracks": Int(Interval(0)),
+    "tol": Optional(Real(Interval(0.0, unit="m"))),
+    "step_tol": Real(Interval(0.0)),
+}
 
 
 @dataclass(frozen=True)
@@ -177,16 +185,38 @@ def _box_excess(
     return up, low
 
 
+@dataclass(frozen=True)
+class _Multipliers:
+    """The multipliers and penalty of the augmented Lagrangian of a batch of ``N`` robots."""
+
+    lam: np.ndarray  # [N, P] of the cell constraints (>= 0; 0 on padding slots)
+    lam_dyn: np.ndarray  # [N, 2] of the box's upper and lower excess (>= 0)
+    sigma: np.ndarray  # [N] penalty (> 0)
+
+    def updated(
+        self, margin: np.ndarray, action: np.ndarray, active: np.ndarray, s: ALMSettings
+    ) -> _Multipliers:
+        """Eq. 11 at ``action [N, 2]`` with gathered margins ``margin [N, P]`` (m), only for the
+        ``active [N]`` robots; the penalty grows by ``rho`` up to ``sigma_max``."""
+        lam, lam_dyn, sigma = self.lam, self.lam_dyn, self.sigma
+        c = np.minimum(margin, 0.0)
+        up, down = _box_excess(action, s.bounds, s.gamma)  # -D_up, -D_low
+        mask = active[:, None]
+        lam = np.where(mask, lam - sigma[:, None] * c, lam)
+        lam_dyn = np.where(mask, lam_dyn + sigma[:, None] * np.stack([up, down], axis=1), lam_dyn)
+        sigma = np.where(active, np.minimum(s.rho * sigma, s.sigma_max), sigma)
+        return _Multipliers(lam, lam_dyn, sigma)
+
+
 def _lagrangian(
     c: np.ndarray,
     action: np.ndarray,
     nominal: np.ndarray,
-    lam: np.ndarray,
-    lam_dyn: np.ndarray,
-    sigma: np.ndarray,
+    mult: _Multipliers,
     settings: ALMSettings,
 ) -> np.ndarray:
     """``L`` [N] for cell constraints ``c`` [N, P] (<= 0) at ``action`` [N, 2]."""
+    lam, lam_dyn, sigma = mult.lam, mult.lam_dyn, mult.sigma
     w2 = np.square(np.asarray(settings.action_weights))
     up, low = _box_excess(action, settings.bounds, settings.gamma)  # -D_up, -D_low
     linear = (lam * c).sum(axis=1) - lam_dyn[:, 0] * up - lam_dyn[:, 1] * low
@@ -232,8 +262,7 @@ def _linearised_line_search(
     nominal: np.ndarray,
     margin: np.ndarray,
     jac: np.ndarray,
-    lam: np.ndarray,
-    sigma: np.ndarray,
+    mult: _Multipliers,
     settings: ALMSettings,
     bisections: int = 40,
 ) -> np.ndarray:
@@ -242,6 +271,7 @@ def _linearised_line_search(
     ``L(a + t d)`` with ``margin + t J d`` is a convex piecewise quadratic in ``t`` (``lam >= 0``),
     so its minimiser is the zero of the monotone derivative, found by bisection (no model call).
     """
+    lam, sigma = mult.lam, mult.sigma
     w2 = np.square(np.asarray(settings.action_weights))
     slope = np.einsum("npk,nk->np", jac, step)  # d margin / dt
     offset = action - nominal
@@ -287,6 +317,38 @@ class _Cells:
         return np.where(self.valid[..., None], jac, 0.0)
 
 
+class _Problem:
+    """The fixed data of one :func:`solve_alm` call: the model and its prepared batch, the
+    nominal actions ``[N, 2]`` (m/s, rad/s), the settings and the cell layout; counts the model
+    calls."""
+
+    def __init__(
+        self, world_model: WorldModel, prepared: object, nominal: np.ndarray, s: ALMSettings
+    ) -> None:
+        self.world_model, self.prepared, self.nominal, self.s = world_model, prepared, nominal, s
+        self.low, self.high = s.bounds.low, s.bounds.high
+        self.w2 = np.square(np.asarray(s.action_weights))
+        self.calls = 0
+        self.cells: _Cells | None = None  # from the first prediction
+
+    def predict(self, action: np.ndarray, jacobian: bool) -> BarrierPrediction:
+        """The model's prediction at ``action [N, 2]`` (the first one fixes the cell layout)."""
+        self.calls += 1
+        pred = self.world_model.predict(self.prepared, action, jacobian=jacobian)
+        if self.cells is None:
+            self.cells = _Cells(pred.considered)
+        return pred
+
+    def margin(self, pred: BarrierPrediction) -> np.ndarray:
+        """Gathered margins ``[N, P]`` (m) of ``pred``."""
+        assert self.cells is not None
+        return self.cells.margin(pred, self.s.config)
+
+    def lagrangian(self, margin: np.ndarray, action: np.ndarray, mult: _Multipliers) -> np.ndarray:
+        """``L`` [N] at ``action [N, 2]`` with gathered margins ``margin [N, P]`` (m)."""
+        return _lagrangian(np.minimum(margin, 0.0), action, self.nominal, mult, self.s)
+
+
 def solve_alm(
     world_model: WorldModel,
     prepared: object,
@@ -304,26 +366,15 @@ def solve_alm(
     s = settings if settings is not None else ALMSettings()
     nominal = np.asarray(nominal, dtype=np.float64).reshape(-1, 2)
     n = nominal.shape[0]
-    low, high = s.bounds.low, s.bounds.high
-    w2 = np.square(np.asarray(s.action_weights))
-    calls = 0
-
-    def predict(action: np.ndarray, jacobian: bool) -> BarrierPrediction:
-        nonlocal calls
-        calls += 1
-        return world_model.predict(prepared, action, jacobian=jacobian)
-
-    def lagrangian(margin: np.ndarray, action: np.ndarray) -> np.ndarray:
-        return _lagrangian(np.minimum(margin, 0.0), action, nominal, lam, lam_dyn, sigma, s)
-
-    lam_dyn = np.full((n, 2), s.lambda0)
-    sigma = np.full(n, s.sigma0)
+    p = _Problem(world_model, prepared, nominal, s)
     iterations = np.zeros(n, dtype=np.int64)
-    action = nominal.copy() if s.outer_steps == 0 else np.clip(nominal, low, high)
-    pred = predict(action, s.outer_steps > 0)
-    cells = _Cells(pred.considered)
-    margin = cells.margin(pred, s.config)
-    lam = np.where(cells.valid, s.lambda0, 0.0)
+    action = nominal.copy() if s.outer_steps == 0 else np.clip(nominal, p.low, p.high)
+    pred = p.predict(action, s.outer_steps > 0)
+    margin = p.margin(pred)
+    assert p.cells is not None
+    mult = _Multipliers(
+        np.where(p.cells.valid, s.lambda0, 0.0), np.full((n, 2), s.lambda0), np.full(n, s.sigma0)
+    )
     active_robots = np.ones(n, dtype=bool)
     moved = np.zeros(n)  # a safe start (the projected nominal) is optimal: stop at once
     for _ in range(s.outer_steps):
@@ -334,54 +385,93 @@ def solve_alm(
                 break
         iterations += active_robots
         previous = action
-        for _ in range(s.inner_steps):
-            jac = cells.jacobian(pred)
-            c = np.minimum(margin, 0.0)
-            # strictly violated cells only; cells at their kink are handled by the sliding step
-            violated = margin < -_KINK_TOL
-            coef = np.where(violated, sigma[:, None] * c - lam, 0.0)  # [N, P]
-            grad = 2.0 * w2 * (action - nominal) + np.einsum("np,npk->nk", coef, jac)
-            weight = np.where(violated, sigma[:, None], 0.0)
-            hess = np.einsum("np,npk,npl->nkl", weight, jac, jac) + np.diag(2.0 * w2)
-            # two-metric projection: a variable at a bound whose gradient pushes it out is
-            # fixed (its row and column replaced by the identity); Newton on the others
-            fixed = ((action <= low) & (grad > 0.0)) | ((action >= high) & (grad < 0.0))
-            free = ~fixed
-            hess = hess * (free[:, :, None] & free[:, None, :]) + np.eye(2) * fixed[:, None, :]
-            step = -np.linalg.solve(hess, np.where(free, grad, 0.0)[..., None])[..., 0]
-            step = _slide_along_kinks(step, grad, hess, margin, jac, free)
-            value = lagrangian(margin, action)
-            t = _linearised_line_search(action, step, nominal, margin, jac, lam, sigma, s)
-            accepted = np.zeros(n, dtype=bool)
-            trial_action = action
-            for _ in range(s.max_backtracks + 1):
-                todo = active_robots & ~accepted & (t > 0.0)
-                if not todo.any():
-                    break
-                trial = np.where(todo[:, None], np.clip(action + t[:, None] * step, low, high),
-                                 trial_action)  # fmt: skip
-                better = lagrangian(cells.margin(predict(trial, False), s.config), trial) < value
-                newly = todo & better
-                accepted |= newly
-                trial_action = np.where(accepted[:, None], trial, trial_action)
-                t = np.where(newly, t, 0.5 * t)
-            if not accepted.any():
-                break
-            action = np.where(accepted[:, None], trial_action, action)
-            pred = predict(action, True)
-            margin = cells.margin(pred, s.config)
+        action, pred, margin = _inner_steps(p, action, pred, margin, mult, active_robots)
         moved = np.abs(action - previous).max(axis=1)
         # multiplier and penalty updates (eq. 11), only for robots still iterating
-        c = np.minimum(margin, 0.0)
-        up, down = _box_excess(action, s.bounds, s.gamma)  # -D_up, -D_low
-        mask = active_robots[:, None]
-        lam = np.where(mask, lam - sigma[:, None] * c, lam)
-        lam_dyn = np.where(mask, lam_dyn + sigma[:, None] * np.stack([up, down], axis=1), lam_dyn)
-        sigma = np.where(active_robots, np.minimum(s.rho * sigma, s.sigma_max), sigma)
+        mult = mult.updated(margin, action, active_robots, s)
     violation = _violation(margin)
     converged = np.zeros(n, bool) if s.tol is None else violation <= s.tol
-    return ALMResult(action, iterations, violation, converged, lagrangian(margin, action),
-                     time.perf_counter() - start, calls)  # fmt: skip
+    return ALMResult(action, iterations, violation, converged, p.lagrangian(margin, action, mult),
+                     time.perf_counter() - start, p.calls)  # fmt: skip
+
+
+def _inner_steps(
+    p: _Problem,
+    action: np.ndarray,
+    pred: BarrierPrediction,
+    margin: np.ndarray,
+    mult: _Multipliers,
+    active: np.ndarray,
+) -> tuple[np.ndarray, BarrierPrediction, np.ndarray]:
+    """Up to ``inner_steps`` damped Newton steps on ``L`` with the multipliers fixed, for the
+    ``active [N]`` robots, from ``action [N, 2]`` with its prediction ``pred`` and gathered
+    margins ``margin [N, P]`` (m); returns the three at the last accepted step (stops early
+    when no robot's step is accepted)."""
+    for _ in range(p.s.inner_steps):
+        assert p.cells is not None
+        jac = p.cells.jacobian(pred)
+        step = _newton_step(p, action, margin, jac, mult)
+        value = p.lagrangian(margin, action, mult)
+        t = _linearised_line_search(action, step, p.nominal, margin, jac, mult, p.s)
+        accepted, trial_action = _backtrack(p, action, step, t, value, active, mult)
+        if not accepted.any():
+            break
+        action = np.where(accepted[:, None], trial_action, action)
+        pred = p.predict(action, True)
+        margin = p.margin(pred)
+    return action, pred, margin
+
+
+def _newton_step(
+    p: _Problem, action: np.ndarray, margin: np.ndarray, jac: np.ndarray, mult: _Multipliers
+) -> np.ndarray:
+    """The projected Newton step ``[N, 2]`` (m/s, rad/s) on ``L`` at ``action [N, 2]`` from the
+    gathered margins ``[N, P]`` (m) and their Jacobian ``jac [N, P, 2]``: two-metric
+    projection at the box, then :func:`_slide_along_kinks`."""
+    lam, sigma, w2, low, high = mult.lam, mult.sigma, p.w2, p.low, p.high
+    c = np.minimum(margin, 0.0)
+    # strictly violated cells only; cells at their kink are handled by the sliding step
+    violated = margin < -_KINK_TOL
+    coef = np.where(violated, sigma[:, None] * c - lam, 0.0)  # [N, P]
+    grad = 2.0 * w2 * (action - p.nominal) + np.einsum("np,npk->nk", coef, jac)
+    weight = np.where(violated, sigma[:, None], 0.0)
+    hess = np.einsum("np,npk,npl->nkl", weight, jac, jac) + np.diag(2.0 * w2)
+    # two-metric projection: a variable at a bound whose gradient pushes it out is
+    # fixed (its row and column replaced by the identity); Newton on the others
+    fixed = ((action <= low) & (grad > 0.0)) | ((action >= high) & (grad < 0.0))
+    free = ~fixed
+    hess = hess * (free[:, :, None] & free[:, None, :]) + np.eye(2) * fixed[:, None, :]
+    step = -np.linalg.solve(hess, np.where(free, grad, 0.0)[..., None])[..., 0]
+    return _slide_along_kinks(step, grad, hess, margin, jac, free)
+
+
+def _backtrack(
+    p: _Problem,
+    action: np.ndarray,
+    step: np.ndarray,
+    t: np.ndarray,
+    value: np.ndarray,
+    active: np.ndarray,
+    mult: _Multipliers,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Backtracking from the step lengths ``t [N]`` along ``step [N, 2]`` (halving, up to
+    ``max_backtracks`` times) until ``L`` falls below ``value [N]``: which ``active`` robots
+    accepted a step (bool ``[N]``) and their clipped trial actions ``[N, 2]`` (``action``
+    for the others)."""
+    accepted = np.zeros(action.shape[0], dtype=bool)
+    trial_action = action
+    for _ in range(p.s.max_backtracks + 1):
+        todo = active & ~accepted & (t > 0.0)
+        if not todo.any():
+            break
+        trial = np.where(todo[:, None], np.clip(action + t[:, None] * step, p.low, p.high),
+                         trial_action)  # fmt: skip
+        better = p.lagrangian(p.margin(p.predict(trial, False)), trial, mult) < value
+        newly = todo & better
+        accepted |= newly
+        trial_action = np.where(accepted[:, None], trial, trial_action)
+        t = np.where(newly, t, 0.5 * t)
+    return accepted, trial_action
 
 
 def _violation(margin: np.ndarray) -> np.ndarray:

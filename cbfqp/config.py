@@ -16,10 +16,10 @@ part (``FilterConfig.``)   what it fixes
 
 Each part's docstring carries its math, sign convention and units; :mod:`cbfqp.presets` names
 the configurations (the paper's formulation, the cascades). Every field is validated at
-construction by its part's spec table (``_BARRIER_SPECS``, ...: type, finiteness, range; ints
-given for float fields are stored as float, lists as tuples); a bad value raises a
-``ValueError`` naming the part and field, e.g. ``Barrier.t_h must be a finite number >= 0 s,
-got -1``. ``Barrier`` also checks ``r_max >= r_min`` and ``robot_radius <= r_min``.
+construction by its part's spec table (``_BARRIER_SPECS``, ...; :mod:`cbfqp.specs`: type,
+finiteness, range; ints given for float fields are stored as float, lists as tuples); a bad
+value raises a ``ValueError`` naming the part and field, e.g. ``Barrier.t_h must be a finite
+number >= 0 s, got -1``. ``Barrier`` also checks ``r_max >= r_min`` and ``robot_radius <= r_min``.
 
 The stored (flat) form: a training run keeps its config as one flat mapping of the 25 names
 in :data:`FLAT_FIELDS` (``r_min``, ..., ``alm_lambda0``, ..., ``stop_check``; ``grid`` and
@@ -32,15 +32,24 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
-import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
-from typing import Any, NoReturn
+from typing import Any
 
 from cbfqp.actions import DT, ActionBounds
 from cbfqp.grid import GridSpec
+from cbfqp.specs import (
+    Choice,
+    Instance,
+    Int,
+    Interval,
+    Names,
+    Real,
+    RealTuple,
+    Spec,
+    validate_fields,
+)
 
 __all__ = [
     "FLAT_FIELDS",
@@ -51,135 +60,6 @@ __all__ = [
     "Reward",
     "Solve",
 ]
-
-
-def _fail(name: str, requirement: str, value: object) -> NoReturn:
-    """``ValueError`` naming the field ``name`` (``"Part.field"``) and what it must be."""
-    raise ValueError(f"{name} must be {requirement}, got {value!r}")
-
-
-@dataclass(frozen=True)
-class _Interval:
-    """Admissible values ``low .. high`` of a numeric field, in ``unit`` (open or closed ends)."""
-
-    low: float
-    high: float = math.inf
-    low_open: bool = False
-    high_open: bool = False
-    unit: str = ""
-
-    def __contains__(self, x: float) -> bool:
-        above = x > self.low if self.low_open else x >= self.low
-        below = x < self.high if self.high_open else x <= self.high
-        return above and below
-
-    def __str__(self) -> str:
-        unit = f" {self.unit}" if self.unit else ""
-        if math.isinf(self.high):
-            return f"{'>' if self.low_open else '>='} {self.low:g}{unit}"
-        left, right = "(" if self.low_open else "[", ")" if self.high_open else "]"
-        return f"in {left}{self.low:g}, {self.high:g}{right}{unit}"
-
-
-@dataclass(frozen=True)
-class _Real:
-    """Finite real number in ``interval`` (int accepted, bool and str rejected); stored as float."""
-
-    interval: _Interval
-
-    def check(self, name: str, value: object) -> float:
-        requirement = f"a finite number {self.interval}"
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            _fail(name, requirement, value)
-        x = float(value)
-        if not (math.isfinite(x) and x in self.interval):
-            _fail(name, requirement, value)
-        return x
-
-
-@dataclass(frozen=True)
-class _Int:
-    """An integer (bool and 1.5 rejected) in ``interval``; stored as int."""
-
-    interval: _Interval
-
-    def check(self, name: str, value: object) -> int:
-        requirement = f"an integer {self.interval}"
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            _fail(name, requirement, value)
-        if int(value) not in self.interval:
-            _fail(name, requirement, value)
-        return int(value)
-
-
-@dataclass(frozen=True)
-class _RealTuple:
-    """A tuple or list of ``length`` finite real numbers, each in ``interval``; stored as tuple."""
-
-    length: int
-    interval: _Interval
-
-    def check(self, name: str, value: object) -> tuple[float, ...]:
-        requirement = f"a tuple of {self.length} finite numbers {self.interval}"
-        if not isinstance(value, tuple | list) or len(value) != self.length:
-            _fail(name, requirement, value)
-        element = _Real(self.interval)
-        try:
-            return tuple(element.check(name, x) for x in value)
-        except ValueError:
-            _fail(name, requirement, value)
-
-
-@dataclass(frozen=True)
-class _Str:
-    """A non-empty str; with ``choices``, one of them."""
-
-    choices: tuple[str, ...] = ()
-
-    def check(self, name: str, value: object) -> str:
-        if not isinstance(value, str) or value == "":
-            _fail(name, "a non-empty str", value)
-        if self.choices and value not in self.choices:
-            _fail(name, f"one of {self.choices}", value)
-        return value
-
-
-@dataclass(frozen=True)
-class _StrTuple:
-    """A tuple or list (may be empty) of non-empty str, not a bare str; stored as tuple."""
-
-    def check(self, name: str, value: object) -> tuple[str, ...]:
-        if isinstance(value, str):
-            _fail(name, f"a tuple of names such as ({value!r},), not a bare str", value)
-        if not isinstance(value, tuple | list) or not all(
-            isinstance(x, str) and x != "" for x in value
-        ):
-            _fail(name, "a tuple of non-empty str", value)
-        return tuple(value)
-
-
-@dataclass(frozen=True)
-class _Instance:
-    """An instance of ``cls`` (``bool`` for flags: 0 and 1 are rejected)."""
-
-    cls: type
-
-    def check(self, name: str, value: object) -> Any:
-        if not isinstance(value, self.cls):
-            _fail(name, f"a {self.cls.__name__}", value)
-        return value
-
-
-_Spec = _Real | _Int | _RealTuple | _Str | _StrTuple | _Instance
-
-
-def _validate(part: Any, specs: Mapping[str, _Spec]) -> None:
-    """Check and normalise every field of the frozen dataclass ``part`` by its entry in
-    ``specs`` (which must have one for each field)."""
-    owner = type(part).__name__
-    for f in fields(part):
-        value = specs[f.name].check(f"{owner}.{f.name}", getattr(part, f.name))
-        object.__setattr__(part, f.name, value)
 
 
 @dataclass(frozen=True)
@@ -221,7 +101,7 @@ class Barrier:
     grid: GridSpec = field(default_factory=GridSpec)
 
     def __post_init__(self) -> None:
-        _validate(self, _BARRIER_SPECS)
+        validate_fields(self, _BARRIER_SPECS)
         if self.r_max < self.r_min:
             raise ValueError(f"Barrier.r_max must be >= r_min = {self.r_min} m, got {self.r_max}")
         if self.robot_radius > self.r_min:
@@ -266,7 +146,7 @@ class Condition:
     distance_floor: str = "moving"
 
     def __post_init__(self) -> None:
-        _validate(self, _CONDITION_SPECS)
+        validate_fields(self, _CONDITION_SPECS)
 
 
 @dataclass(frozen=True)
@@ -299,7 +179,7 @@ class Objective:
     slack_max: float = 1.0e3
 
     def __post_init__(self) -> None:
-        _validate(self, _OBJECTIVE_SPECS)
+        validate_fields(self, _OBJECTIVE_SPECS)
 
 
 @dataclass(frozen=True)
@@ -339,7 +219,7 @@ class Solve:
     stop_check: bool = True
 
     def __post_init__(self) -> None:
-        _validate(self, _SOLVE_SPECS)
+        validate_fields(self, _SOLVE_SPECS)
 
     @functools.cached_property
     def chain(self) -> tuple[str, ...]:
@@ -364,7 +244,7 @@ class Reward:
     gamma: float = 1.0
 
     def __post_init__(self) -> None:
-        _validate(self, _REWARD_SPECS)
+        validate_fields(self, _REWARD_SPECS)
 
 
 @dataclass(frozen=True)
@@ -396,7 +276,7 @@ class FilterConfig:
     bounds: ActionBounds = field(default_factory=ActionBounds)
 
     def __post_init__(self) -> None:
-        _validate(self, _CONFIG_SPECS)
+        validate_fields(self, _CONFIG_SPECS)
 
     def __hash__(self) -> int:
         """The hash of the parts, computed once (a config is hashed on every cached lookup of
@@ -514,51 +394,51 @@ FLAT_FIELDS: Mapping[str, tuple[str | None, str]] = MappingProxyType(
 """Flat name of the stored form -> ``(part, field)`` (part None: a field of FilterConfig
 itself), in the order the stored form lists them."""
 
-_NONNEGATIVE_M = _Interval(0.0, unit="m")
-_POSITIVE_M = _Interval(0.0, low_open=True, unit="m")
-_POSITIVE = _Interval(0.0, low_open=True)
+_NONNEGATIVE_M = Interval(0.0, unit="m")
+_POSITIVE_M = Interval(0.0, low_open=True, unit="m")
+_POSITIVE = Interval(0.0, low_open=True)
 
-# Every part's field checks (``_validate`` needs an entry for each field). A field of str
-# choices gets ``_Str(choices=("a", "b"))``; checks across fields live in ``__post_init__``.
-_BARRIER_SPECS: Mapping[str, _Spec] = {
-    "r_min": _Real(_NONNEGATIVE_M),
-    "r_max": _Real(_POSITIVE_M),
-    "robot_radius": _Real(_POSITIVE_M),
-    "t_h": _Real(_Interval(0.0, unit="s")),
-    "velocity_term": _Str(choices=("closing", "signed")),
-    "occupancy_threshold": _Real(_Interval(0.0, 1.0, high_open=True)),
-    "grid": _Instance(GridSpec),
+# Every part's field checks (``validate_fields`` needs an entry for each field). A field of
+# str choices gets ``Choice(("a", "b"))``; checks across fields live in ``__post_init__``.
+_BARRIER_SPECS: Mapping[str, Spec] = {
+    "r_min": Real(_NONNEGATIVE_M),
+    "r_max": Real(_POSITIVE_M),
+    "robot_radius": Real(_POSITIVE_M),
+    "t_h": Real(Interval(0.0, unit="s")),
+    "velocity_term": Choice(("closing", "signed")),
+    "occupancy_threshold": Real(Interval(0.0, 1.0, high_open=True)),
+    "grid": Instance(GridSpec),
 }
-_CONDITION_SPECS: Mapping[str, _Spec] = {
-    "alpha": _Real(_Interval(0.0, 1.0, low_open=True)),
-    "dt": _Real(_Interval(0.0, low_open=True, unit="s")),
-    "unsafe_cells": _Str(choices=("no_worse", "paper")),
-    "distance_floor": _Str(choices=("moving", "all", "off")),
+_CONDITION_SPECS: Mapping[str, Spec] = {
+    "alpha": Real(Interval(0.0, 1.0, low_open=True)),
+    "dt": Real(Interval(0.0, low_open=True, unit="s")),
+    "unsafe_cells": Choice(("no_worse", "paper")),
+    "distance_floor": Choice(("moving", "all", "off")),
 }
-_OBJECTIVE_SPECS: Mapping[str, _Spec] = {
-    "action_weights": _RealTuple(2, _POSITIVE),
-    "slack_weight": _Real(_POSITIVE),
-    "slack_quadratic": _Real(_POSITIVE),
-    "slack_max": _Real(_POSITIVE_M),
+_OBJECTIVE_SPECS: Mapping[str, Spec] = {
+    "action_weights": RealTuple(_POSITIVE, length=2),
+    "slack_weight": Real(_POSITIVE),
+    "slack_quadratic": Real(_POSITIVE),
+    "slack_max": Real(_POSITIVE_M),
 }
-_SOLVE_SPECS: Mapping[str, _Spec] = {
-    "solver": _Str(),
-    "fallback_solvers": _StrTuple(),
-    "prune": _Instance(bool),
-    "relinearize_rounds": _Int(_Interval(0, 3)),
-    "feasibility_tol": _Real(_NONNEGATIVE_M),
-    "stop_check": _Instance(bool),
+_SOLVE_SPECS: Mapping[str, Spec] = {
+    "solver": Choice(),
+    "fallback_solvers": Names(),
+    "prune": Instance(bool),
+    "relinearize_rounds": Int(Interval(0, 3)),
+    "feasibility_tol": Real(_NONNEGATIVE_M),
+    "stop_check": Instance(bool),
 }
-_REWARD_SPECS: Mapping[str, _Spec] = {
-    "lambda0": _Real(_Interval(0.0)),
-    "sigma0": _Real(_POSITIVE),
-    "gamma": _Real(_POSITIVE),
+_REWARD_SPECS: Mapping[str, Spec] = {
+    "lambda0": Real(Interval(0.0)),
+    "sigma0": Real(_POSITIVE),
+    "gamma": Real(_POSITIVE),
 }
-_CONFIG_SPECS: Mapping[str, _Spec] = {
-    "barrier": _Instance(Barrier),
-    "condition": _Instance(Condition),
-    "objective": _Instance(Objective),
-    "solve": _Instance(Solve),
-    "reward": _Instance(Reward),
-    "bounds": _Instance(ActionBounds),
+_CONFIG_SPECS: Mapping[str, Spec] = {
+    "barrier": Instance(Barrier),
+    "condition": Instance(Condition),
+    "objective": Instance(Objective),
+    "solve": Instance(Solve),
+    "reward": Instance(Reward),
+    "bounds": Instance(ActionBounds),
 }

@@ -12,11 +12,12 @@ and a robot-frame point ``(x, y)`` falls in cell ``i = floor(H / 2 - x / res)``,
 
 from __future__ import annotations
 
-import math
-import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+
+from cbfqp.specs import Int, Interval, Real, Spec, validate_fields
 
 
 @dataclass(frozen=True)
@@ -27,8 +28,8 @@ class GridSpec:
     ``width`` (cells, an integer >= 1): columns, along y, column 0 left-most (+y);
     ``resolution`` (m, a finite number > 0): the side of a square cell. Integers (numpy ones
     too) are stored as ``int``, the resolution as ``float``; a bool, a non-integral size such
-    as 64.5, a str or a non-finite resolution raises a ``ValueError`` naming the field, e.g.
-    ``GridSpec.height must be an integer >= 1 cells, got 64.5``.
+    as 64.5, a str or a non-finite resolution raises a ``ValueError`` naming the field
+    (:mod:`cbfqp.specs`), e.g. ``GridSpec.height must be an integer >= 1 cells, got 64.5``.
     """
 
     height: int = 64
@@ -36,19 +37,7 @@ class GridSpec:
     resolution: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("height", "width"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-                raise ValueError(f"GridSpec.{name} must be an integer >= 1 cells, got {value!r}")
-            object.__setattr__(self, name, int(value))
-        res = self.resolution
-        if (
-            isinstance(res, bool)
-            or not isinstance(res, numbers.Real)
-            or not (math.isfinite(res) and res > 0)
-        ):
-            raise ValueError(f"GridSpec.resolution must be a finite number > 0 m, got {res!r}")
-        object.__setattr__(self, "resolution", float(res))
+        validate_fields(self, _GRID_SPECS)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -79,3 +68,10 @@ class GridSpec:
         j = np.floor(self.width / 2 - np.asarray(y) / self.resolution).astype(np.int64)
         inside = (i >= 0) & (i < self.height) & (j >= 0) & (j < self.width)
         return i, j, inside
+
+
+_GRID_SPECS: Mapping[str, Spec] = {
+    "height": Int(Interval(1, unit="cells")),
+    "width": Int(Interval(1, unit="cells")),
+    "resolution": Real(Interval(0.0, low_open=True, unit="m")),
+}

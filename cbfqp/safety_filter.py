@@ -1,130 +1,62 @@
 r"""The safety filter: ``cbfqp.filter(obs, action)`` and the reusable :class:`SafetyFilter`.
 
 Per robot, given its observation (the dict of ``docs/conventions.md``) and nominal action
-``a_nom = (v, w)`` (m/s, rad/s):
+``a_nom = (v, w)`` (m/s, rad/s); ``required_next`` is :func:`cbfqp.barrier.required_next`:
 
-1. ``a_nom`` is projected onto the action box (``projected`` flags it).
-2. The world model predicts ``h_next(a_nom)`` on the current grid; the nonlinear condition
-   ``h_next_ij >= required_ij`` (:func:`cbfqp.barrier.required_next`: ``(1 - alpha) h`` for
-   ``h >= 0``, paper eq. 8 with ``eps = 0``; ``h`` itself for a cell already inside the safe
-   distance, ``config.condition.unsafe_cells``) is checked on every considered cell and on
-   every row of the distance floor (``config.condition.distance_floor``,
-   :func:`cbfqp.world_model.floor_cells`). If it holds everywhere the action is returned
-   unchanged (status ``"unchanged"``, no QP: minimal intervention).
-3. Otherwise the condition is linearised at ``a_nom`` (:func:`cbfqp.qp.linearise`: the rows
-   of all robots built and pruned at once; only the solves loop over robots), rows that hold
-   over the whole box are pruned exactly, and the QP is solved by ``config.solve.solver``, then
-   each of ``config.solve.fallback_solvers`` in turn if one raises or finds nothing. Status
-   ``"optimal"`` when the slack is ``<= feasibility_tol`` AND the nonlinear condition holds within
-   ``feasibility_tol`` (m) on every row at the returned action (evaluated, whatever the backend
-   reported); ``"relaxed"`` otherwise. Adaptive re-linearisation, with
-   ``config.solve.relinearize_rounds = R > 0``: after each round the nonlinear condition is
-   evaluated at every new solution (one model prediction for the batch, which also gives the
-   next linearisation); a robot whose worst violation ``max(0, -(h_next - required_next(h)))``
-   (m) still exceeds ``feasibility_tol`` is re-linearised at
-   its solution and re-solved, up to R extra rounds; the others stop, and so does a robot whose
-   round did not lower its violation (e.g. a relaxed QP: no action satisfies every cell).
-   Re-linearised round ``r >= 1`` also bounds the action to the trust region
-   ``|a - a_lin| <= 2^(r-1) (0.05 m/s, 0.1 rad/s)`` around its linearisation point: the
-   condition set is not convex (obstacles on both sides) and without it a round could jump to
-   another branch (by a large turn in one round). The doubling region is the one that
-   navigated best among those tried (docs/design.md). Each robot keeps its round of
-   lowest nonlinear violation (the earliest on ties), because one round alone can be worse
-   than none; a round whose solve fails leaves the kept round as it is.
-4. Stop check (``config.solve.stop_check``, not in the paper), two line searches under the
-   nonlinear condition. (a) A kept solution that still violates the nonlinear condition by
-   more than ``feasibility_tol`` (relaxed, or a QP solution whose linearisation error remains)
-   is compared with the stop actions ``(clip(0, v_min, v_max), w)`` for ``w`` in
-   ``{w_nom, 0, w_min, w_max}``; the least worst violation wins (then the lower cost). A
-   winning stop action is moved back towards the QP solution by bisection (6 steps) as far as
-   its violation allows: status ``"stop"`` (no step) or ``"scaled"``, or ``"relaxed"`` when
-   even the winner violates the condition (the least bad action; under the quasi-static
-   model with ``v = 0`` in the box and the default rules it never does). (b) A kept action at the
-   stop speed (to 1e-9 m/s) has its ``w`` moved towards ``w_nom`` as far as the violation
-   allows (status ``"scaled"``): linearised at a nominal ``v > 0`` the QP sees turning as moving the
-   obstacles, although turning in place moves nothing for a round robot, and robots sat still
-   (or flipped between turning left and right) in front of an obstacle.
-5. If every solver fails: the stop action ``(clip(0, v_min, v_max), clip(w_nom))``, status
-   ``"fallback"``. Under the quasi-static model ``v = 0`` gives ``p = 0``, so every obstacle
-   keeps its distance (``|d'| = |d|``) and ``h_next = min(r - r_min, r_max)``, which is ``>= h``
-   for every cell the robot was not moving away from; turning in place moves nothing for a
-   round robot. (It need not satisfy every CBF row: a cell that was *receding* loses its
-   bonus ``v t_h |x| / r``; it is the action that brings no obstacle closer.)
+1. ``a_nom`` is projected onto the action box (``projected``); the measured velocity is
+   clipped into it (``velocity_clipped``).
+2. The world model predicts ``h_next(a_nom)`` on the current grid. If ``h_next >=
+   required_next(h)`` holds on every considered cell and every distance-floor row
+   (:func:`cbfqp.world_model.floor_cells`, the contact rule included), ``a_nom`` is returned:
+   status ``"unchanged"``, no QP.
+3. Otherwise the rows are linearised at ``a_nom`` (:func:`cbfqp.qp.linearise`), rows that hold
+   over the whole box are pruned, and the QP is solved by ``config.solve.chain`` (the first
+   backend that returns an acceptable solution). With ``relinearize_rounds = R``, a robot whose
+   nonlinear violation at its solution exceeds ``feasibility_tol`` is re-linearised there and
+   solved again inside the trust region ``|a - a_lin| <= 2^(r-1) (0.05 m/s, 0.1 rad/s)`` of
+   round ``r``, up to R rounds; it keeps its round of lowest violation (the earliest on ties).
+4. Status ``"optimal"``: slack ``<= feasibility_tol`` and every nonlinear row holds within
+   ``feasibility_tol`` (m) at the returned action, whatever the backend reported; else
+   ``"relaxed"``. With ``config.solve.stop_check``: (a) a violating solution is compared with
+   the stop actions ``(clip(0, v_min, v_max), w)``, ``w`` in ``{w_nom, 0, w_min, w_max}``;
+   the least worst violation wins (then the lower cost), and a winning stop action is moved
+   back towards the solution by 6 bisection steps as far as its violation allows: status
+   ``"stop"`` or ``"scaled"`` (``"relaxed"`` if even the winner violates); (b) a kept action
+   at the stop speed has its ``w`` moved towards ``w_nom`` as far as the violation allows
+   (``"scaled"``).
+5. If every backend fails, or the world model's prediction is not finite: the stop action
+   ``(clip(0, v_min, v_max), clip(w_nom))``, status ``"fallback"``, slack 0, no solver, rows,
+   duals or residuals.
 
-Work happens on the considered cells only: a :class:`~cbfqp.world_model.CellWorldModel`
-(``predict_cells(prepared, action, *, jacobian) -> CellPrediction``, the quasi-static model)
-is asked for those directly; any other :class:`~cbfqp.world_model.WorldModel` is called through
-``predict`` and its considered cells are extracted. A model that returns no Jacobian is
-differentiated by central differences (step 1e-5). A model whose Jacobian costs little next to
-its values (:class:`~cbfqp.world_model.AnalyticJacobianModel` with ``analytic_jacobian`` True,
-both built-in analytic models) gets it with the first prediction instead of a second call when
-a robot needs a QP. The dense
+Guarantee, under the quasi-static model with the default rules: ``docs/filter.md``, "What the
+filter guarantees". The rationale of each step and the figures behind it: ``docs/design.md``.
+
+Sign convention: ``h >= 0`` safe; ``margin = h_next - required_next(h) >= 0`` means the cell's
+condition holds; ``slack >= 0``; ``r_c <= 0``. The safe action always lies in the box and no
+field of the result is NaN: a non-finite dense ``h`` / ``h_next`` reads ``r_max`` there, and
+``status`` says the prediction failed.
+
+World models: a :class:`~cbfqp.world_model.CellWorldModel` is asked for its considered cells
+and its own distance-floor rows (``predict_cells``); any other
+:class:`~cbfqp.world_model.WorldModel` through ``predict``, with the floor rows predicted at
+``t_h = 0``, and a dense prediction with a NaN or inf on any cell falls back. A model without
+a Jacobian is differentiated by central differences (step 1e-5 m/s, rad/s).
+``analytic_jacobian`` (:class:`~cbfqp.world_model.AnalyticJacobianModel`) asks for the
+Jacobian with the first prediction; ``finite_predictions``
+(:class:`~cbfqp.world_model.FinitePredictionsModel`) skips the non-finite checks. The dense
 ``[N, H, W]`` outputs (``h``, ``h_next``, ``margin``, ``considered``, ``active``, ``duals``) are
-computed when one of them is first read, from one ``predict(prepared, safe_action,
-jacobian=False)`` (a training loop that reads only ``action``, ``status`` and ``r_c`` never
-pays for them).
+computed on their first read.
 
-Sign convention: ``h >= 0`` safe; ``margin = h_next - required_next(h) >= 0`` (``(1 - alpha) h``
-for ``h >= 0``) means the cell's condition holds. The result is never NaN and the safe action
-always lies in the box.
+Reward (paper IV-B): ``r_c = -L_sigma(a_nom)`` (:mod:`cbfqp.reward`), 0 iff the nominal action
+is safe and in the box.
 
-Reward feedback (paper IV-B): ``r_c = -L_sigma(a_nom)``, minus the initial value of the
-augmented Lagrangian (eq. 9) at the nominal action, with ``C_ij = min(margin_ij, 0)`` over
-considered cells at the box-projected nominal action and the dynamics terms on the raw one:
-:func:`cbfqp.reward.cbf_reward_cells`, the one implementation, here in the pass of the margins
-(:func:`cbfqp.reward.cbf_reward_and_worst`; its docstring and :mod:`cbfqp.reward`
-give the formula, the sign convention and the caps that keep it finite). ``L0 >= 0`` and is 0
-iff the nominal action is safe and in the box; the reward is its negative so that ``r = r_g +
-r_c`` penalises unsafe nominal actions.
+Contact: ``contact`` flags a robot with an occupied cell within ``barrier.robot_radius`` of its
+centre; the cell is an obstacle like any other. Returns from the robot's own body are the
+sensor's to remove before the filter.
 
-Inputs the steps above do not cover (:meth:`SafetyFilter.filter`):
-
-* Measured velocity. ``obs["velocity"] = (v0, w0)`` outside the action box is clipped into it
-  before the world model sees it (``velocity_clipped`` flags the robot). ``h = r - v0 t_h
-  max(cos, 0) - r_min`` falls as ``v0`` grows, and a lower ``h`` lowers ``required_next(h)``
-  (:func:`cbfqp.barrier.required_next`), i.e. loosens the condition: with a wall 0.45 m ahead,
-  ``a_nom = (1, 0)`` and ``distance_floor = "off"``, an unclipped ``v0 = 2`` left ``a_nom``
-  unchanged where ``v0 = 1`` brakes (the floor has no velocity term). Clipped to ``v_max``,
-  ``h`` is higher and the condition tighter. A ``v0 < v_min`` (rolling backwards with
-  ``v_min = 0``) is raised to ``v_min``, which LOWERS ``h`` on the cells ahead (moving away
-  from them raised it): looser there, on purpose. With ``v0 >= 0`` every closing-term ``h`` is
-  ``<= r - r_min``, what the stop action gives, so stopping stays admissible (``unsafe_cells =
-  "no_worse"``); with the measured ``v0 < 0`` the cells just ahead would ask ``h_next >= (1 -
-  alpha) (r - r_min + |v0| t_h cos)``, more than stopping gives, for a speed that no action in
-  the box commands (with ``velocity_term = "signed"`` the clip raises ``h`` on the cells behind
-  instead). ``w0`` is clipped to ``[w_min, w_max]`` too: the quasi-static barrier ignores it,
-  and a learned model only saw velocities in the box.
-* Contact. An occupied cell of the last frame whose centre lies within
-  ``config.barrier.robot_radius`` of the robot centre (``r <= robot_radius``) is inside the robot's
-  own disc: the robot already touches it. ``contact`` flags the robot, and the cell is an
-  obstacle like any other: with the distance floor on (the default), every occupied cell
-  inside ``r_min``, this one included, gets the contact rule's row ``h0_next >= h0``, "the
-  cell may not come closer" (:func:`cbfqp.world_model.floor_cells`). Returns from the robot's
-  own body (a lidar that sees its mount) are the sensor's to remove (``range_min``, a
-  footprint mask), before the filter: the filter cannot tell them from an obstacle.
-* Non-finite predictions (e.g. a corrupted learned model). A NaN or inf in ``h``, ``h_next``
-  or the Jacobian of a considered cell, in any prediction the filter asks for, is an error for
-  that robot alone. The filter always has a prediction at the safe action it returns: a model
-  without ``predict_cells`` is asked for the dense one there (reused for the outputs), the
-  fast path for its considered cells where no earlier call predicted that action (e.g. the
-  stop action of a fallback). Such a robot's cells are dropped from every later step and it
-  gets the stop action of step 5 with status ``"fallback"`` (never ``"unchanged"``), ``slack``
-  0, no solver, rows, duals or residuals; its ``r_c`` lacks the cell terms when the prediction
-  at the nominal action was the non-finite one (they are unknown). A dense prediction (a
-  model without ``predict_cells``) with a NaN or inf on ANY cell, considered or not, is the
-  same error: a model that fails is danger, not free space. The other robots are
-  filtered as usual. In the reported dense ``h`` / ``h_next`` a non-finite entry reads
-  ``r_max`` (the result is never NaN; ``status`` says the prediction failed) and ``margin``
-  is computed from those. A :class:`~cbfqp.world_model.FinitePredictionsModel` whose
-  ``finite_predictions`` is True (:class:`~cbfqp.world_model.QuasiStaticModel`, not its
-  subclasses unless they set it)
-  promises finite predictions for finite inputs in the box, and none of these checks runs.
-* An empty batch (``costmap [0, K, H, W]``, ``velocity`` and ``action`` ``[0, 2]``) gives a
-  batched result whose arrays all have leading axis 0 (lists empty).
-
-Batch rule: an observation whose ``costmap`` is ``[K, H, W]`` (one robot) gives an unbatched
-:class:`FilterResult` (no leading axis, ``status`` a str); ``[N, K, H, W]`` gives arrays with a
-leading ``N`` and lists of length ``N``.
+Batches: a ``[K, H, W]`` costmap gives an unbatched :class:`FilterResult` (no leading axis,
+``status`` a str); ``[N, K, H, W]`` gives a leading ``N`` (an empty batch: axis 0 of length 0).
+One :class:`SafetyFilter` may serve several threads at once.
 """
 
 from __future__ import annotations
@@ -484,6 +416,18 @@ class _RoundSolution:
     cells: np.ndarray  # [M] flat cell index of each row
     duals: np.ndarray | None  # [M] multipliers of the rows (>= 0), None when unknown
     tight: np.ndarray  # [M] bool: rows within _ACTIVE_TOL of equality at the solution
+
+
+@dataclass(frozen=True, slots=True)
+class _RoundProblem:
+    """One round's linearised QPs of a batch of ``N`` robots (``SafetyFilter._solve_rounds``)."""
+
+    rows: LinearisedRows  # the pruned rows of every robot, sorted by robot
+    starts: list[int]  # [N + 1] robot k's rows are rows[starts[k]:starts[k + 1]]
+    q: np.ndarray  # [N, 3] linear objective terms (objective_vector of the projected nominal)
+    a_lin: np.ndarray  # [N, 2] linearisation points (m/s, rad/s)
+    nominal: np.ndarray  # [N, 2] projected nominal actions (m/s, rad/s)
+    trust: np.ndarray | None  # [2] trust-region half-widths (m/s, rad/s), None in round 0
 
 
 @dataclass(slots=True)
@@ -906,64 +850,117 @@ class SafetyFilter:
         of lowest violation (earliest on ties).
         Rows of all robots of a round are built and pruned at once; only the solves loop.
         """
-        cfg = self.config
         n = nominal.shape[0]
-        rounds = cfg.solve.relinearize_rounds
-        safe = out.action
-        q_all = objective_vector(nominal, cfg)
+        rounds = self.config.solve.relinearize_rounds
+        q_all = objective_vector(nominal, self.config)
         a_lin = nominal.copy()
         best = [np.inf] * n  # nonlinear violation (m) of the kept round of each robot
         kept: dict[int, _RoundSolution] = {}
         for round_ in range(rounds + 1):
-            rows = linearise(cells.robot, cells.cell, cells.h, cells.h_next, cells.jacobian,
-                             a_lin, cfg, by_robot=True)  # fmt: skip
-            starts = rows.robot_starts(n)
-            trust = _TRUST_REGION * 2.0 ** (round_ - 1) if round_ else None
-            trial = safe.copy()
-            found: dict[int, _RoundSolution] = {}
-            for k in todo:
-                solution = self._solve_robot(rows, starts[k], starts[k + 1], q_all[k], a_lin[k],
-                                             nominal[k], trust, out, k)  # fmt: skip
-                if solution is None:
-                    if round_ == 0:  # every backend failed: the documented stop action
-                        safe[k] = (self._stop_v, nominal[k, 1])
-                        out.status[k] = "fallback"
-                        out.num_rows[k] = starts[k + 1] - starts[k]
-                    continue  # a later round keeps the earlier rounds' solution
-                trial[k] = (solution.v, solution.w)
-                found[k] = solution
+            problem = self._round_problem(cells, q_all, a_lin, nominal, round_)
+            trial, found = self._solve_round(problem, todo, round_, out)
             if rounds:  # the nonlinear condition at this round's solutions
                 cells, _ = self._cells(call, trial, round_ < rounds)
                 worst = self._margins(cells, n)[1]
                 violation = np.maximum(-worst, 0.0).tolist()
             else:
                 violation = [0.0] * n
-            todo = []
-            for k, solution in found.items():
-                if violation[k] < best[k]:
-                    best[k] = violation[k]
-                    out.keep(k, solution, cfg.solve.feasibility_tol)
-                    kept[k] = solution
-                    if violation[k] > cfg.solve.feasibility_tol:  # improved, not there yet: go on
-                        todo.append(k)
+            todo = self._keep_improved(found, violation, best, kept, out)
             if not todo:
                 break
             a_lin[todo] = trial[todo]
         if rounds == 0 and kept:  # the nonlinear violation at the solutions (else known)
-            cells, _ = self._cells(call, safe, False)
+            cells, _ = self._cells(call, out.action, False)
             worst = self._margins(cells, n)[1]
             for k in kept:
                 best[k] = max(-float(worst[k]), 0.0)
+        self._settle(call, nominal, kept, best, out)
+
+    def _round_problem(
+        self,
+        cells: CellPrediction,
+        q_all: np.ndarray,
+        a_lin: np.ndarray,
+        nominal: np.ndarray,
+        round_: int,
+    ) -> _RoundProblem:
+        """Round ``round_``'s linearised problem of the batch: the rows of ``cells`` (with their
+        Jacobian) linearised at ``a_lin [N, 2]`` (m/s, rad/s), pruned, sorted by robot; no
+        trust region in round 0, ``_TRUST_REGION`` in round 1, doubling in each later one."""
+        rows = linearise(cells.robot, cells.cell, cells.h, cells.h_next, cells.jacobian,
+                         a_lin, self.config, by_robot=True)  # fmt: skip
+        trust = _TRUST_REGION * 2.0 ** (round_ - 1) if round_ else None
+        return _RoundProblem(rows, rows.robot_starts(nominal.shape[0]), q_all, a_lin, nominal,
+                             trust)  # fmt: skip
+
+    def _solve_round(
+        self, problem: _RoundProblem, todo: list[int], round_: int, out: _RobotOutputs
+    ) -> tuple[np.ndarray, dict[int, _RoundSolution]]:
+        """The QPs of the robots ``todo`` of one round: the actions ``[N, 2]`` (this round's
+        solution for the solved robots, ``out.action`` for the others) and the solutions by
+        robot. A robot whose every backend fails takes the stop action (status "fallback")
+        in round 0, and keeps its earlier rounds' solution in a later one."""
+        trial = out.action.copy()
+        found: dict[int, _RoundSolution] = {}
+        starts, nominal = problem.starts, problem.nominal
+        for k in todo:
+            solution = self._solve_robot(problem, k, out)
+            if solution is None:
+                if round_ == 0:  # every backend failed: the documented stop action
+                    out.action[k] = (self._stop_v, nominal[k, 1])
+                    out.status[k] = "fallback"
+                    out.num_rows[k] = starts[k + 1] - starts[k]
+                continue  # a later round keeps the earlier rounds' solution
+            trial[k] = (solution.v, solution.w)
+            found[k] = solution
+        return trial, found
+
+    def _keep_improved(
+        self,
+        found: dict[int, _RoundSolution],
+        violation: list[float],
+        best: list[float],
+        kept: dict[int, _RoundSolution],
+        out: _RobotOutputs,
+    ) -> list[int]:
+        """Each robot of ``found`` keeps its solution when its nonlinear ``violation`` (m) is
+        below its ``best`` so far (``best``, ``kept`` and ``out`` updated in place); returns the
+        robots that improved but still violate by more than ``feasibility_tol`` (the next
+        round's)."""
+        tol = self.config.solve.feasibility_tol
+        todo = []
+        for k, solution in found.items():
+            if violation[k] < best[k]:
+                best[k] = violation[k]
+                out.keep(k, solution, tol)
+                kept[k] = solution
+                if violation[k] > tol:  # improved, not there yet: go on
+                    todo.append(k)
+        return todo
+
+    def _settle(
+        self,
+        call: _Call,
+        nominal: np.ndarray,
+        kept: dict[int, _RoundSolution],
+        best: list[float],
+        out: _RobotOutputs,
+    ) -> None:
+        """After the rounds: a kept solution whose nonlinear violation ``best`` (m) exceeds
+        ``feasibility_tol`` reads "relaxed"; with ``stop_check``, such solutions are compared
+        with the stop actions and stopped robots turn towards the nominal ``w``; then the kept
+        rows are recorded for the dense outputs (all in place on ``out``)."""
+        tol = self.config.solve.feasibility_tol
         # "optimal" promises the nonlinear condition within feasibility_tol (module doc)
         for k in kept:
-            if best[k] > cfg.solve.feasibility_tol:
+            if best[k] > tol:
                 out.status[k] = "relaxed"
-        if cfg.solve.stop_check and kept:
+        if self.config.solve.stop_check and kept:
             # a QP solution that violates the nonlinear condition vs the stop actions
-            candidates = [k for k in kept if best[k] > cfg.solve.feasibility_tol]
+            candidates = [k for k in kept if best[k] > tol]
             if candidates:
                 self._compare_stop(call, nominal, candidates, best, out)
-            turning = self._turning(kept, nominal, safe)
+            turning = self._turning(kept, nominal, out.action)
             if turning:
                 self._turn_towards_nominal(call, nominal, turning, best, out)
         for k, solution in kept.items():
@@ -978,24 +975,17 @@ class SafetyFilter:
         ]
 
     def _solve_robot(
-        self,
-        rows: LinearisedRows,
-        lo: int,
-        hi: int,
-        q: np.ndarray,
-        a_lin: np.ndarray,
-        nominal: np.ndarray,
-        trust: np.ndarray | None,
-        out: _RobotOutputs,
-        k: int,
+        self, problem: _RoundProblem, k: int, out: _RobotOutputs
     ) -> _RoundSolution | None:
-        """Robot ``k``'s QP of one round from its rows ``rows[lo:hi]`` (``q [3]``, linearised
-        at ``a_lin [2]``, within ``trust`` of it when given). Adds the solve time and iterations
-        to ``out``; None when every backend failed. With no row left after pruning no row can
-        bind and the projected ``nominal [2]`` is the solution, without a solve."""
+        """Robot ``k``'s QP of one round from its rows of ``problem`` (linearised at its
+        ``a_lin``, within the trust region when there is one). Adds the solve time and
+        iterations to ``out``; None when every backend failed. With no row left after pruning no
+        row can bind and the projected nominal action is the solution, without a solve."""
+        rows, lo, hi = problem.rows, problem.starts[k], problem.starts[k + 1]
+        q, a_lin, trust = problem.q[k], problem.a_lin[k], problem.trust
         m = hi - lo
         if not m:
-            v, w = nominal.tolist()
+            v, w = problem.nominal[k].tolist()
             return _RoundSolution(v, w, 0.0, "", 0.0, 0.0, 0, rows.cell[lo:hi], None,
                                   np.zeros(0, dtype=bool))  # fmt: skip
         G, b, cell = rows.G[lo:hi], rows.b[lo:hi], rows.cell[lo:hi]

@@ -472,10 +472,9 @@ class QuasiStaticModel:
         then the distance-floor rows (:attr:`QuasiStaticPrepared.rows`)."""
         rows = prepared.rows
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
-        h_next, jac = _points_next(
-            rows.robot, rows.x, rows.y, rows.weight, a, self.dt, prepared.t_h, prepared.r_min,
-            jacobian, prepared.closing_only, prepared.r_max,
-        )  # fmt: skip
+        points = (rows.robot, rows.x, rows.y, rows.weight)
+        h_next, jac = _points_next(prepared, points, a, self.dt, jacobian=jacobian,
+                                   cap=prepared.r_max)  # fmt: skip
         return frozen_record(CellPrediction, {
             "robot": rows.robot, "cell": rows.cell, "h": rows.h, "h_next": h_next, "jacobian": jac
         })  # fmt: skip
@@ -486,28 +485,23 @@ class QuasiStaticModel:
         """Uncapped ``f`` [P] (m) on the occupied cells and its Jacobian [P, 2] (s, m s/rad; or
         None) under action [N, 2] (m/s, rad/s)."""
         a = np.asarray(action, dtype=np.float64).reshape(prepared.n, 2)
-        return _points_next(
-            prepared.robot, prepared.x, prepared.y, np.ones(prepared.robot.size), a, self.dt,
-            prepared.t_h, prepared.r_min, jacobian, prepared.closing_only, math.inf,
-        )  # fmt: skip
+        points = (prepared.robot, prepared.x, prepared.y, np.ones(prepared.robot.size))
+        return _points_next(prepared, points, a, self.dt, jacobian=jacobian, cap=math.inf)
 
 
 def _points_next(
-    robot: np.ndarray,
-    x: np.ndarray,
-    y: np.ndarray,
-    weight: np.ndarray,
+    prepared: QuasiStaticPrepared,
+    points: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     action: np.ndarray,
     dt: float,
-    t_h: float,
-    r_min: float,
+    *,
     jacobian: bool,
-    closing_only: bool,
     cap: float,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """``min(f, cap)`` [P] (m) and ``df / d(v, w)`` [P, 2] of the uncapped ``f`` (None unless
-    ``jacobian``) of obstacle points ``(x, y)`` ``[P]`` (m, robot frame) of robots ``robot`` [P]
-    under ``action [N, 2]`` (m/s, rad/s).
+    ``jacobian``) of obstacle ``points = (robot, x, y, weight)`` ``[P]`` each (obstacle points
+    ``(x, y)``, m, robot frame, of robots ``robot``) under ``action [N, 2]`` (m/s, rad/s) over
+    ``dt`` (s), with the ``t_h``, ``r_min`` and ``closing_only`` of ``prepared``.
 
     ``closing_only``: the velocity term uses ``max(d'_x / |d'|, 0)`` (points behind the robot
     get no bonus from its speed), else the signed bearing of eq. 6. ``weight`` [P] multiplies
@@ -525,9 +519,10 @@ def _points_next(
     ``t_h`` times the weight where the velocity term applies, else 0; ``|d'|`` is floored at
     ``_RHO_FLOOR``. The loop is :func:`cbfqp.kernels.points_next`.
     """
+    robot, x, y, weight = points
     a = np.ascontiguousarray(action, dtype=np.float64).reshape(-1, 2)
     f, jac = kernels.points_next(
-        robot, x, y, weight, a, float(dt), float(t_h), r_min, cap, _RHO_FLOOR, closing_only,
-        jacobian, _TAYLOR_PHI,
+        robot, x, y, weight, a, float(dt), float(prepared.t_h), prepared.r_min, cap, _RHO_FLOOR,
+        prepared.closing_only, jacobian, _TAYLOR_PHI,
     )  # fmt: skip
     return f, (jac if jacobian else None)

@@ -284,6 +284,32 @@ class NavCore:
             ValueError: wrong shape, or a NaN / infinite command (names the robot and value).
         """
         self._require_reset()
+        a = self._checked_actions(actions)
+        v = np.clip(a[:, 0], V_MIN, V_MAX)
+        w = np.clip(a[:, 1], W_MIN, W_MAX)
+        was_active = self.active.copy()
+        clipped = (((v != a[:, 0]) | (w != a[:, 1])) & was_active).astype(np.int64)
+        self.clipped_total += clipped
+        v = np.where(was_active, v, 0.0)
+        w = np.where(was_active, w, 0.0)
+        prev_dist = self.goal_distances()
+        self._move(v, w)
+        clearance, dist, arrived_now, collided_now = self._outcomes(was_active)
+        self._pos_hist.append(self.positions.copy())
+        self._head_hist.append(self.headings.copy())
+        self._scan()
+        self._stack.push(self.last_scan_points, self._last_hits, self.last_scan_ranges)
+
+        rewards, terms = compute_rewards(
+            self.reward_config, was_active, prev_dist, dist, arrived_now, collided_now, clearance
+        )
+        terminated = not self.active.any()
+        truncated = (not terminated) and self.step_count >= self.max_steps
+        return StepResult(rewards, terms, arrived_now, collided_now, clipped, terminated, truncated)
+
+    def _checked_actions(self, actions: np.ndarray) -> np.ndarray:
+        """``actions`` as a float array ``[N, 2]``; ValueError for another shape or a
+        non-finite row (naming the robot)."""
         n = self.num_robots
         try:
             a = np.asarray(actions, dtype=float)
@@ -295,15 +321,11 @@ class NavCore:
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise ValueError(f"robot_{i}: action {a[i].tolist()} is not finite")
-        v = np.clip(a[:, 0], V_MIN, V_MAX)
-        w = np.clip(a[:, 1], W_MIN, W_MAX)
-        was_active = self.active.copy()
-        clipped = (((v != a[:, 0]) | (w != a[:, 1])) & was_active).astype(np.int64)
-        self.clipped_total += clipped
-        v = np.where(was_active, v, 0.0)
-        w = np.where(was_active, w, 0.0)
-        prev_dist = self.goal_distances()
+        return a
 
+    def _move(self, v: np.ndarray, w: np.ndarray) -> None:
+        """Drive every robot along its exact unicycle arc for ``dt`` at ``v [N]`` (m/s) and
+        ``w [N]`` (rad/s): poses, path length, velocities, step count and time."""
         th0 = self.headings
         phi = w * self.dt
         th1 = th0 + phi
@@ -320,6 +342,12 @@ class NavCore:
         self.step_count += 1
         self.time_s = self.step_count * self.dt
 
+    def _outcomes(
+        self, was_active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Collisions and arrivals of the robots ``was_active [N]`` at the new poses (their
+        flags, kinds, done times, ``active``, minimum clearances updated); returns the
+        clearances and goal distances ``[N]`` (m) and bool ``arrived_now``, ``collided_now``."""
         parts = self._clearance_parts()
         clearance = parts.min(axis=1)
         collided_now = was_active & (clearance <= 0.0)
@@ -336,17 +364,7 @@ class NavCore:
         self.min_clearance_m = np.where(
             was_active, np.minimum(self.min_clearance_m, clearance), self.min_clearance_m
         )
-        self._pos_hist.append(self.positions.copy())
-        self._head_hist.append(self.headings.copy())
-        self._scan()
-        self._stack.push(self.last_scan_points, self._last_hits, self.last_scan_ranges)
-
-        rewards, terms = compute_rewards(
-            self.reward_config, was_active, prev_dist, dist, arrived_now, collided_now, clearance
-        )
-        terminated = not self.active.any()
-        truncated = (not terminated) and self.step_count >= self.max_steps
-        return StepResult(rewards, terms, arrived_now, collided_now, clipped, terminated, truncated)
+        return clearance, dist, arrived_now, collided_now
 
     # ------------------------------------------------------------------ observation
     def observe(self) -> dict[str, np.ndarray]:

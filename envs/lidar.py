@@ -21,6 +21,8 @@ intersection test decides each beam.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from envs.geometry import pairs_within
@@ -86,71 +88,113 @@ def cast_rays(
     n, num_beams = dx.shape
     best = np.full((n, num_beams), float(max_range))
     if arena_size is not None:
-        w, h = arena_size
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv_x, inv_y = 1.0 / dx, 1.0 / dy
-            tx = np.where(dx > 0, (w - origins[:, 0:1]) * inv_x, -origins[:, 0:1] * inv_x)
-            ty = np.where(dy > 0, (h - origins[:, 1:2]) * inv_y, -origins[:, 1:2] * inv_y)
-        best = np.minimum(best, np.minimum(np.abs(tx), np.abs(ty)))
-    flat = best.reshape(-1)
+        best = np.minimum(best, _wall_ranges(origins, dx, dy, arena_size))
+    beams = _Beams(origins, headings, dx, dy, max_range)
     if len(circle_radii) and n:
-        n_idx, m_idx = pairs_within(origins, circle_centers, max_range + circle_radii.max())
-        if own_disc is not None:
-            keep = m_idx != own_disc[n_idx]
-            n_idx, m_idx = n_idx[keep], m_idx[keep]
-        fx = origins[n_idx, 0] - circle_centers[m_idx, 0]  # origin minus centre, per pair
-        fy = origins[n_idx, 1] - circle_centers[m_idx, 1]
-        dist = np.hypot(fx, fy)
-        rho = circle_radii[m_idx]
-        near = dist - rho < max_range
-        inside = near & (dist <= rho)
-        best[n_idx[inside]] = 0.0
-        keep = near & ~inside
-        n_idx, fx, fy, d, rho = n_idx[keep], fx[keep], fy[keep], dist[keep], rho[keep]
-        if len(n_idx):
-            center = np.arctan2(-fy, -fx)
-            pair, rn, beam = _windows(n_idx, center, np.arcsin(rho / d), headings, num_beams)
-            px, py = fx[pair], fy[pair]
-            ux, uy = dx[rn, beam], dy[rn, beam]
-            b = ux * px + uy * py
-            disc = b * b - (d[pair] ** 2 - rho[pair] ** 2)
-            t = -b - np.sqrt(np.maximum(disc, 0.0))
-            ok = (disc >= 0.0) & (t >= 0.0)
-            np.minimum.at(flat, (rn * num_beams + beam)[ok], t[ok])
+        _hit_circles(best, beams, circle_centers, circle_radii, own_disc)
     if len(seg_a) and n:
-        edge_x, edge_y = seg_b[:, 0] - seg_a[:, 0], seg_b[:, 1] - seg_a[:, 1]  # [S]
-        half = 0.5 * np.hypot(edge_x, edge_y)
-        n_idx, s_idx = pairs_within(origins, 0.5 * (seg_a + seg_b), max_range + half.max())
-        qax = seg_a[s_idx, 0] - origins[n_idx, 0]  # end points relative to the origin, per pair
-        qay = seg_a[s_idx, 1] - origins[n_idx, 1]
-        qbx = seg_b[s_idx, 0] - origins[n_idx, 0]
-        qby = seg_b[s_idx, 1] - origins[n_idx, 1]
-        length2 = np.maximum(edge_x * edge_x + edge_y * edge_y, 1e-18)[s_idx]
-        ex, ey = edge_x[s_idx], edge_y[s_idx]
-        u = np.clip(-(qax * ex + qay * ey) / length2, 0.0, 1.0)
-        gap = np.hypot(qax + u * ex, qay + u * ey)  # origin-to-segment distance per pair
-        on = gap < 1e-12
-        best[n_idx[on]] = 0.0
-        keep = (gap < max_range) & ~on
-        n_idx, qax, qay, qbx, qby = n_idx[keep], qax[keep], qay[keep], qbx[keep], qby[keep]
-        ex, ey = ex[keep], ey[keep]
-        if len(n_idx):
-            ang_a = np.arctan2(qay, qax)
-            ang_b = np.arctan2(qby, qbx)
-            span = (ang_b - ang_a + np.pi) % (2.0 * np.pi) - np.pi
-            center = ang_a + 0.5 * span
-            pair, rn, beam = _windows(n_idx, center, 0.5 * np.abs(span), headings, num_beams)
-            qx, qy = qax[pair], qay[pair]
-            ux, uy = dx[rn, beam], dy[rn, beam]
-            sx, sy = ex[pair], ey[pair]
-            denom = ux * sy - uy * sx
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv = 1.0 / denom
-                t = (qx * sy - qy * sx) * inv
-                s = (qx * uy - qy * ux) * inv
-            ok = (t >= 0.0) & (s >= 0.0) & (s <= 1.0)
-            np.minimum.at(flat, (rn * num_beams + beam)[ok], t[ok])
+        _hit_segments(best, beams, seg_a, seg_b)
     return best
+
+
+@dataclass(frozen=True)
+class _Beams:
+    """The beams of ``N`` robots, ``B`` each, as :func:`cast_rays` takes them."""
+
+    origins: np.ndarray  # [N, 2] beam origins (world frame, m)
+    headings: np.ndarray  # [N] robot headings (rad, world frame)
+    dx: np.ndarray  # [N, B] world-frame unit beam directions, x
+    dy: np.ndarray  # [N, B] and y
+    max_range: float  # m
+
+
+def _wall_ranges(
+    origins: np.ndarray, dx: np.ndarray, dy: np.ndarray, arena_size: tuple[float, float]
+) -> np.ndarray:
+    """Ranges ``[N, B]`` (m) to the border walls of ``[0, w] x [0, h]`` (which contain every
+    origin) along the unit directions ``(dx, dy)``."""
+    w, h = arena_size
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_x, inv_y = 1.0 / dx, 1.0 / dy
+        tx = np.where(dx > 0, (w - origins[:, 0:1]) * inv_x, -origins[:, 0:1] * inv_x)
+        ty = np.where(dy > 0, (h - origins[:, 1:2]) * inv_y, -origins[:, 1:2] * inv_y)
+    return np.minimum(np.abs(tx), np.abs(ty))
+
+
+def _hit_circles(
+    best: np.ndarray,
+    beams: _Beams,
+    circle_centers: np.ndarray,
+    circle_radii: np.ndarray,
+    own_disc: np.ndarray | None,
+) -> None:
+    """Lower ``best [N, B]`` (m, in place) to the first hit of each beam on the discs
+    ``[M, 2]``, ``[M]`` (m) within reach (a robot inside a disc reads 0; ``own_disc`` as in
+    :func:`cast_rays`)."""
+    origins, max_range, num_beams = beams.origins, beams.max_range, best.shape[1]
+    flat = best.reshape(-1)
+    n_idx, m_idx = pairs_within(origins, circle_centers, max_range + circle_radii.max())
+    if own_disc is not None:
+        keep = m_idx != own_disc[n_idx]
+        n_idx, m_idx = n_idx[keep], m_idx[keep]
+    fx = origins[n_idx, 0] - circle_centers[m_idx, 0]  # origin minus centre, per pair
+    fy = origins[n_idx, 1] - circle_centers[m_idx, 1]
+    dist = np.hypot(fx, fy)
+    rho = circle_radii[m_idx]
+    near = dist - rho < max_range
+    inside = near & (dist <= rho)
+    best[n_idx[inside]] = 0.0
+    keep = near & ~inside
+    n_idx, fx, fy, d, rho = n_idx[keep], fx[keep], fy[keep], dist[keep], rho[keep]
+    if len(n_idx):
+        center = np.arctan2(-fy, -fx)
+        pair, rn, beam = _windows(n_idx, center, np.arcsin(rho / d), beams.headings, num_beams)
+        px, py = fx[pair], fy[pair]
+        ux, uy = beams.dx[rn, beam], beams.dy[rn, beam]
+        b = ux * px + uy * py
+        disc = b * b - (d[pair] ** 2 - rho[pair] ** 2)
+        t = -b - np.sqrt(np.maximum(disc, 0.0))
+        ok = (disc >= 0.0) & (t >= 0.0)
+        np.minimum.at(flat, (rn * num_beams + beam)[ok], t[ok])
+
+
+def _hit_segments(best: np.ndarray, beams: _Beams, seg_a: np.ndarray, seg_b: np.ndarray) -> None:
+    """Lower ``best [N, B]`` (m, in place) to the first hit of each beam on the segments
+    ``seg_a -> seg_b`` ``[S, 2]`` (m) within reach (a robot on a segment reads 0)."""
+    origins, max_range, num_beams = beams.origins, beams.max_range, best.shape[1]
+    flat = best.reshape(-1)
+    edge_x, edge_y = seg_b[:, 0] - seg_a[:, 0], seg_b[:, 1] - seg_a[:, 1]  # [S]
+    half = 0.5 * np.hypot(edge_x, edge_y)
+    n_idx, s_idx = pairs_within(origins, 0.5 * (seg_a + seg_b), max_range + half.max())
+    qax = seg_a[s_idx, 0] - origins[n_idx, 0]  # end points relative to the origin, per pair
+    qay = seg_a[s_idx, 1] - origins[n_idx, 1]
+    qbx = seg_b[s_idx, 0] - origins[n_idx, 0]
+    qby = seg_b[s_idx, 1] - origins[n_idx, 1]
+    length2 = np.maximum(edge_x * edge_x + edge_y * edge_y, 1e-18)[s_idx]
+    ex, ey = edge_x[s_idx], edge_y[s_idx]
+    u = np.clip(-(qax * ex + qay * ey) / length2, 0.0, 1.0)
+    gap = np.hypot(qax + u * ex, qay + u * ey)  # origin-to-segment distance per pair
+    on = gap < 1e-12
+    best[n_idx[on]] = 0.0
+    keep = (gap < max_range) & ~on
+    n_idx, qax, qay, qbx, qby = n_idx[keep], qax[keep], qay[keep], qbx[keep], qby[keep]
+    ex, ey = ex[keep], ey[keep]
+    if len(n_idx):
+        ang_a = np.arctan2(qay, qax)
+        ang_b = np.arctan2(qby, qbx)
+        span = (ang_b - ang_a + np.pi) % (2.0 * np.pi) - np.pi
+        center = ang_a + 0.5 * span
+        pair, rn, beam = _windows(n_idx, center, 0.5 * np.abs(span), beams.headings, num_beams)
+        qx, qy = qax[pair], qay[pair]
+        ux, uy = beams.dx[rn, beam], beams.dy[rn, beam]
+        sx, sy = ex[pair], ey[pair]
+        denom = ux * sy - uy * sx
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / denom
+            t = (qx * sy - qy * sx) * inv
+            s = (qx * uy - qy * ux) * inv
+        ok = (t >= 0.0) & (s >= 0.0) & (s <= 1.0)
+        np.minimum.at(flat, (rn * num_beams + beam)[ok], t[ok])
 
 
 def add_noise(

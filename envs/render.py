@@ -124,33 +124,12 @@ def render_frame(
     Returns:
         ``uint8`` array ``[H, W, 3]``; H and W are even.
     """
-    scenario = core.scenario
-    canvas = _Canvas(scenario.arena_size, pixels_per_metre)
+    canvas = _Canvas(core.scenario.arena_size, pixels_per_metre)
     image = Image.new("RGB", (canvas.width, canvas.height), _BACKGROUND)
     draw = ImageDraw.Draw(image)
-    ppm = canvas.ppm
-
-    width_m, height_m = scenario.arena_size
-    corners = canvas.px(np.array([[0.0, height_m], [width_m, 0.0]]))
-    draw.rectangle(
-        [*corners[0], *corners[1]], fill=_ARENA_FILL, outline=_WALL, width=max(2, int(ppm / 20))
-    )
-
-    for obstacle in core.obstacles:
-        if _is_circle(obstacle):
-            draw.ellipse(canvas.circle_box(obstacle.center, obstacle.radius), fill=_OBSTACLE)
-        else:
-            vertices = canvas.px(np.asarray(obstacle.vertices, dtype=float))
-            draw.polygon([tuple(v) for v in vertices], fill=_OBSTACLE)
-
+    _draw_arena(draw, canvas, core)
     positions = np.asarray(core.positions, dtype=float)
-    headings = np.asarray(core.headings, dtype=float)
-    goals = np.asarray(core.goals, dtype=float)
-    radius = float(core.radius)
-    arrived = np.asarray(core.arrived, dtype=bool)
-    collided = np.asarray(core.collided, dtype=bool)
-    line_width = max(1, int(ppm / 25))
-
+    line_width = max(1, int(canvas.ppm / 25))
     if lidar_style not in ("auto", "rays", "outline"):
         raise ValueError(f"lidar_style must be 'auto', 'rays' or 'outline', got {lidar_style!r}")
     if show_lidar:
@@ -158,22 +137,56 @@ def render_frame(
             beams = np.shape(core.last_scan_ranges)
             lidar_style = "rays" if beams[0] * beams[1] <= RAYS_MAX_BEAMS else "outline"
         _draw_lidar(draw, canvas, core, positions, outline=lidar_style == "outline")
-
     if show_trajectories:
-        history = np.asarray(core.position_history, dtype=float)
-        if history.shape[0] > 1:
-            pixels = canvas.px(history)
-            # A robot that stands still (done, or stopped by a filter) adds no new points.
-            moved = np.concatenate(
-                [np.ones((1, history.shape[1]), bool), np.any(np.diff(history, axis=0), -1)]
-            )
-            for n in range(history.shape[1]):
-                path = pixels[moved[:, n], n]
-                if len(path) > 1:
-                    draw.line(path.ravel().tolist(), fill=robot_colour(n), width=line_width)
+        _draw_trajectories(draw, canvas, np.asarray(core.position_history, dtype=float), line_width)
+    _draw_robots(draw, canvas, core, positions, line_width)
+    return np.asarray(image, dtype=np.uint8)
 
+
+def _draw_arena(draw: ImageDraw.ImageDraw, canvas: _Canvas, core: Any) -> None:
+    """The arena floor and its walls, then the episode's obstacles (circles and polygons)."""
+    ppm = canvas.ppm
+    width_m, height_m = core.scenario.arena_size
+    corners = canvas.px(np.array([[0.0, height_m], [width_m, 0.0]]))
+    draw.rectangle(
+        [*corners[0], *corners[1]], fill=_ARENA_FILL, outline=_WALL, width=max(2, int(ppm / 20))
+    )
+    for obstacle in core.obstacles:
+        if _is_circle(obstacle):
+            draw.ellipse(canvas.circle_box(obstacle.center, obstacle.radius), fill=_OBSTACLE)
+        else:
+            vertices = canvas.px(np.asarray(obstacle.vertices, dtype=float))
+            draw.polygon([tuple(v) for v in vertices], fill=_OBSTACLE)
+
+
+def _draw_trajectories(
+    draw: ImageDraw.ImageDraw, canvas: _Canvas, history: np.ndarray, line_width: int
+) -> None:
+    """Each robot's path so far, ``history [T+1, N, 2]`` (world frame, m), in its colour."""
+    if history.shape[0] > 1:
+        pixels = canvas.px(history)
+        # A robot that stands still (done, or stopped by a filter) adds no new points.
+        moved = np.concatenate(
+            [np.ones((1, history.shape[1]), bool), np.any(np.diff(history, axis=0), -1)]
+        )
+        for n in range(history.shape[1]):
+            path = pixels[moved[:, n], n]
+            if len(path) > 1:
+                draw.line(path.ravel().tolist(), fill=robot_colour(n), width=line_width)
+
+
+def _draw_robots(
+    draw: ImageDraw.ImageDraw, canvas: _Canvas, core: Any, positions: np.ndarray, line_width: int
+) -> None:
+    """Each robot at ``positions [N, 2]`` (m): its goal outline, its disc (lighter once
+    arrived), a black heading line and, once collided, a cross."""
+    headings = np.asarray(core.headings, dtype=float)
+    goals = np.asarray(core.goals, dtype=float)
+    radius = float(core.radius)
+    arrived = np.asarray(core.arrived, dtype=bool)
+    collided = np.asarray(core.collided, dtype=bool)
     # Every robot's pixel geometry at once (column, row): disc and goal boxes, heading tips.
-    r_px = radius * ppm
+    r_px = radius * canvas.ppm
     centres = canvas.px(positions)
     goal_px = canvas.px(goals)
     tips = canvas.px(positions + radius * np.stack([np.cos(headings), np.sin(headings)], -1))
@@ -192,8 +205,6 @@ def render_frame(
             c0, r0, c1, r1 = crosses[n].tolist()
             draw.line([c0, r0, c1, r1], fill=_COLLISION, width=line_width + 1)
             draw.line([c0, r1, c1, r0], fill=_COLLISION, width=line_width + 1)
-
-    return np.asarray(image, dtype=np.uint8)
 
 
 def _draw_lidar(
@@ -329,28 +340,14 @@ def plot_trajectories(
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from matplotlib.patches import Circle, Polygon, Rectangle
 
-    positions = np.asarray(positions, dtype=float)
-    goals = np.asarray(goals, dtype=float)
     width_m, height_m = float(arena_size[0]), float(arena_size[1])
     fig = Figure(figsize=(5.0, 5.0 * height_m / max(width_m, 1e-9) + 0.3))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    ax.add_patch(Rectangle((0.0, 0.0), width_m, height_m, fill=False, lw=2.0, ec="0.15"))
-    for obstacle in obstacles:
-        if _is_circle(obstacle):
-            ax.add_patch(Circle(tuple(obstacle.center), obstacle.radius, fc="0.55", ec="none"))
-        else:
-            ax.add_patch(Polygon(np.asarray(obstacle.vertices), closed=True, fc="0.55", ec="none"))
-    for n in range(positions.shape[1]):
-        colour = np.array(robot_colour(n)) / 255.0
-        ax.plot(positions[:, n, 0], positions[:, n, 1], color=colour, lw=1.6)
-        ax.plot(*positions[0, n], marker="s", color=colour, ms=6)
-        ax.add_patch(Circle(tuple(goals[n]), radius, fill=False, ec=colour, lw=1.8))
-        ax.plot(*goals[n], marker="*", color=colour, ms=7)
-        if collided is not None and bool(np.asarray(collided)[n]):
-            ax.plot(*positions[-1, n], marker="x", color="k", ms=10, mew=2.5)
+    _plot_arena(ax, obstacles, width_m, height_m)
+    _plot_robots(ax, np.asarray(positions, dtype=float), np.asarray(goals, dtype=float), collided,
+                 radius)  # fmt: skip
     ax.set_xlim(-MARGIN_M, width_m + MARGIN_M)
     ax.set_ylim(-MARGIN_M, height_m + MARGIN_M)
     ax.set_aspect("equal")
@@ -364,6 +361,36 @@ def plot_trajectories(
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
     return path
+
+
+def _plot_arena(ax: Any, obstacles: Sequence[Any], width_m: float, height_m: float) -> None:
+    """The arena's border ``width_m x height_m`` (m) and the obstacles, on matplotlib ``ax``."""
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    ax.add_patch(Rectangle((0.0, 0.0), width_m, height_m, fill=False, lw=2.0, ec="0.15"))
+    for obstacle in obstacles:
+        if _is_circle(obstacle):
+            ax.add_patch(Circle(tuple(obstacle.center), obstacle.radius, fc="0.55", ec="none"))
+        else:
+            ax.add_patch(Polygon(np.asarray(obstacle.vertices), closed=True, fc="0.55", ec="none"))
+
+
+def _plot_robots(
+    ax: Any, positions: np.ndarray, goals: np.ndarray, collided: Any, radius: float
+) -> None:
+    """Each robot's path ``positions [T+1, N, 2]`` (m) from a start square, its goal
+    ``goals [N, 2]`` (a circle of ``radius`` m and a star), and a cross at the end of the
+    robots ``collided [N]`` (None: none), on matplotlib ``ax``."""
+    from matplotlib.patches import Circle
+
+    for n in range(positions.shape[1]):
+        colour = np.array(robot_colour(n)) / 255.0
+        ax.plot(positions[:, n, 0], positions[:, n, 1], color=colour, lw=1.6)
+        ax.plot(*positions[0, n], marker="s", color=colour, ms=6)
+        ax.add_patch(Circle(tuple(goals[n]), radius, fill=False, ec=colour, lw=1.8))
+        ax.plot(*goals[n], marker="*", color=colour, ms=7)
+        if collided is not None and bool(np.asarray(collided)[n]):
+            ax.plot(*positions[-1, n], marker="x", color="k", ms=10, mew=2.5)
 
 
 def plot_core(core: Any, path: str | os.PathLike, *, title: str | None = None) -> Path:

@@ -510,6 +510,16 @@ def _random_obstacles(raw: Any, arena: tuple[float, float]) -> RandomObstacleCon
     )
 
 
+@dataclass(frozen=True)
+class _Scene:
+    """What a fixed start or goal must fit in: the arena, the robots and the obstacles."""
+
+    arena: tuple[float, float]  # (width, height), m
+    num_robots: int
+    robot_radius: float  # m
+    geometry: ObstacleGeometry  # the scenario's fixed obstacles
+
+
 def _sampling(
     raw: Mapping[str, Any],
     arena: tuple[float, float],
@@ -517,6 +527,35 @@ def _sampling(
     robot_radius: float,
     geometry: ObstacleGeometry,
 ) -> SamplingConfig:
+    """The validated ``[sampling]`` table ``raw`` (defaults filled in) of a scenario."""
+    merged, values = _sampling_values(raw)
+    center = values.pop("center")
+    heading = merged["heading"]
+    fixed: dict[str, Any] = dict.fromkeys(_FIXED_KEYS)
+    if merged["mode"] == "fixed":
+        scene = _Scene(arena, num_robots, robot_radius, geometry)
+        fixed, heading = _fixed_sampling(raw, merged, values, scene)
+    else:
+        given = [k for k in _FIXED_KEYS if merged[k] is not None]
+        if given:
+            raise ValueError(
+                f"field 'sampling.{given[0]}': only allowed with mode = 'fixed' "
+                f"(mode is {merged['mode']!r})"
+            )
+    return SamplingConfig(
+        mode=merged["mode"],
+        heading=heading,
+        max_tries=merged["max_tries"],
+        center=center,
+        random_rotation=merged["random_rotation"],
+        **values,
+        **fixed,
+    )
+
+
+def _sampling_values(raw: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``raw`` merged with the defaults, its keys, mode, heading, max_tries and
+    random_rotation checked; and its checked numbers (m) and ``center`` (a point or None)."""
     unknown = sorted(set(raw) - set(_SAMPLING_DEFAULTS))
     if unknown:
         raise ValueError(
@@ -552,59 +591,42 @@ def _sampling(
             "field 'sampling.random_rotation': expected true/false, "
             f"got {merged['random_rotation']!r}"
         )
-    heading = merged["heading"]
+    return merged, values | {"center": center}
+
+
+def _fixed_sampling(
+    raw: Mapping[str, Any], merged: dict[str, Any], values: dict[str, Any], scene: _Scene
+) -> tuple[dict[str, Any], str]:
+    """Mode "fixed": the checked starts, goals and (optional) headings of ``merged``, and the
+    heading rule ("fixed" when headings are given, else ``merged["heading"]``)."""
     fixed: dict[str, Any] = dict.fromkeys(_FIXED_KEYS)
-    if merged["mode"] == "fixed":
-        for key in ("starts", "goals"):
-            if merged[key] is None:
-                raise ValueError(f"field 'sampling.{key}': missing (required with mode = 'fixed')")
-            fixed[key] = _placements(
-                merged[key],
-                key,
-                arena,
-                num_robots,
-                robot_radius,
-                geometry,
-                values["wall_clearance"],
-                values["obstacle_clearance"],
-            )
-        _check_start_gaps(fixed["starts"], robot_radius)
-        if merged["headings"] is not None:
-            if raw.get("heading") is not None:
-                raise ValueError(
-                    "field 'sampling.heading': leave it out when 'sampling.headings' is given"
-                )
-            fixed["headings"] = _headings(merged["headings"], num_robots)
-            heading = "fixed"
-    else:
-        given = [k for k in _FIXED_KEYS if merged[k] is not None]
-        if given:
+    heading = merged["heading"]
+    for key in ("starts", "goals"):
+        if merged[key] is None:
+            raise ValueError(f"field 'sampling.{key}': missing (required with mode = 'fixed')")
+        fixed[key] = _placements(
+            merged[key], key, scene, values["wall_clearance"], values["obstacle_clearance"]
+        )
+    _check_start_gaps(fixed["starts"], scene.robot_radius)
+    if merged["headings"] is not None:
+        if raw.get("heading") is not None:
             raise ValueError(
-                f"field 'sampling.{given[0]}': only allowed with mode = 'fixed' "
-                f"(mode is {merged['mode']!r})"
+                "field 'sampling.heading': leave it out when 'sampling.headings' is given"
             )
-    return SamplingConfig(
-        mode=merged["mode"],
-        heading=heading,
-        max_tries=tries,
-        center=center,
-        random_rotation=merged["random_rotation"],
-        **values,
-        **fixed,
-    )
+        fixed["headings"] = _headings(merged["headings"], scene.num_robots)
+        heading = "fixed"
+    return fixed, heading
 
 
 def _placements(
     value: Any,
     key: str,
-    arena: tuple[float, float],
-    num_robots: int,
-    robot_radius: float,
-    geometry: ObstacleGeometry,
+    scene: _Scene,
     wall_clearance: float,
     obstacle_clearance: float,
 ) -> tuple[tuple[float, float], ...]:
     """Validated fixed ``sampling.starts`` / ``sampling.goals``: one free point per robot."""
+    arena, num_robots, robot_radius = scene.arena, scene.num_robots, scene.robot_radius
     where = f"'sampling.{key}'"
     if not isinstance(value, list) or len(value) != num_robots:
         count = len(value) if isinstance(value, list) else value
@@ -615,7 +637,7 @@ def _placements(
     points = tuple(_point(v, f"{where}[{i}]") for i, v in enumerate(value))
     array = np.array(points)
     walls = wall_distance(array, arena)
-    obstacles = geometry.signed_distance(array)
+    obstacles = scene.geometry.signed_distance(array)
     for i, p in enumerate(points):
         need = robot_radius + wall_clearance
         if walls[i] < need:

@@ -32,10 +32,9 @@ from cbfqp.config import (
     Objective,
     Reward,
     Solve,
-    _Real,
-    _Str,
 )
 from cbfqp.grid import GridSpec
+from cbfqp.specs import Choice, Real
 
 ROOT = Path(__file__).resolve().parents[1]
 PARTS = {
@@ -51,7 +50,7 @@ PART_OF = {"barrier": Barrier, "condition": Condition, "objective": Objective, "
 FLOAT_FIELDS = sorted(
     name
     for name, (part, key) in FLAT_FIELDS.items()
-    if part is not None and isinstance(PARTS[PART_OF[part]][key], _Real)
+    if part is not None and isinstance(PARTS[PART_OF[part]][key], Real)
 )
 
 BAD_VALUES: list[tuple[str, object]] = [
@@ -215,7 +214,7 @@ def test_every_committed_run_config_round_trips() -> None:
 
 
 def test_str_choice_spec() -> None:
-    spec = _Str(choices=("closing", "full"))
+    spec = Choice(("closing", "full"))
     assert spec.check("Part.mode", "full") == "full"
     with pytest.raises(ValueError, match=r"Part\.mode must be one of \('closing', 'full'\)"):
         spec.check("Part.mode", "open")

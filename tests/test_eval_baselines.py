@@ -117,10 +117,10 @@ def test_orca_perturbation_repeats_per_episode_seed(scenario_file):
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"pref_velocity_noise": -0.1}, "pref_velocity_noise must be a finite length >= 0"),
-        ({"pref_velocity_noise": float("nan")}, "pref_velocity_noise must be a finite length"),
-        ({"seed": -1}, "seed must be an int >= 0"),
-        ({"seed": 1.5}, "seed must be an int >= 0"),
+        ({"pref_velocity_noise": -0.1}, "pref_velocity_noise must be a finite number >= 0 m/s"),
+        ({"pref_velocity_noise": float("nan")}, "pref_velocity_noise must be a finite number"),
+        ({"seed": -1}, "seed must be an integer >= 0"),
+        ({"seed": 1.5}, "seed must be an integer >= 0"),
     ],
 )
 def test_orca_refuses_a_bad_perturbation_setting(kwargs, message):

@@ -120,9 +120,9 @@ def test_stored_executed_action_is_what_the_env_received_and_joint_reward_is_r_g
 
 
 def test_reward_weights_are_checked():
-    with pytest.raises(ValueError, match="r_c_weight must be finite and >= 0"):
+    with pytest.raises(ValueError, match="r_c_weight must be a finite number >= 0"):
         TrainConfig(method="rl_cbf_joint", r_c_weight=float("nan"))
-    with pytest.raises(ValueError, match="joint_proximity_weight must be finite and >= 0"):
+    with pytest.raises(ValueError, match="joint_proximity_weight must be a finite number >= 0"):
         TrainConfig(method="rl_cbf_joint", joint_proximity_weight=-0.1)
     with pytest.raises(ValueError, match="applies to rl_cbf_joint only"):
         TrainConfig(method="rl_cbf_refine", joint_proximity_weight=0.2)

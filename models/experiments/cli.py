@@ -219,32 +219,57 @@ class Seeds(tuple, TextValue):  # type: ignore[type-arg]
         return self
 
 
+class _Refused(Exception):
+    """A check before an evaluation run refused its input (the message is the one line)."""
+
+
 def _cmd_evaluate(args: EvaluateConfig) -> int:
-    from envs.files import check_output_dir, write_text_atomic
-    from models.experiments.evaluation import (
-        EvaluationResult,
-        evaluate,
-        format_table,
-        scenario_label,
-    )
-    from models.experiments.methods import build_method, policy_method
+    from models.experiments.evaluation import scenario_label
 
     out = Path(args.out)
-    seeds = args.seeds
     labels = [scenario_label(s) for s in args.scenarios]
+    try:
+        builds, skipped = _checked_methods(args, out, labels)
+    except _Refused as exc:
+        return _fail("evaluate", exc)
+    start = time.perf_counter()
+    results = _evaluate_all(args, builds, labels, out)
+    elapsed = time.perf_counter() - start
+    if not results:
+        print("cbfqp evaluate: no method could be run", file=sys.stderr)
+        return 1
+    _write_results(out, results, args.seeds, skipped)
+    method, scenario, seed = _GIF_SETUP
+    gif = out / method / scenario / f"episode_seed{seed}.gif"
+    if gif.exists():
+        print(
+            f"\nepisode GIF: {gif}\ntrajectories: {gif.with_name(f'trajectories_seed{seed}.png')}"
+        )
+    print(f"results: {out}/results.json, {out}/results.csv ({elapsed:.1f} s)")
+    return 0
+
+
+def _checked_methods(
+    args: EvaluateConfig, out: Path, labels: list[str]
+) -> tuple[list[Any], list[str]]:
+    """Every check before ``cbfqp evaluate`` writes anything: distinct scenario labels, the
+    output folder, the methods (an ImportError skips one, with a line on stderr), the policies
+    and their names, each scenario's reset. Returns the built methods and the skipped names;
+    raises :class:`_Refused` with the line to print."""
+    from envs.files import check_output_dir
+    from models.experiments.methods import build_method, policy_method
+
     for k, label in enumerate(labels):
         if label in labels[:k]:
             first = args.scenarios[labels.index(label)]
-            return _fail(
-                "evaluate",
+            raise _Refused(
                 f"--scenarios {first} and {args.scenarios[k]} would both write to "
-                f"{out}/<method>/{label}/; give one of them another file name",
+                f"{out}/<method>/{label}/; give one of them another file name"
             )
     try:
         check_output_dir(out)
     except ValueError as exc:
-        return _fail("evaluate", f"--out {out}: {exc}")
-    results: dict[str, list[EvaluationResult]] = {}
+        raise _Refused(f"--out {out}: {exc}") from None
     skipped: list[str] = []
     builds = []
     for name in method_names(args.methods or None, bool(args.policy)):
@@ -254,21 +279,33 @@ def _cmd_evaluate(args: EvaluateConfig) -> int:
             print(f"cbfqp evaluate: skipping {name}: {exc}", file=sys.stderr)
             skipped.append(name)
         except _INPUT_ERRORS as exc:
-            return _fail("evaluate", f"--methods {name}: {exc}")
+            raise _Refused(f"--methods {name}: {exc}") from None
     for path in args.policy:
         try:
             builds.append(policy_method(path, args.policy_layer))
         except _INPUT_ERRORS as exc:
-            return _fail("evaluate", f"--policy {path}: {exc}")
+            raise _Refused(f"--policy {path}: {exc}") from None
     names = [b.name for b in builds]
     if len(set(names)) != len(names):
-        return _fail("evaluate", f"two methods share a name in {names}")
+        raise _Refused(f"two methods share a name in {names}")
     for scenario in args.scenarios:
         try:
-            _check_scenario(scenario, seeds[0])
+            _check_scenario(scenario, args.seeds[0])
         except _INPUT_ERRORS as exc:
-            return _fail("evaluate", f"--scenarios {scenario}: {exc}")
-    start = time.perf_counter()
+            raise _Refused(f"--scenarios {scenario}: {exc}") from None
+    return builds, skipped
+
+
+def _evaluate_all(
+    args: EvaluateConfig, builds: list[Any], labels: list[str], out: Path
+) -> dict[str, list[Any]]:
+    """Evaluate every built method on every scenario (``out/<method>/<label>/``, the GIF
+    episode recorded when ``--gif`` asks), printing one summary line each on stderr; the
+    :class:`EvaluationResult` lists by method name."""
+    from models.experiments.evaluation import EvaluationResult, evaluate
+
+    seeds = args.seeds
+    results: dict[str, list[EvaluationResult]] = {}
     for built in builds:
         name = built.name
         for scenario, label in zip(args.scenarios, labels, strict=True):
@@ -295,10 +332,17 @@ def _cmd_evaluate(args: EvaluateConfig) -> int:
                 f"({s['wall_time_s']:.1f} s wall)",
                 file=sys.stderr,
             )
-    elapsed = time.perf_counter() - start
-    if not results:
-        print("cbfqp evaluate: no method could be run", file=sys.stderr)
-        return 1
+    return results
+
+
+def _write_results(
+    out: Path, results: dict[str, list[Any]], seeds: Sequence[int], skipped: list[str]
+) -> None:
+    """Write ``table.md``, ``results.json`` and ``results.csv`` under ``out`` and print the
+    table."""
+    from envs.files import write_text_atomic
+    from models.experiments.evaluation import format_table
+
     table = format_table(results, details=True)
     summaries = [r.summary() for rs in results.values() for r in rs]
     write_text_atomic(out / "table.md", table + "\n")
@@ -313,14 +357,6 @@ def _cmd_evaluate(args: EvaluateConfig) -> int:
     )
     write_text_atomic(out / "results.csv", _results_csv(summaries))
     print(table)
-    method, scenario, seed = _GIF_SETUP
-    gif = out / method / scenario / f"episode_seed{seed}.gif"
-    if gif.exists():
-        print(
-            f"\nepisode GIF: {gif}\ntrajectories: {gif.with_name(f'trajectories_seed{seed}.png')}"
-        )
-    print(f"results: {out}/results.json, {out}/results.csv ({elapsed:.1f} s)")
-    return 0
 
 
 def _cmd_demo(args: DemoConfig) -> int:

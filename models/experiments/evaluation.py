@@ -579,16 +579,7 @@ def evaluate(
 
     done: dict[int, EpisodeOutcome] = {}
     if out is not None and resume:
-        for seed in seeds:
-            stored = _load_episode(out, seed, fingerprint)
-            if stored is not None:
-                done[seed] = stored
-        if (
-            record_gif_seed is not None
-            and not (out / f"episode_seed{record_gif_seed}.gif").exists()
-        ):
-            done.pop(record_gif_seed, None)
-
+        done = _stored_episodes(out, seeds, fingerprint, record_gif_seed)
     todo = [s for s in seeds if s not in done]
     bar = tqdm(
         total=len(seeds),
@@ -603,9 +594,7 @@ def evaluate(
             frames: list[np.ndarray] | None = [] if seed == record_gif_seed else None
             episode = run_episode(env, policy, seed, frames=frames)
             if out is not None:
-                record = {"fingerprint": fingerprint, "episode": episode.to_dict()}
-                text = json.dumps(record, separators=(",", ":"))
-                write_text_atomic(_episode_path(out, seed), text + "\n")
+                _save_episode(out, seed, fingerprint, episode)
                 if frames is not None:
                     _save_recording(env.unwrapped.core, frames, out, seed, method, scenario_name)
             done[seed] = episode
@@ -624,6 +613,30 @@ def evaluate(
     if out is not None:
         result.save(out)
     return result
+
+
+def _stored_episodes(
+    out: Path, seeds: list[int], fingerprint: dict[str, Any], record_gif_seed: int | None
+) -> dict[int, EpisodeOutcome]:
+    """The rounds of ``seeds`` stored in ``out`` by the setup ``fingerprint``, by seed (the
+    round ``record_gif_seed`` only when its GIF was written too: else it reruns)."""
+    done: dict[int, EpisodeOutcome] = {}
+    for seed in seeds:
+        stored = _load_episode(out, seed, fingerprint)
+        if stored is not None:
+            done[seed] = stored
+    if record_gif_seed is not None and not (out / f"episode_seed{record_gif_seed}.gif").exists():
+        done.pop(record_gif_seed, None)
+    return done
+
+
+def _save_episode(
+    out: Path, seed: int, fingerprint: dict[str, Any], episode: EpisodeOutcome
+) -> None:
+    """Store round ``seed`` in ``out/episodes/`` under the setup ``fingerprint``."""
+    record = {"fingerprint": fingerprint, "episode": episode.to_dict()}
+    text = json.dumps(record, separators=(",", ":"))
+    write_text_atomic(_episode_path(out, seed), text + "\n")
 
 
 def _episode_path(out: Path, seed: int) -> Path:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from cbfqp.specs import Int, Interval, Real, Spec, validate_fields
 from envs.core import DT, V_MAX, W_MAX
 from models.policies.base import JSONParameters
 from models.policies.go_to_goal import unicycle_tracking
@@ -105,11 +106,7 @@ class ORCAPolicy(JSONParameters):
     _sim: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.pref_velocity_noise) and self.pref_velocity_noise >= 0.0):
-            noise = self.pref_velocity_noise
-            raise ValueError(f"pref_velocity_noise must be a finite length >= 0 m/s, got {noise}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+        validate_fields(self, _ORCA_SPECS)
 
     def reset(self, env: Any) -> None:
         """Rebuild the RVO simulator for the episode that ``env`` has just been reset to."""
@@ -190,3 +187,25 @@ class ORCAPolicy(JSONParameters):
         speed = np.hypot(new[:, 0], new[:, 1])
         err = np.where(speed > 1e-6, np.arctan2(new[:, 1], new[:, 0]) - headings, 0.0)
         return unicycle_tracking(err, speed, k_w=self.k_w, v_max=self.v_max, w_max=self.w_max)
+
+
+def _at_least(low: float, unit: str = "", *, open_: bool = False) -> Real:
+    return Real(Interval(low, low_open=open_, unit=unit))
+
+
+_ORCA_SPECS: Mapping[str, Spec] = {
+    "neighbor_dist": _at_least(0.0, "m"),
+    "max_neighbors": Int(Interval(0)),
+    "time_horizon": _at_least(0.0, "s", open_=True),
+    "time_horizon_obst": _at_least(0.0, "s", open_=True),
+    "radius_margin": _at_least(0.0, "m"),
+    "k_pref": _at_least(0.0),
+    "k_w": _at_least(0.0),
+    "circle_segments": Int(Interval(3)),
+    "dt": _at_least(0.0, "s", open_=True),
+    "v_max": _at_least(0.0, "m/s"),
+    "w_max": _at_least(0.0, "rad/s"),
+    "pref_velocity_noise": _at_least(0.0, "m/s"),
+    "seed": Int(Interval(0)),
+}
+"""The check of each :class:`ORCAPolicy` parameter (:mod:`cbfqp.specs`)."""

@@ -34,7 +34,6 @@ have ``beams`` beams of ``max_range``): :func:`env_options` gives those core opt
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -43,19 +42,19 @@ import numpy as np
 import torch
 from torch import nn
 
+from cbfqp.specs import (
+    Choice,
+    Instance,
+    Int,
+    Interval,
+    IntTuple,
+    Real,
+    RealTuple,
+    Spec,
+    validate_fields,
+)
+
 Obs = dict[str, torch.Tensor]
-_SIZES = ("frames", "grid", "pool", "embed", "beams", "scan_hidden")
-"""The :class:`NetConfig` fields that are one integer >= 1."""
-
-
-def _is_int(value: object) -> bool:
-    """An int, not a bool."""
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_number(value: object) -> bool:
-    """An int or a float, not a bool."""
-    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -97,48 +96,17 @@ class NetConfig:
     """scan inputs: width of the fully connected layer after the convolutions"""
 
     def __post_init__(self) -> None:
-        """Check every field's type and range; lists given for the tuple fields become tuples.
+        """Check every field by ``_NET_SPECS`` (:mod:`cbfqp.specs`; lists given for the tuple
+        fields become tuples, ints for the float fields floats), then the shapes.
 
         Raises:
-            ValueError: a field of the wrong type or out of range (the message names it): the
-                sizes must be integers >= 1 (``channels`` non-empty, ``grid / pool`` divisible
-                by ``2 ** len(channels)`` for costmap inputs), the scales and ``max_range``
-                finite and > 0 (``goal_scale = 0`` would give NaN actions).
+            ValueError: a field of the wrong type or out of range (the message names it,
+                ``NetConfig.<field> must be ..., got ...``): the sizes must be integers >= 1
+                (``channels`` non-empty, ``grid / pool`` divisible by ``2 ** len(channels)``
+                for costmap inputs), the scales and ``max_range`` finite and > 0
+                (``goal_scale = 0`` would give NaN actions).
         """
-        if self.inputs not in ("costmap", "scan"):
-            raise ValueError(f"NetConfig.inputs must be 'costmap' or 'scan', got {self.inputs!r}")
-        if self.conv not in ("2d", "3d"):
-            raise ValueError(f"NetConfig.conv must be '2d' or '3d', got {self.conv!r}")
-        if not isinstance(self.shared_critic_trunk, bool):
-            raise ValueError(
-                f"NetConfig.shared_critic_trunk must be a bool, got {self.shared_critic_trunk!r}"
-            )
-        for name in ("channels", "hidden", "velocity_scale", "scan_channels", "scan_kernels"):
-            value = getattr(self, name)
-            if not isinstance(value, list | tuple):
-                raise ValueError(f"NetConfig.{name} must be a tuple, got {value!r}")
-            object.__setattr__(self, name, tuple(value))
-        sizes = {name: (getattr(self, name),) for name in _SIZES}
-        sizes |= {name: getattr(self, name) for name in ("channels", "hidden", "scan_channels")}
-        sizes["scan_kernels"] = self.scan_kernels
-        for name, values in sizes.items():
-            if not all(_is_int(v) and v >= 1 for v in values):
-                raise ValueError(
-                    f"NetConfig.{name} must be integers >= 1, got {getattr(self, name)!r}"
-                )
-        if not self.channels:
-            raise ValueError("NetConfig.channels must name at least one convolution")
-        scales = {"goal_scale": (self.goal_scale,), "max_range": (self.max_range,)}
-        scales["velocity_scale"] = self.velocity_scale
-        for name, values in scales.items():
-            if not all(_is_number(v) and math.isfinite(v) and v > 0 for v in values):
-                raise ValueError(
-                    f"NetConfig.{name} must be finite and > 0, got {getattr(self, name)!r}"
-                )
-        if len(self.velocity_scale) != 2:
-            raise ValueError(
-                f"NetConfig.velocity_scale must be (m/s, rad/s), got {self.velocity_scale!r}"
-            )
+        validate_fields(self, _NET_SPECS)
         side, halvings = self.grid // self.pool, 2 ** len(self.channels)
         if self.inputs == "costmap" and (self.grid % self.pool or side % halvings):
             raise ValueError(
@@ -150,6 +118,30 @@ class NetConfig:
                 f"NetConfig.scan_channels {self.scan_channels} and scan_kernels "
                 f"{self.scan_kernels} must have one entry per layer"
             )
+
+
+_SIZE = Int(Interval(1))
+_SIZES = IntTuple(Interval(1))
+_SCALE = Interval(0.0, low_open=True)
+_NET_SPECS: Mapping[str, Spec] = {
+    "inputs": Choice(("costmap", "scan")),
+    "frames": _SIZE,
+    "grid": _SIZE,
+    "pool": _SIZE,
+    "channels": IntTuple(Interval(1), min_length=1),
+    "conv": Choice(("2d", "3d")),
+    "embed": _SIZE,
+    "hidden": _SIZES,
+    "shared_critic_trunk": Instance(bool),
+    "goal_scale": Real(Interval(0.0, low_open=True, unit="m")),
+    "velocity_scale": RealTuple(_SCALE, length=2),
+    "beams": _SIZE,
+    "max_range": Real(Interval(0.0, low_open=True, unit="m")),
+    "scan_channels": _SIZES,
+    "scan_kernels": _SIZES,
+    "scan_hidden": _SIZE,
+}
+"""The check of each :class:`NetConfig` field (the sizes integers >= 1, the scales > 0)."""
 
 
 def env_options(net: NetConfig) -> dict[str, Any]:

@@ -32,6 +32,7 @@ Randomness (target noise) comes from the agent's own ``torch.Generator``, saved 
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -39,12 +40,17 @@ import numpy as np
 import torch
 from torch import nn
 
+from cbfqp.specs import Int, Interval, Real, Spec, validate_fields
+
 Obs = torch.Tensor | dict[str, torch.Tensor]
 
 
 @dataclass(frozen=True)
 class TD3Config:
-    """TD3 hyper-parameters. Noise scales are in normalised action units (the box is [-1, 1])."""
+    """TD3 hyper-parameters. Noise scales are in normalised action units (the box is [-1, 1]).
+
+    Each field is checked by ``_TD3_SPECS`` (:mod:`cbfqp.specs`), e.g. ``TD3Config.tau must
+    be a finite number in (0, 1], got 0``."""
 
     gamma: float = 0.99
     """discount factor per environment step"""
@@ -64,19 +70,20 @@ class TD3Config:
     """weight of the penalty on the actor's squared pre-tanh outputs (module docstring; 0: none)"""
 
     def __post_init__(self) -> None:
-        checks = {
-            "gamma": 0.0 <= self.gamma <= 1.0,
-            "tau": 0.0 < self.tau <= 1.0,
-            "actor_lr": self.actor_lr > 0.0,
-            "critic_lr": self.critic_lr > 0.0,
-            "policy_noise": self.policy_noise >= 0.0,
-            "noise_clip": self.noise_clip >= 0.0,
-            "policy_delay": isinstance(self.policy_delay, int) and self.policy_delay >= 1,
-            "pre_activation_weight": 0.0 <= self.pre_activation_weight < float("inf"),
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ValueError(f"TD3Config.{name} is out of range: {getattr(self, name)!r}")
+        validate_fields(self, _TD3_SPECS)
+
+
+_POSITIVE = Interval(0.0, low_open=True)
+_TD3_SPECS: Mapping[str, Spec] = {
+    "gamma": Real(Interval(0.0, 1.0)),
+    "tau": Real(Interval(0.0, 1.0, low_open=True)),
+    "actor_lr": Real(_POSITIVE),
+    "critic_lr": Real(_POSITIVE),
+    "policy_noise": Real(Interval(0.0)),
+    "noise_clip": Real(Interval(0.0)),
+    "policy_delay": Int(Interval(1)),
+    "pre_activation_weight": Real(Interval(0.0)),
+}
 
 
 def scale_action(normalised: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:

@@ -59,11 +59,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
+import os
 import re
 import shutil
 import time
 import typing
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal, NoReturn
@@ -75,6 +76,17 @@ from tqdm import tqdm
 from cbfqp import CascadeFilter, FilterConfig, SafetyFilter
 from cbfqp.actions import ActionBounds
 from cbfqp.presets import LAYERS, build_layer
+from cbfqp.specs import (
+    Choice,
+    Fields,
+    Instance,
+    Int,
+    Interval,
+    Optional,
+    Real,
+    Spec,
+    validate_fields,
+)
 from cbfqp.world_model import WorldModel
 from cbfqp.wrappers import SafetyFilterWrapper
 from envs import MultiRobotNavGymEnv
@@ -134,35 +146,6 @@ EPISODE_COLUMNS = (
 )  # fmt: skip
 MAX_SEED = 2**32 - 1
 """The largest ``TrainConfig.seed``."""
-_COUNTS = {
-    "episodes": 1, "max_episode_steps": 1, "random_steps": 0, "noise_decay_after": 0,
-    "batch_size": 1, "update_every": 1, "buffer_capacity": 1, "deep_from_episode": 0,
-    "world_update_every": 1, "checkpoint_every": 1, "threads": 1,
-}  # fmt: skip
-"""The integer fields of :class:`TrainConfig` and the least value each takes."""
-_WORLD_COUNTS = {"capacity": 1, "batch_size": 1, "channels": 1}
-"""The same for the fields of :class:`WorldLearnerConfig` (``TrainConfig.world``)."""
-
-
-def _check_count(name: str, value: Any, least: int) -> None:
-    """Raise a ValueError naming ``name`` unless ``value`` is an integer >= ``least``."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < least:
-        raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
-
-
-def _check_number(name: str, value: Any, *, high: float = math.inf, positive: bool = False) -> None:
-    """Raise a ValueError naming ``name`` unless ``value`` is a finite number >= 0 (> 0 when
-    ``positive``) and <= ``high``."""
-    number = isinstance(value, int | float) and not isinstance(value, bool)
-    if (
-        not number
-        or not math.isfinite(value)
-        or not (value > 0 if positive else value >= 0)
-        or value > high
-    ):
-        least = "> 0" if positive else ">= 0"
-        limit = "" if high == math.inf else f" and <= {high:g}"
-        raise ValueError(f"{name} must be finite and {least}{limit}, got {value!r}")
 
 
 @dataclass
@@ -241,33 +224,21 @@ class TrainConfig:
         critic's action.
 
         Raises:
-            ValueError: a field out of range (the message names it, ``TrainConfig.<field>``,
-                and the admissible range): the counts must be integers (``episodes``,
-                ``max_episode_steps``, ``batch_size``, ``update_every``, ``buffer_capacity``,
-                ``world_update_every``, ``checkpoint_every``, ``threads`` and ``world``'s
-                ``capacity``, ``batch_size`` and ``channels`` >= 1; ``random_steps``,
-                ``noise_decay_after`` and ``deep_from_episode`` >= 0), ``seed`` an integer
-                from 0 to :data:`MAX_SEED`, the noise, the weights and ``world.lr`` finite and
-                >= 0 (``noise_decay`` <= 1, ``world.lr`` > 0), ``world.init`` ``"scratch"`` or
-                ``"shipped"``; or a combination that does not
-                apply (``joint_proximity_weight`` or ``world_model = "deep"`` with a method
+            ValueError: a field out of range (``_TRAIN_SPECS``, :mod:`cbfqp.specs`: the
+                message names it, ``TrainConfig.<field> must be ..., got ...``): the counts
+                must be integers (``episodes``, ``max_episode_steps``, ``batch_size``,
+                ``update_every``, ``buffer_capacity``, ``world_update_every``,
+                ``checkpoint_every``, ``threads`` and ``world``'s ``capacity``, ``batch_size``
+                and ``channels`` >= 1; ``random_steps``, ``noise_decay_after`` and
+                ``deep_from_episode`` >= 0), ``seed`` an integer from 0 to :data:`MAX_SEED`,
+                the noise, the weights and ``world.lr`` finite and >= 0 (``noise_decay`` <= 1,
+                ``world.lr`` > 0), ``world.init`` ``"scratch"`` or ``"shipped"``, the
+                choices (``layer``, ``world_model``, ``critic_action``) among theirs; or a
+                combination that does not apply (``joint_proximity_weight`` or
+                ``world_model = "deep"`` with a method
                 they do not apply to, a network field the method fixes).
         """
-        _check_count("TrainConfig.seed", self.seed, 0)
-        if self.seed > MAX_SEED:
-            raise ValueError(f"TrainConfig.seed must be <= {MAX_SEED}, got {self.seed}")
-        for name, least in _COUNTS.items():
-            _check_count(f"TrainConfig.{name}", getattr(self, name), least)
-        for name in ("exploration_noise", "r_c_weight", "joint_proximity_weight"):
-            _check_number(f"TrainConfig.{name}", getattr(self, name))
-        _check_number("TrainConfig.noise_decay", self.noise_decay, high=1.0)
-        for name, least in _WORLD_COUNTS.items():
-            _check_count(f"TrainConfig.world.{name}", getattr(self.world, name), least)
-        _check_number("TrainConfig.world.lr", self.world.lr, positive=True)
-        if self.world.init not in ("scratch", "shipped"):
-            raise ValueError(
-                f"TrainConfig.world.init must be 'scratch' or 'shipped', got {self.world.init!r}"
-            )
+        validate_fields(self, _TRAIN_SPECS)
         if self.joint_proximity_weight and self.method != "rl_cbf_joint":
             raise ValueError(
                 f"joint_proximity_weight applies to rl_cbf_joint only (method {self.method!r} "
@@ -281,6 +252,52 @@ class TrainConfig:
                 f"world_model 'deep' is the filter's world model; method {self.method!r} runs "
                 f"unfiltered (filtered methods: {', '.join(FILTERED)})"
             )
+
+
+def _count(least: int) -> Int:
+    return Int(Interval(least))
+
+
+_TRAIN_SPECS: Mapping[str, Spec] = {
+    "method": Choice(),  # which one: method_net (``unknown method ...``)
+    "scenario": Choice(),
+    "seed": Int(Interval(0, MAX_SEED)),
+    "episodes": _count(1),
+    "max_episode_steps": _count(1),
+    "random_steps": _count(0),
+    "exploration_noise": Real(Interval(0.0)),
+    "noise_decay_after": _count(0),
+    "noise_decay": Real(Interval(0.0, 1.0)),
+    "batch_size": _count(1),
+    "update_every": _count(1),
+    "buffer_capacity": _count(1),
+    "r_c_weight": Real(Interval(0.0)),
+    "joint_proximity_weight": Real(Interval(0.0)),
+    "critic_action": Optional(Choice(("nominal", "executed"))),
+    "td3": Instance(TD3Config),
+    "net": Instance(NetConfig),
+    "layer": Choice(("cascade", "single", "lean")),
+    "filter": Instance(FilterConfig),
+    "world_model": Choice(("quasi_static", "deep")),
+    "deep_from_episode": _count(0),
+    "world_update_every": _count(1),
+    "world": Fields(
+        WorldLearnerConfig,
+        {
+            "init": Choice(("scratch", "shipped")),
+            "capacity": _count(1),
+            "batch_size": _count(1),
+            "lr": Real(Interval(0.0, low_open=True)),
+            "channels": _count(1),
+        },
+    ),
+    "checkpoint_every": _count(1),
+    "out": Optional(Instance((str, os.PathLike))),
+    "threads": _count(1),
+    "progress": Instance(bool),
+}
+"""The check of each :class:`TrainConfig` field (``world``'s as ``TrainConfig.world.<field>``:
+:class:`WorldLearnerConfig` has no checks of its own)."""
 
 
 def method_net(method: str, net: NetConfig | None = None) -> NetConfig:
@@ -524,6 +541,45 @@ def episodes_csv(rows: list[dict[str, Any]]) -> str:
     return csv_text(rows, EPISODE_COLUMNS)
 
 
+@dataclass
+class _Run:
+    """The state of one :func:`train` run, passed through its steps."""
+
+    config: TrainConfig
+    out: Path  # the run directory
+    env: Any  # the prepared env (prepare_env), its safety layer swapped at deep_from_episode
+    agent: TD3
+    world: WorldModelLearner | None  # the deep world model's learner (world_model "deep")
+    buffer: ReplayBuffer
+    rng: np.random.Generator  # exploration: random actions and noise
+    progress: dict[str, Any]  # episode, global_step, rows (and rng at checkpoints)
+    writer: Any  # tensorboard SummaryWriter of out / "tb"
+    bar: Any  # tqdm progress bar over episodes
+    obs_fields: dict[str, Field]  # the replay's observation fields
+    low: np.ndarray  # [2] action box (m/s, rad/s)
+    high: np.ndarray
+    deep_filter: bool = False  # the layer filters with the deep world model now
+
+
+@dataclass
+class _Episode:
+    """Per-episode accumulators of ``n`` robots (:func:`_run_episode`)."""
+
+    noise: float  # std of the exploration noise (normalised action units)
+    active: np.ndarray  # [n] bool: robots neither arrived nor collided yet
+    slots: np.ndarray  # [n] replay slots of the robots' current observations
+    returns: np.ndarray  # [n] summed reward
+    r_c_sum: np.ndarray  # [n] summed CBF reward
+    interventions: int = 0  # filter interventions on active robots
+    times: dict[str, float] = field(
+        default_factory=lambda: dict.fromkeys(
+            ("env_s", "filter_s", "policy_s", "update_s", "world_s"), 0.0
+        )
+    )  # s per phase, summed over steps
+    world_losses: list[float] = field(default_factory=list)
+    steps: int = 0
+
+
 def train(config: TrainConfig) -> dict[str, Any]:
     """Run (or resume) one training run; returns the final progress record.
 
@@ -531,14 +587,25 @@ def train(config: TrainConfig) -> dict[str, Any]:
     are built and a checkpoint in the run directory is read before anything is written there,
     so a run that cannot start leaves no ``config.json`` or ``tb/`` behind.
     """
+    run = _start_run(config)
+    while run.progress["episode"] < config.episodes:
+        row = _run_episode(run)
+        _end_episode(run, row)
+    run.bar.close()
+    run.writer.close()
+    return run.progress
+
+
+def _start_run(config: TrainConfig) -> _Run:
+    """Seed torch, build the env, agent and world-model learner, resume from the run
+    directory's checkpoint when there is one (else a fresh buffer and rng), then write
+    ``config.json`` and open the tensorboard writer and the progress bar."""
     torch.set_num_threads(config.threads)
     torch.set_flush_denormal(True)  # denormal Adam moments slow every op ~100x on this CPU
     torch.manual_seed(config.seed)
     out = run_dir(config)
     env = prepare_env(config)
-    filtered = config.method in FILTERED
     bounds = ActionBounds()
-    low, high = bounds.low, bounds.high
     agent = TD3(Actor(config.net), TwinCritic(config.net), config.td3, seed=config.seed)
     obs_fields = replay_obs_fields(config.net)
     transition_fields = {
@@ -563,117 +630,149 @@ def train(config: TrainConfig) -> dict[str, Any]:
     writer = SummaryWriter(out / "tb", purge_step=progress["global_step"])  # x axis: env steps
     bar = tqdm(total=config.episodes, initial=progress["episode"], disable=not config.progress,
                desc=f"{config.method} seed {config.seed}")  # fmt: skip
+    return _Run(config, out, env, agent, world, buffer, rng, progress, writer, bar, obs_fields,
+                bounds.low, bounds.high)  # fmt: skip
 
-    deep_filter = False
-    while progress["episode"] < config.episodes:
-        episode = progress["episode"]
-        if world is not None and not deep_filter and episode >= config.deep_from_episode:
-            env.layer = make_layer(config.layer, config.filter, DeepWorldModel(world.net))
-            deep_filter = True
-        noise = config.exploration_noise * config.noise_decay ** max(
-            0, episode - config.noise_decay_after
-        )
-        obs, info = env.reset(seed=config.seed * 100_000 + episode)
-        n = np.asarray(obs["velocity"]).shape[0]
-        active = np.ones(n, dtype=bool)
-        state = network_inputs(obs, config.net)
-        slots = buffer.start(state)
-        returns, r_c_sum, interventions = np.zeros(n), np.zeros(n), 0
-        times = dict.fromkeys(("env_s", "filter_s", "policy_s", "update_s", "world_s"), 0.0)
-        world_losses: list[float] = []
-        steps = 0
-        while steps < config.max_episode_steps:
-            steps += 1
-            t0 = time.perf_counter()
-            if progress["global_step"] < config.random_steps:
-                nominal = rng.uniform(-1.0, 1.0, (n, 2))
-            else:
-                nominal = agent.act(to_tensors(state))
-                nominal = np.clip(nominal + rng.normal(0.0, noise, (n, 2)), -1.0, 1.0)
-            t1 = time.perf_counter()
-            if world is not None:
-                core = env.unwrapped.core
-                poses = core.positions.copy(), core.headings.copy()
-            next_obs, _, terminated, truncated, info = env.step(scale_action(nominal, low, high))
-            t2 = time.perf_counter()
-            if filtered:
-                executed = normalise_action(info["cbf_action"], low, high)
-                r_c = np.asarray(info["cbf_r_c"], dtype=np.float64)
-                filter_s = float(env.last_result.filter_time_s)
-                interventions += int(np.asarray(info["cbf_interventions"])[active].sum())
-            else:
-                executed, r_c, filter_s = nominal, np.zeros(n), 0.0
-            reward = np.asarray(info["robot_reward"], dtype=np.float64)
-            if config.method == "rl_cbf_joint":
-                reward = reward + config.r_c_weight * r_c
-            done = (np.asarray(info["arrived"]) | np.asarray(info["collided"])) & active
-            next_state = network_inputs(next_obs, config.net)
-            slots[active] = buffer.add(
-                slots[active], {k: v[active] for k, v in next_state.items()},
-                nominal=nominal[active], executed=executed[active], reward=reward[active],
-                done=done[active].astype(np.float64),
-            )  # fmt: skip
-            returns += np.where(active, reward, 0.0)
-            r_c_sum += np.where(active, r_c, 0.0)
-            t3 = time.perf_counter()
-            if world is not None:
-                target = next_scan_in_frame(core, *poses)
-                world.add(obs["costmap"][active], obs["velocity"][active], target[active])
-                if progress["global_step"] % config.world_update_every == 0:
-                    world_losses.append(world.update())
-            t_world = time.perf_counter()
-            active &= ~done
-            obs, state = next_obs, next_state
-            progress["global_step"] += 1
-            if (
-                progress["global_step"] > config.random_steps
-                and progress["global_step"] % config.update_every == 0
-            ):
-                batch = to_tensors(buffer.sample(config.batch_size))
-                obs_b = {k: batch[f"obs/{k}"] for k in obs_fields}
-                next_b = {k: batch[f"next_obs/{k}"] for k in obs_fields}
-                metrics = agent.update(obs_b, batch[config.critic_action], batch["reward"],
-                                       next_b, batch["done"])  # fmt: skip
-                if agent.updates % 100 == 0:
-                    for key, value in metrics.items():
-                        writer.add_scalar(f"train/{key}", value, progress["global_step"])
-            t4 = time.perf_counter()
-            times["policy_s"] += t1 - t0
-            times["env_s"] += t2 - t1 - filter_s
-            times["filter_s"] += filter_s
-            times["world_s"] += t_world - t3
-            times["update_s"] += t4 - t_world
-            if terminated or truncated or not active.any():
-                break
-        arrived, collided = np.asarray(info["arrived"]), np.asarray(info["collided"])
-        row = {
-            "episode": episode, "steps": steps, "global_step": progress["global_step"],
-            "success": float(arrived.mean()), "collision": float(collided.mean()),
-            "timeout": float((~arrived & ~collided).mean()), "mean_return": float(returns.mean()),
-            "mean_r_c": float(r_c_sum.mean()), "interventions": interventions, "noise": noise,
-            "world_model": "deep" if deep_filter else "quasi_static",
-            "world_loss": float(np.mean(world_losses)) if world_losses else "",
-            **{k: round(v, 4) for k, v in times.items()},
-        }  # fmt: skip
-        progress["rows"].append(row)
-        for key in ("success", "collision", "mean_return", "mean_r_c", "steps"):
-            writer.add_scalar(f"episode/{key}", row[key], progress["global_step"])
-        progress["episode"] = episode + 1
-        write_text_atomic(out / "episodes.csv", episodes_csv(progress["rows"]))
-        if progress["episode"] % config.checkpoint_every == 0 or (
-            progress["episode"] == config.episodes
-        ):
-            progress["rng"] = rng.bit_generator.state
-            save_checkpoint(out, agent, buffer, progress, world)
-            save_policy(out / "policy.pt", agent, config, progress)
-            if world is not None:  # the filter's model at evaluation (policy_method)
-                meta = {"trained_alongside": config.method, "episodes": progress["episode"]}
-                save_world_model(out / "world_model.pt", world.net, meta)
-        bar.update(1)
-        bar.set_postfix(success=f"{row['success']:.2f}", collision=f"{row['collision']:.2f}")
-    bar.close()
-    writer.close()
-    return progress
+
+def _run_episode(run: _Run) -> dict[str, Any]:
+    """One episode of the run (the layer switched to the deep world model from
+    ``deep_from_episode`` on): steps until every robot is done, the env ends it or
+    ``max_episode_steps``; returns its ``episodes.csv`` row."""
+    config, env, episode = run.config, run.env, run.progress["episode"]
+    if run.world is not None and not run.deep_filter and episode >= config.deep_from_episode:
+        env.layer = make_layer(config.layer, config.filter, DeepWorldModel(run.world.net))
+        run.deep_filter = True
+    noise = config.exploration_noise * config.noise_decay ** max(
+        0, episode - config.noise_decay_after
+    )
+    obs, info = env.reset(seed=config.seed * 100_000 + episode)
+    n = np.asarray(obs["velocity"]).shape[0]
+    state = network_inputs(obs, config.net)
+    ep = _Episode(noise, np.ones(n, dtype=bool), run.buffer.start(state), np.zeros(n), np.zeros(n))
+    while ep.steps < config.max_episode_steps:
+        ep.steps += 1
+        obs, state, info, finished = _step(run, ep, obs, state)
+        if finished:
+            break
+    arrived, collided = np.asarray(info["arrived"]), np.asarray(info["collided"])
+    return {
+        "episode": episode, "steps": ep.steps, "global_step": run.progress["global_step"],
+        "success": float(arrived.mean()), "collision": float(collided.mean()),
+        "timeout": float((~arrived & ~collided).mean()), "mean_return": float(ep.returns.mean()),
+        "mean_r_c": float(ep.r_c_sum.mean()), "interventions": ep.interventions, "noise": noise,
+        "world_model": "deep" if run.deep_filter else "quasi_static",
+        "world_loss": float(np.mean(ep.world_losses)) if ep.world_losses else "",
+        **{k: round(v, 4) for k, v in ep.times.items()},
+    }  # fmt: skip
+
+
+def _step(
+    run: _Run, ep: _Episode, obs: dict[str, Any], state: dict[str, np.ndarray]
+) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any], bool]:
+    """One env step of every robot: act (random for ``random_steps``, else the actor plus
+    noise), step the env, store the active robots' transitions, feed the world-model learner,
+    maybe update TD3; returns the next observation, network inputs, info and whether the
+    episode ends (accumulators and times on ``ep``)."""
+    config, env = run.config, run.env
+    n = ep.active.shape[0]
+    t0 = time.perf_counter()
+    if run.progress["global_step"] < config.random_steps:
+        nominal = run.rng.uniform(-1.0, 1.0, (n, 2))
+    else:
+        nominal = run.agent.act(to_tensors(state))
+        nominal = np.clip(nominal + run.rng.normal(0.0, ep.noise, (n, 2)), -1.0, 1.0)
+    t1 = time.perf_counter()
+    if run.world is not None:
+        core = env.unwrapped.core
+        poses = core.positions.copy(), core.headings.copy()
+    next_obs, _, terminated, truncated, info = env.step(scale_action(nominal, run.low, run.high))
+    t2 = time.perf_counter()
+    executed, r_c, filter_s = _filter_outputs(run, ep, info, nominal)
+    reward = np.asarray(info["robot_reward"], dtype=np.float64)
+    if config.method == "rl_cbf_joint":
+        reward = reward + config.r_c_weight * r_c
+    active = ep.active
+    done = (np.asarray(info["arrived"]) | np.asarray(info["collided"])) & active
+    next_state = network_inputs(next_obs, config.net)
+    ep.slots[active] = run.buffer.add(
+        ep.slots[active], {k: v[active] for k, v in next_state.items()},
+        nominal=nominal[active], executed=executed[active], reward=reward[active],
+        done=done[active].astype(np.float64),
+    )  # fmt: skip
+    ep.returns += np.where(active, reward, 0.0)
+    ep.r_c_sum += np.where(active, r_c, 0.0)
+    t3 = time.perf_counter()
+    if run.world is not None:
+        target = next_scan_in_frame(core, *poses)
+        run.world.add(obs["costmap"][active], obs["velocity"][active], target[active])
+        if run.progress["global_step"] % config.world_update_every == 0:
+            ep.world_losses.append(run.world.update())
+    t_world = time.perf_counter()
+    active &= ~done
+    run.progress["global_step"] += 1
+    _maybe_update(run)
+    t4 = time.perf_counter()
+    times = ep.times
+    times["policy_s"] += t1 - t0
+    times["env_s"] += t2 - t1 - filter_s
+    times["filter_s"] += filter_s
+    times["world_s"] += t_world - t3
+    times["update_s"] += t4 - t_world
+    return next_obs, next_state, info, terminated or truncated or not active.any()
+
+
+def _filter_outputs(
+    run: _Run, ep: _Episode, info: dict[str, Any], nominal: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The executed action ``[n, 2]`` (normalised), ``r_c [n]`` and the filter's wall time (s)
+    of a step: the filter's for the filtered methods (their interventions counted on ``ep``),
+    else the nominal action, 0 and 0."""
+    if run.config.method not in FILTERED:
+        return nominal, np.zeros(nominal.shape[0]), 0.0
+    executed = normalise_action(info["cbf_action"], run.low, run.high)
+    r_c = np.asarray(info["cbf_r_c"], dtype=np.float64)
+    filter_s = float(run.env.last_result.filter_time_s)
+    ep.interventions += int(np.asarray(info["cbf_interventions"])[ep.active].sum())
+    return executed, r_c, filter_s
+
+
+def _maybe_update(run: _Run) -> None:
+    """One TD3 update on a sampled batch every ``update_every`` env steps after
+    ``random_steps`` (its metrics logged every 100 updates)."""
+    config, step = run.config, run.progress["global_step"]
+    if step <= config.random_steps or step % config.update_every != 0:
+        return
+    batch = to_tensors(run.buffer.sample(config.batch_size))
+    obs_b = {k: batch[f"obs/{k}"] for k in run.obs_fields}
+    next_b = {k: batch[f"next_obs/{k}"] for k in run.obs_fields}
+    metrics = run.agent.update(obs_b, batch[config.critic_action], batch["reward"], next_b,
+                               batch["done"])  # fmt: skip
+    if run.agent.updates % 100 == 0:
+        for key, value in metrics.items():
+            run.writer.add_scalar(f"train/{key}", value, step)
+
+
+def _end_episode(run: _Run, row: dict[str, Any]) -> None:
+    """Record an episode's ``row`` (progress, tensorboard, ``episodes.csv``), and every
+    ``checkpoint_every`` episodes and at the last one save the checkpoint, the policy and
+    (deep world model) the world model."""
+    config, progress, out = run.config, run.progress, run.out
+    progress["rows"].append(row)
+    for key in ("success", "collision", "mean_return", "mean_r_c", "steps"):
+        run.writer.add_scalar(f"episode/{key}", row[key], progress["global_step"])
+    progress["episode"] = row["episode"] + 1
+    write_text_atomic(out / "episodes.csv", episodes_csv(progress["rows"]))
+    if progress["episode"] % config.checkpoint_every == 0 or (
+        progress["episode"] == config.episodes
+    ):
+        progress["rng"] = run.rng.bit_generator.state
+        save_checkpoint(out, run.agent, run.buffer, progress, run.world)
+        save_policy(out / "policy.pt", run.agent, config, progress)
+        if run.world is not None:  # the filter's model at evaluation (policy_method)
+            meta = {"trained_alongside": config.method, "episodes": progress["episode"]}
+            save_world_model(out / "world_model.pt", run.world.net, meta)
+    run.bar.update(1)
+    run.bar.set_postfix(success=f"{row['success']:.2f}", collision=f"{row['collision']:.2f}")
 
 
 class _ParsedTrainConfig(TrainConfig):

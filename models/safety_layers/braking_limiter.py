@@ -48,6 +48,7 @@ import numpy as np
 
 from cbfqp.actions import ActionBounds
 from cbfqp.grid import GridSpec
+from cbfqp.specs import Choice, Instance, Interval, Real, Spec, validate_fields
 from models.safety_layers.common import (
     MAX_RANGE,
     POINT_SOURCES,
@@ -112,17 +113,7 @@ class BrakingLimiterConfig:
     bounds: ActionBounds = field(default_factory=ActionBounds)
 
     def __post_init__(self) -> None:
-        positive = ("lin_vel", "ang_vel", "lin_acc", "ang_acc", "dt", "freq", "footprint_radius")
-        for name in positive:
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value}")
-        for name in ("d_margin", "yaw_margin", "d_escape", "yaw_escape"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value}")
-        if self.source not in POINT_SOURCES:
-            raise ValueError(f"source must be one of {POINT_SOURCES}, got {self.source!r}")
+        validate_fields(self, _LIMITER_SPECS)
 
     @property
     def horizon_s(self) -> float:
@@ -139,6 +130,35 @@ class BrakingLimiterConfig:
     def delay_s(self) -> float:
         """Reaction delay ``1 / freq + dt`` (s) the braking distance allows for."""
         return 1.0 / self.freq + self.dt
+
+
+def _positive(unit: str) -> Real:
+    return Real(Interval(0.0, low_open=True, unit=unit))
+
+
+def _nonnegative(unit: str) -> Real:
+    return Real(Interval(0.0, unit=unit))
+
+
+_LIMITER_SPECS: Mapping[str, Spec] = {
+    "lin_vel": _positive("m/s"),
+    "ang_vel": _positive("rad/s"),
+    "lin_acc": _positive("m/s^2"),
+    "ang_acc": _positive("rad/s^2"),
+    "dt": _positive("s"),
+    "freq": _positive("Hz"),
+    "d_margin": _nonnegative("m"),
+    "yaw_margin": _nonnegative("rad"),
+    "d_escape": _nonnegative("m"),
+    "yaw_escape": _nonnegative("rad"),
+    "footprint_radius": _positive("m"),
+    "yaw_term": Instance(bool),
+    "source": Choice(POINT_SOURCES),
+    "max_range": _positive("m"),
+    "grid": Instance(GridSpec),
+    "bounds": Instance(ActionBounds),
+}
+"""The check of each :class:`BrakingLimiterConfig` field (:mod:`cbfqp.specs`)."""
 
 
 def braking_ratio(

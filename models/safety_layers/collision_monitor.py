@@ -41,6 +41,17 @@ import numpy as np
 
 from cbfqp.actions import ActionBounds
 from cbfqp.grid import GridSpec
+from cbfqp.specs import (
+    Choice,
+    Instance,
+    Int,
+    Interval,
+    Real,
+    RealTuple,
+    Spec,
+    Tuple,
+    validate_fields,
+)
 from models.safety_layers.common import (
     MAX_RANGE,
     POINT_SOURCES,
@@ -100,26 +111,10 @@ class Zone:
     simulation_time_step: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.action_type not in ("stop", "slowdown", "approach"):
+        validate_fields(self, _ZONE_SPECS)
+        if self.shape == "polygon" and len(self.vertices) < 3:
             raise ValueError(
-                f"zone {self.name!r}: action_type must be stop, slowdown or approach, "
-                f"got {self.action_type!r}"
-            )
-        if self.shape == "circle":
-            if not (np.isfinite(self.radius) and self.radius > 0):
-                raise ValueError(f"zone {self.name!r}: radius must be > 0 m, got {self.radius}")
-        elif self.shape == "polygon":
-            if len(self.vertices) < 3 or not np.isfinite(np.asarray(self.vertices)).all():
-                raise ValueError(f"zone {self.name!r}: a polygon needs >= 3 finite vertices")
-        else:
-            raise ValueError(f"zone {self.name!r}: shape must be circle or polygon")
-        if self.min_points < 1:
-            raise ValueError(f"zone {self.name!r}: min_points must be >= 1")
-        if not 0.0 <= self.slowdown_ratio <= 1.0:
-            raise ValueError(f"zone {self.name!r}: slowdown_ratio must be in [0, 1]")
-        if not (self.simulation_time_step > 0 and self.time_before_collision > 0):
-            raise ValueError(
-                f"zone {self.name!r}: time_before_collision and simulation_time_step must be > 0 s"
+                f"Zone.vertices must be at least 3 points for a polygon, got {self.vertices!r}"
             )
 
     def contains(self, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
@@ -132,6 +127,21 @@ class Zone:
     def steps(self) -> int:
         """Approach rollout steps: ``floor(time_before_collision / simulation_time_step) + 1``."""
         return int(np.floor(self.time_before_collision / self.simulation_time_step + 1e-9)) + 1
+
+
+_ZONE_SPECS: Mapping[str, Spec] = {
+    "name": Choice(),
+    "action_type": Choice(("stop", "slowdown", "approach")),
+    "shape": Choice(("circle", "polygon")),
+    "radius": Real(Interval(0.0, low_open=True, unit="m")),
+    "vertices": Tuple(RealTuple(Interval(unit="m"), length=2)),
+    "min_points": Int(Interval(1)),
+    "slowdown_ratio": Real(Interval(0.0, 1.0)),
+    "time_before_collision": Real(Interval(0.0, low_open=True, unit="s")),
+    "simulation_time_step": Real(Interval(0.0, low_open=True, unit="s")),
+}
+"""The check of each :class:`Zone` field (:mod:`cbfqp.specs`; the vertices as tuples of
+floats); a polygon has at least 3 vertices too."""
 
 
 def bringup_approach(
@@ -192,19 +202,27 @@ class CollisionMonitorConfig:
     bounds: ActionBounds = field(default_factory=ActionBounds)
 
     def __post_init__(self) -> None:
-        if not self.zones:
-            raise ValueError("CollisionMonitorConfig needs at least one zone")
-        if self.source not in POINT_SOURCES:
-            raise ValueError(f"source must be one of {POINT_SOURCES}, got {self.source!r}")
+        validate_fields(self, _MONITOR_SPECS)
         names = [z.name for z in self.zones]
         if len(set(names)) != len(names):
-            raise ValueError(f"zone names must be unique, got {names}")
+            raise ValueError(f"CollisionMonitorConfig.zones must have unique names, got {names}")
 
     @classmethod
     def with_stop_and_slowdown(cls, **kwargs: Any) -> CollisionMonitorConfig:
         """The bring-up approach zone plus the package's example ``PolygonStop`` and
         ``PolygonSlow`` (:func:`package_stop`, :func:`package_slowdown`)."""
         return cls(zones=(package_stop(), package_slowdown(), bringup_approach()), **kwargs)
+
+
+_MONITOR_SPECS: Mapping[str, Spec] = {
+    "zones": Tuple(Instance(Zone), min_length=1),
+    "source": Choice(POINT_SOURCES),
+    "max_range": Real(Interval(0.0, low_open=True, unit="m")),
+    "grid": Instance(GridSpec),
+    "bounds": Instance(ActionBounds),
+}
+"""The check of each :class:`CollisionMonitorConfig` field (:mod:`cbfqp.specs`); the zones'
+names are unique too."""
 
 
 def _reach(zone: Zone) -> float:

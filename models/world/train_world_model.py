@@ -129,27 +129,41 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
-
-    # data
     train = load_shards(cfg.data)
     val = load_shards(cfg.val_data) if cfg.val_data else None
-    n_train = len(train["velocity"])
-
-    # network + optimiser (or resume)
     torch.manual_seed(cfg.seed)
+    net, opt, sched, start = _network(cfg, train["costmap"].shape, out / "last.pt")
+    metrics = _train_loop(cfg, net, opt, sched, start, train, val, out)
+    # final checkpoint
+    net.eval()
+    meta = {
+        "train_config": dataclasses.asdict(cfg),
+        "metrics": metrics,
+        "train_samples": len(train["velocity"]),
+        "scenarios": [str(s) for s in train["scenario_names"]],
+    }
+    save_checkpoint(out / "final.pt", net, meta)
+    if cfg.export:
+        save_checkpoint(cfg.export, net, meta)
+    print(json.dumps(metrics))
+    return 0
+
+
+def _network(
+    cfg: TrainConfig, shape: tuple[int, ...], last: Path
+) -> tuple[WorldNet, torch.optim.Adam, torch.optim.lr_scheduler.CosineAnnealingLR, int]:
+    """The network for costmaps of ``shape`` ``[T, K, H, W]``, its Adam optimiser and cosine
+    schedule, and the first step: resumed from the checkpoint ``last`` when it exists (else
+    step 0), in training mode."""
     net = WorldNet(
         NetConfig(
-            variant=cfg.variant,
-            frames=train["costmap"].shape[1],
-            height=train["costmap"].shape[2],
-            width=train["costmap"].shape[3],
+            variant=cfg.variant, frames=shape[1], height=shape[2], width=shape[3],
             channels=cfg.channels,
         )
-    )
+    )  # fmt: skip
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.steps)
     start = 0
-    last = out / "last.pt"
     if last.exists():
         net, blob = load_checkpoint(last)
         opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -159,8 +173,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         start = int(blob["extra"]["step"])
         print(f"resuming {last} at step {start}")
     net.train()
+    return net, opt, sched, start
 
-    # loop
+
+def _train_loop(
+    cfg: TrainConfig,
+    net: WorldNet,
+    opt: torch.optim.Adam,
+    sched: torch.optim.lr_scheduler.CosineAnnealingLR,
+    start: int,
+    train: dict[str, np.ndarray],
+    val: dict[str, np.ndarray] | None,
+    out: Path,
+) -> dict[str, float]:
+    """Steps ``start .. cfg.steps - 1`` on seeded batches of ``train``; every ``eval_every``
+    steps and at the last one the metrics (validation on ``val`` when given) go to
+    ``out/log.jsonl`` and the resumable checkpoint ``out/last.pt``. Returns the last metrics."""
+    n_train = len(train["velocity"])
     metrics: dict[str, float] = {}
     t0 = time.time()
     log = open(out / "log.jsonl", "a")  # noqa: SIM115 (kept open for the whole run)
@@ -184,22 +213,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "scheduler": sched.state_dict(),
                 "step": step + 1,
             }
-            save_checkpoint(last, net, {"metrics": metrics}, extra=extra)
+            save_checkpoint(out / "last.pt", net, {"metrics": metrics}, extra=extra)
     log.close()
-
-    # final checkpoint
-    net.eval()
-    meta = {
-        "train_config": dataclasses.asdict(cfg),
-        "metrics": metrics,
-        "train_samples": n_train,
-        "scenarios": [str(s) for s in train["scenario_names"]],
-    }
-    save_checkpoint(out / "final.pt", net, meta)
-    if cfg.export:
-        save_checkpoint(cfg.export, net, meta)
-    print(json.dumps(metrics))
-    return 0
+    return metrics
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import functools
 import json
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -69,6 +70,7 @@ from torch.nn import functional as F
 
 from cbfqp.barrier import CostmapBarrier, required_next
 from cbfqp.config import FilterConfig
+from cbfqp.specs import Choice, Int, Interval, Spec, validate_fields
 from cbfqp.world_model import (
     BarrierPrediction,
     CellPrediction,
@@ -104,6 +106,7 @@ class NetConfig:
     variant: ``"a"`` action is a network input (+ next-velocity head), ``"b"`` action-free.
     frames: K, stacked maps per observation.  height / width: grid cells.
     channels: base conv width (encoders c, fused 2c).
+    A ValueError names a field out of range: ``NetConfig.frames must be an integer >= 2, got 1``.
     """
 
     variant: str = "b"
@@ -113,10 +116,22 @@ class NetConfig:
     channels: int = 8
 
     def __post_init__(self) -> None:
-        if self.variant not in ("a", "b"):
-            raise ValueError(f"NetConfig.variant must be 'a' or 'b', got {self.variant!r}")
-        if self.frames < 2 or self.channels < 1 or self.height % 2 or self.width % 2:
-            raise ValueError(f"NetConfig: need frames >= 2, channels >= 1, even grid: {self}")
+        validate_fields(self, _NET_SPECS)
+        for name in ("height", "width"):
+            side = getattr(self, name)
+            if side % 2:
+                raise ValueError(f"NetConfig.{name} must be an even integer >= 2 cells, got {side}")
+
+
+_NET_SPECS: Mapping[str, Spec] = {
+    "variant": Choice(("a", "b")),
+    "frames": Int(Interval(2)),
+    "height": Int(Interval(2, unit="cells")),
+    "width": Int(Interval(2, unit="cells")),
+    "channels": Int(Interval(1)),
+}
+"""The check of each :class:`NetConfig` field (:mod:`cbfqp.specs`); the grid's sides are even
+too (the head's 2 x 2 blocks)."""
 
 
 class WorldNet(nn.Module):

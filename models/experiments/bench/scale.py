@@ -42,6 +42,7 @@ where ``env_step_ms``, ``filter_ms`` and ``total_ms`` are medians (ms per step).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -79,8 +80,6 @@ def bench_scenario(
     from models.policies import GoToGoalPolicy
 
     env = envs.MultiRobotNavGymEnv(scenario)
-    policy = GoToGoalPolicy()
-    flt = SafetyFilter()
     resets: list[float] = []
 
     def reset() -> dict[str, np.ndarray]:
@@ -93,6 +92,35 @@ def bench_scenario(
 
     obs = reset()
     num_robots = int(obs["goal"].shape[0])
+    times, changed = _timed_steps(env, obs, reset, steps, warmup, GoToGoalPolicy(), SafetyFilter())
+    renders, renders_cpu = [], []
+    for _ in range(render_frames):
+        start, cpu = time.perf_counter(), time.process_time()
+        render_frame(env.unwrapped.core, show_lidar=True, show_trajectories=True)
+        renders.append(time.perf_counter() - start)
+        renders_cpu.append(time.process_time() - cpu)
+    env.close()
+    out = _step_summary(times, num_robots, steps)
+    out["intervened"] = changed / max(steps * num_robots, 1)
+    out["reset_ms"] = _median_p90(resets)[0]
+    out["render_ms"] = _median_p90(renders)[0] if renders else None
+    out["render_cpu_ms"] = _median_p90(renders_cpu)[0] if renders else None
+    return out
+
+
+def _timed_steps(
+    env: Any,
+    obs: dict[str, np.ndarray],
+    reset: Callable[[], dict[str, np.ndarray]],
+    steps: int,
+    warmup: int,
+    policy: Any,
+    flt: Any,
+) -> tuple[dict[str, list[float]], int]:
+    """``warmup + steps`` steps of ``env`` from ``obs``, the ``policy``'s actions through the
+    filter ``flt`` (``reset()`` at an episode's end): the wall and CPU times (s) of the last
+    ``steps`` by phase (``filter``, ``env_step``, ``total``; ``*_cpu``), and how many of their
+    robot-steps the filter changed."""
     times: dict[str, list[float]] = {
         f"{name}{clock}": [] for name in ("env_step", "filter", "total") for clock in ("", "_cpu")
     }
@@ -115,13 +143,12 @@ def bench_scenario(
             changed += int(np.sum(result.intervened))
         if terminated or truncated:
             obs = reset()
-    renders, renders_cpu = [], []
-    for _ in range(render_frames):
-        start, cpu = time.perf_counter(), time.process_time()
-        render_frame(env.unwrapped.core, show_lidar=True, show_trajectories=True)
-        renders.append(time.perf_counter() - start)
-        renders_cpu.append(time.process_time() - cpu)
-    env.close()
+    return times, changed
+
+
+def _step_summary(times: dict[str, list[float]], num_robots: int, steps: int) -> dict[str, Any]:
+    """``num_robots``, ``steps``, the median (and p90, wall clock) of each phase's ``times``
+    (ms) and the per-robot medians (us)."""
     out: dict[str, Any] = {"num_robots": num_robots, "steps": steps}
     for name, values in times.items():
         median, p90 = _median_p90(values)
@@ -132,10 +159,6 @@ def bench_scenario(
         key = "env_step_ms" if name == "env" else f"{name}_ms"
         out[f"{name}_us_per_robot"] = out[key] * 1e3 / num_robots
     out["total_cpu_us_per_robot"] = out["total_cpu_ms"] * 1e3 / num_robots
-    out["intervened"] = changed / max(steps * num_robots, 1)
-    out["reset_ms"] = _median_p90(resets)[0]
-    out["render_ms"] = _median_p90(renders)[0] if renders else None
-    out["render_cpu_ms"] = _median_p90(renders_cpu)[0] if renders else None
     return out
 
 

@@ -8,17 +8,30 @@ Folders: a (method, seed) runs in ``<runs>/<method>/<scenario>/seed<k>``
 ``<results>/<method>/<scenario>/seed<k>`` (:meth:`Table1Config.result_dir`, tracked), where
 ``<scenario>`` is the training scenario's :func:`scenario_label`.
 
-Standard library at import time, plus the constants of :mod:`models.experiments.cli` and
-:mod:`models.rl.train`.
+Standard library at import time, plus :mod:`cbfqp.specs` (the field checks) and the constants
+of :mod:`models.experiments.cli` and :mod:`models.rl.train`.
 """
 
 from __future__ import annotations
 
-import math
+import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from cbfqp.specs import (
+    Choice,
+    Instance,
+    Int,
+    Interval,
+    IntTuple,
+    Names,
+    Optional,
+    Real,
+    Spec,
+    validate_fields,
+)
 from models.experiments.protocol import DEFAULT_SCENARIOS, EVALUATE_OUT
 from models.rl.train import METHODS as TRAINING_METHODS
 from models.rl.train import MethodName
@@ -86,9 +99,11 @@ class Table1Config:
     option: ``--methods rl rl_cbf_joint``, ``--eval-seeds 20``, ...).
 
     Raises:
-        ValueError: a repeated method or seed, two evaluation scenarios with one label, a
-            count below 1 (``episodes``, ``eval_seeds``, ``threads``, ``smooth``), negative
-            ``workers``, or a reward / penalty weight that is negative or not finite.
+        ValueError: a field out of range (``_TABLE1_SPECS``, :mod:`cbfqp.specs`;
+            ``Table1Config.<field> must be ..., got ...``): a count below 1 (``episodes``,
+            ``eval_seeds``, ``threads``, ``smooth``), negative ``workers``, or a reward /
+            penalty weight that is negative or not finite; a repeated method or seed, or two
+            evaluation scenarios with one label.
     """
 
     methods: tuple[MethodName, ...] = METHOD_NAMES
@@ -155,30 +170,24 @@ class Table1Config:
     """show a progress bar over the jobs"""
 
     def __post_init__(self) -> None:
-        self.methods = tuple(self.methods)
-        self.seeds = tuple(int(s) for s in self.seeds)
-        self.eval_scenarios = tuple(str(s) for s in self.eval_scenarios)
+        if isinstance(self.eval_scenarios, tuple | list):  # TOML paths given as Path: str
+            self.eval_scenarios = tuple(
+                os.fspath(s) if isinstance(s, os.PathLike) else s for s in self.eval_scenarios
+            )
         self.runs, self.results = Path(self.runs), Path(self.results)
         if self.baselines is not None:
             self.baselines = Path(self.baselines)
-        self._validate()
-
-    def _validate(self) -> None:
-        for name, values in (("methods", self.methods), ("seeds", self.seeds)):
+        validate_fields(self, _TABLE1_SPECS)
+        for name in ("methods", "seeds"):
+            values = getattr(self, name)
             if len(set(values)) != len(values):
-                raise ValueError(f"{name} {values} repeats an entry")
+                raise ValueError(f"Table1Config.{name} must not repeat an entry, got {values}")
         labels = [scenario_label(s) for s in self.eval_scenarios]
         if len(set(labels)) != len(labels):
-            raise ValueError(f"eval scenarios {self.eval_scenarios} share a name: {labels}")
-        for name in ("episodes", "eval_seeds", "threads", "smooth"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.workers < 0:
-            raise ValueError(f"workers must be >= 0, got {self.workers}")
-        for name in ("pre_activation_weight", "r_c_weight", "joint_proximity_weight"):
-            weight = getattr(self, name)
-            if weight is not None and not 0.0 <= weight < math.inf:
-                raise ValueError(f"{name} must be finite and >= 0, got {weight}")
+            raise ValueError(
+                f"Table1Config.eval_scenarios must have distinct names, got "
+                f"{self.eval_scenarios} (names {labels})"
+            )
 
     @property
     def eval_seed_list(self) -> list[int]:
@@ -209,3 +218,39 @@ class Table1Config:
     def result_dir(self, method: str, seed: int) -> Path:
         """The tracked results folder of the (method, seed) run."""
         return self.results / method / self.scenario_label / f"seed{seed}"
+
+
+_COUNT = Int(Interval(1))
+_OVERRIDE_COUNT = Optional(Int(Interval(1)))
+_WEIGHT = Optional(Real(Interval(0.0)))
+_TABLE1_SPECS: Mapping[str, Spec] = {
+    "methods": Names(),
+    "seeds": IntTuple(Interval(0)),
+    "scenario": Choice(),
+    "episodes": _COUNT,
+    "eval_scenarios": Names(),
+    "eval_seeds": _COUNT,
+    "eval_time_limit_s": Optional(Real(Interval(0.0, low_open=True, unit="s"))),
+    "runs": Instance(Path),
+    "results": Instance(Path),
+    "baselines": Optional(Instance(Path)),
+    "baseline_methods": Optional(Names()),
+    "workers": Int(Interval(0)),
+    "ray": Optional(Choice()),
+    "threads": _COUNT,
+    "max_episode_steps": _OVERRIDE_COUNT,
+    "random_steps": Optional(Int(Interval(0))),
+    "batch_size": _OVERRIDE_COUNT,
+    "update_every": _OVERRIDE_COUNT,
+    "checkpoint_every": _OVERRIDE_COUNT,
+    "layer": Optional(Choice(("cascade", "single", "lean"))),
+    "critic_action": Optional(Choice(("nominal", "executed"))),
+    "pre_activation_weight": _WEIGHT,
+    "r_c_weight": _WEIGHT,
+    "joint_proximity_weight": _WEIGHT,
+    "smooth": _COUNT,
+    "report_only": Instance(bool),
+    "progress": Instance(bool),
+}
+"""The check of each :class:`Table1Config` field (the training overrides as
+:class:`models.rl.train.TrainConfig` checks them)."""
