@@ -5,7 +5,9 @@
 (:mod:`cbfqp.safety_layer`); :class:`SafetyFilter` is one, :class:`CascadeFilter` (filters in
 series) another. :mod:`cbfqp.presets` names the configurations (the paper's formulation, the
 cascade the evaluation runs as ``goal+cbf``, the lean one) and builds safety layers by name.
-Conventions (frames, units, array layouts) are in ``docs/conventions.md``.
+:class:`ObservationBuilder` builds the filter's observation from a real robot's LaserScan and
+odometry (:mod:`cbfqp.observation`). Conventions (frames, units, array layouts) are in
+``docs/conventions.md``.
 
 ``import cbfqp`` needs numpy and scipy; the filter's default solver chain needs qpsolvers,
 daqp, piqp and clarabel (``pip install cbfqp`` installs these alone). It never imports the
@@ -19,6 +21,7 @@ from cbfqp.barrier import CostmapBarrier, plot_barrier
 from cbfqp.cascade import CascadeFilter
 from cbfqp.config import FilterConfig
 from cbfqp.grid import GridSpec
+from cbfqp.observation import LidarMount, ObservationBuilder
 from cbfqp.safety_filter import FilterResult, SafetyFilter, filter
 from cbfqp.safety_layer import SafetyLayer, SafetyLayerResult
 from cbfqp.world_model import BarrierPrediction, QuasiStaticModel, WorldModel
@@ -31,6 +34,8 @@ __all__ = [
     "FilterConfig",
     "FilterResult",
     "GridSpec",
+    "LidarMount",
+    "ObservationBuilder",
     "QuasiStaticModel",
     "SafetyFilter",
     "SafetyLayer",

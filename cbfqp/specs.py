@@ -34,8 +34,8 @@ integer >= 1 cells, got 64.5``, ``Condition.distance_floor must be one of ('movi
 'off'), got 'some'``. Checks across fields (``r_max >= r_min``) stay in the class's
 ``__post_init__``, after :func:`validate_fields`, with messages in the same form.
 
-Only the standard library is imported: :mod:`envs` cannot use this module (it imports neither
-``cbfqp`` nor ``models``), so its configs keep their own checks.
+Only the standard library is imported. :mod:`envs` imports of ``cbfqp`` only the numpy-only
+grid and observation modules (and this one through them); its configs keep their own checks.
 """
 
 from __future__ import annotations

@@ -10,11 +10,18 @@ it, else 0.
 Stacking: every scan's returns are kept in the *world* frame and, at observation time, all K
 scans are re-projected into the robot's *current* frame (ego-motion compensation with the
 simulator's exact odometry), so a static obstacle keeps its cells across the K frames.
+
+Rasterising and stacking are :func:`cbfqp.observation.rasterize` and
+:func:`cbfqp.observation.stack_costmaps`, the code a real robot's observations go through
+(:class:`cbfqp.ObservationBuilder`): one implementation, so the two cannot drift.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from cbfqp.grid import GridSpec
+from cbfqp.observation import stack_costmaps
 
 
 def world_to_robot(points: np.ndarray, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
@@ -28,38 +35,6 @@ def world_to_robot(points: np.ndarray, positions: np.ndarray, headings: np.ndarr
     rx = points[..., 0] - positions[:, 0].reshape(-1, *extra)
     ry = points[..., 1] - positions[:, 1].reshape(-1, *extra)
     return np.stack([c * rx + s * ry, -s * rx + c * ry], axis=-1)
-
-
-def cell_indices(
-    x: np.ndarray, y: np.ndarray, height: int, width: int, resolution: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Cell indices ``(i, j)`` of robot-frame points and a mask of those inside the grid."""
-    i = np.floor(height / 2 - x / resolution).astype(np.int64)
-    j = np.floor(width / 2 - y / resolution).astype(np.int64)
-    inside = (i >= 0) & (i < height) & (j >= 0) & (j < width)
-    return i, j, inside
-
-
-def rasterize(
-    points: np.ndarray,
-    valid: np.ndarray,
-    height: int = 64,
-    width: int = 64,
-    resolution: float = 0.1,
-) -> np.ndarray:
-    """Occupancy grids [..., H, W] float32 from robot-frame points [..., P, 2] (m).
-
-    ``valid`` [..., P] marks the points that count (lidar returns below max range).
-    """
-    lead = points.shape[:-2]
-    i, j, inside = cell_indices(points[..., 0], points[..., 1], height, width, resolution)
-    keep = inside & valid
-    n_maps = int(np.prod(lead, dtype=np.int64))
-    grid = np.zeros(n_maps * height * width, dtype=np.float32)
-    base = (np.arange(n_maps, dtype=np.int64) * (height * width)).reshape(*lead, 1)
-    flat = base + i * width + j
-    grid[flat[keep]] = 1.0
-    return grid.reshape(*lead, height, width)
 
 
 class CostmapStack:
@@ -85,6 +60,7 @@ class CostmapStack:
         resolution: float = 0.1,
     ) -> None:
         self.k, self.height, self.width, self.resolution = k, height, width, resolution
+        self.grid = GridSpec(height, width, resolution)
         self.num_robots = num_robots
         self.ranges = np.zeros((num_robots, k, num_beams))
         self.frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -108,24 +84,11 @@ class CostmapStack:
 
     def costmaps(self, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
         """Stacked occupancy [N, K, H, W] float32, every frame in the current robot frame."""
-        h, w, res, n, k = self.height, self.width, self.resolution, self.num_robots, self.k
         x = np.concatenate([f[0] for f in self.frames])
         y = np.concatenate([f[1] for f in self.frames])
         robot = np.concatenate([f[2] for f in self.frames])
-        frame = np.repeat(np.arange(k), [len(f[2]) for f in self.frames])
-        # Robot-frame (px, py) = R(-heading) (p - position); the cell formula is affine in p:
-        # i = floor(h/2 - px/res) = floor(ax x + ay y + a0), j = floor(w/2 - py/res) likewise.
-        c, s = np.cos(headings) / res, np.sin(headings) / res
-        ox, oy = positions[:, 0], positions[:, 1]
-        ai = np.stack([-c, -s, h / 2 + c * ox + s * oy])[:, robot]
-        aj = np.stack([s, -c, w / 2 - s * ox + c * oy])[:, robot]
-        i = np.floor(ai[0] * x + ai[1] * y + ai[2]).astype(np.int64)
-        j = np.floor(aj[0] * x + aj[1] * y + aj[2]).astype(np.int64)
-        keep = (i.view(np.uint64) < h) & (j.view(np.uint64) < w)
-        flat = ((robot * k + frame) * h + i) * w + j
-        grid = np.zeros(n * k * h * w, dtype=np.float32)
-        grid[flat[keep]] = 1.0
-        return grid.reshape(n, k, h, w)
+        frame = np.repeat(np.arange(self.k), [len(f[2]) for f in self.frames])
+        return stack_costmaps(x, y, robot, frame, positions, headings, self.k, self.grid)
 
     def scans(self) -> np.ndarray:
         """Raw ranges [N, K, B] float32, oldest first."""

@@ -6,8 +6,13 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
+from hypothesis import settings
 
 from cbfqp import solvers
+
+# property tests draw the same examples on every run (a failure in CI reproduces here)
+settings.register_profile("repeatable", derandomize=True)
+settings.load_profile("repeatable")
 
 Wrapper = Callable[[str, Callable[[], Any]], Any]
 

@@ -5,9 +5,13 @@ import math
 
 import numpy as np
 
+from cbfqp.grid import GridSpec
+from cbfqp.observation import rasterize
 from envs.core import NavCore
-from envs.costmap import cell_indices, rasterize, world_to_robot
+from envs.costmap import world_to_robot
 from envs.scenario import load_scenario
+
+GRID = GridSpec(64, 64, 0.1)
 
 
 def test_cell_formula_matches_spec():
@@ -17,11 +21,9 @@ def test_cell_formula_matches_spec():
     ii, jj = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
     x = (h / 2 - ii - 0.5) * res
     y = (w / 2 - jj - 0.5) * res
-    i, j, inside = cell_indices(x, y, h, w, res)
+    i, j, inside = GRID.point_to_cell(x, y)
     assert inside.all() and np.array_equal(i, ii) and np.array_equal(j, jj)
-    i, j, inside = cell_indices(
-        np.array([3.15, -3.15, 3.3]), np.array([3.15, -3.15, 0.0]), h, w, res
-    )
+    i, j, inside = GRID.point_to_cell(np.array([3.15, -3.15, 3.3]), np.array([3.15, -3.15, 0.0]))
     assert (i[0], j[0]) == (0, 0) and (i[1], j[1]) == (63, 63) and not inside[2]
 
 
@@ -96,7 +98,7 @@ def test_ego_motion_compensation_keeps_static_obstacle_cells():
     assert stack.shape == (4, 64, 64)
     for k, (x, y, _) in enumerate(core._stack.frames):
         local = world_to_robot(np.stack([x, y], axis=-1)[None], core.positions, core.headings)[0]
-        i, j, inside = cell_indices(local[:, 0], local[:, 1], 64, 64, 0.1)
+        i, j, inside = GRID.point_to_cell(local[:, 0], local[:, 1])
         assert inside.sum() > 20
         assert stack[k][i[inside], j[inside]].all()
         # Each occupied cell's centre, taken back to the world, is within a cell of an

@@ -1,7 +1,8 @@
 """Package layering and declared dependencies.
 
 The import contracts (pyproject ``[tool.importlinter]``, run by ``lint-imports``): ``envs``
-imports neither ``cbfqp`` nor ``models``; ``cbfqp`` imports neither, without exceptions; in
+imports ``models`` never and of ``cbfqp`` only its numpy-only grid and observation modules (and
+what they import); ``cbfqp`` imports neither, without exceptions; in
 ``cbfqp`` only ``cbfqp.wrappers`` imports gymnasium or pettingzoo; ``models``' rooms import only
 the rooms below them. The tests run ``lint-imports`` (its exit status and the contracts it
 names) and check the same facts again on grimp's import graph. Also: ``import cbfqp`` and a
@@ -109,11 +110,16 @@ def test_lint_imports_keeps_every_contract() -> None:
     assert "warning" not in run.stdout.lower(), run.stdout
 
 
+#: the modules of cbfqp the simulator may import: the numpy-only grid and observation builder
+#: and what they import (pyproject.toml says why)
+SIMULATOR_MAY_IMPORT = {"cbfqp.grid", "cbfqp.observation", "cbfqp.specs", "cbfqp.exceptions"}
+
+
 def test_the_filter_and_the_simulator_stand_alone_without_exceptions() -> None:
     for key in ("filter-stands-alone", "simulator-stands-alone"):
         assert not CONTRACTS[key].get("ignored_imports", CONTRACTS[key].get("ignore_imports"))
     graph = _graph()
-    for source, forbidden in (("cbfqp", ("envs", "models")), ("envs", ("cbfqp", "models"))):
+    for source, forbidden in (("cbfqp", ("envs", "models")), ("envs", ("models",))):
         for module in graph.find_descendants(source) | {source}:
             bad = {
                 m
@@ -121,6 +127,16 @@ def test_the_filter_and_the_simulator_stand_alone_without_exceptions() -> None:
                 if m.split(".")[0] in forbidden
             }
             assert not bad, f"{module} imports {sorted(bad)}"
+    reached = set()
+    for module in graph.find_descendants("envs") | {"envs"}:
+        reached |= {
+            m for m in graph.find_modules_directly_imported_by(module) if m.startswith("cbfqp")
+        }
+    closure = set(reached)
+    for module in reached:
+        closure |= {m for m in graph.find_upstream_modules(module) if m.startswith("cbfqp")}
+    assert closure <= SIMULATOR_MAY_IMPORT, sorted(closure - SIMULATOR_MAY_IMPORT)
+    assert "cbfqp.observation" in closure  # the simulator rasterises with the builder's code
 
 
 def test_the_application_rooms_import_only_the_rooms_below_them() -> None:
@@ -204,8 +220,8 @@ def test_the_core_install_is_the_filter_and_its_default_solver_chain() -> None:
     ("package", "extras"),
     [
         ("envs", {"sim", "test"}),  # pymunk: the tests' oracle (envs/oracle.py)
-        ("cbfqp", {"sim", "bench"}),  # the wrappers, plot_barrier, the other QP backends
-        ("models", {"learn", "bench", "ray"}),
+        ("cbfqp", {"sim", "bench", "onnx"}),  # wrappers, plot_barrier, QP backends, OnnxPolicy
+        ("models", {"learn", "bench", "ray", "export", "real"}),  # real: rosbags (cbfqp replay)
     ],
 )
 def test_extras_hold_what_their_part_imports(package: str, extras: set[str]) -> None:

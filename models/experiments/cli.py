@@ -1,7 +1,8 @@
 """The ``cbfqp`` command line: ``cbfqp evaluate`` (Table I), ``cbfqp train`` (a TD3 policy),
 ``cbfqp table1`` (the Table I reproduction: train, evaluate and report every learned method;
 :mod:`models.experiments.table1`), ``cbfqp figures`` (the README's figures,
-:mod:`models.experiments.figures`), ``cbfqp demo`` (one GIF) and ``cbfqp bench
+:mod:`models.experiments.figures`), ``cbfqp demo`` (one GIF), ``cbfqp export`` (a policy as
+an ONNX graph that runs without torch, :mod:`models.experiments.export`) and ``cbfqp bench
 env|filter|solvers|world|scale|safety-layers|td3-update`` (the benchmarks,
 :mod:`models.experiments.bench`; also ``python -m models.experiments.bench``).
 
@@ -512,6 +513,15 @@ COMMANDS: dict[str, Command] = {
     "demo": Command(
         "models.experiments.cli:demo_main", "record one episode as a GIF (or .mp4) and a plot"
     ),
+    "export": Command(
+        "models.experiments.export:main",
+        "export a TD3 policy as an ONNX graph (observations in, physical (v, w) out) that runs "
+        "with onnxruntime alone",
+    ),
+    "replay": Command(
+        "models.experiments.replay:main",
+        "replay a ROS 2 bag (LaserScan, odometry, command) through the safety filter",
+    ),
     "bench": Command(
         "models.experiments.bench.__main__:main",
         "the benchmarks: cbfqp bench env|filter|solvers|world|scale|safety-layers|td3-update",
@@ -551,7 +561,7 @@ def _command_list(argv: list[str]) -> int:
 _EXTRAS_MODULES = frozenset({
     "gymnasium", "pettingzoo", "PIL", "imageio", "imageio_ffmpeg", "matplotlib", "torch", "tqdm",
     "pyrvo", "tyro", "tensorboard", "osqp", "quadprog", "proxsuite", "highspy", "scs", "cvxpy",
-    "irsim",
+    "irsim", "rosbags",
 })  # fmt: skip
 """Top-level modules of the extras' packages (pyproject): missing, the command says which
 install it needs instead of a traceback."""

@@ -148,11 +148,13 @@ def next_scan_in_frame(core: Any, positions: np.ndarray, headings: np.ndarray) -
     """The core's last scan rasterised in the robot frames given by ``positions [N, 2]`` (m) and
     ``headings [N]`` (rad), the poses before the step: the ``next_current`` target, uint8
     ``[N, H, W]`` (obstacle motion without the ego-motion)."""
-    from envs.costmap import rasterize, world_to_robot
+    from cbfqp.grid import GridSpec
+    from cbfqp.observation import rasterize
+    from envs.costmap import world_to_robot
 
     points = world_to_robot(core.last_scan_points, positions, headings)
     valid = core.last_scan_ranges < core.max_range
-    grid = rasterize(points, valid, core.grid_size, core.grid_size, core.resolution)
+    grid = rasterize(points, valid, GridSpec(core.grid_size, core.grid_size, core.resolution))
     return grid.astype(np.uint8)
 
 
