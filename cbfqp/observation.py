@@ -8,7 +8,7 @@ scan's time, oldest first) and ``velocity`` ``[2]`` ``(v, w)`` in m/s and rad/s.
 
 Frames (SI units, angles counter-clockwise): the *laser frame* is the scan's own (beam ``k`` at
 ``angle_min + k * angle_increment``); the *base frame* is the robot's (x forward, y left, origin
-at the base centre), the laser sitting at :class:`LidarMount` in it; the *odom frame* is the
+at the base centre), with the laser at :class:`LidarMount` in it; the *odom frame* is the
 odometry's world frame. Returns are kept in the odom frame at the robot's pose at their scan's
 time and re-projected into the base frame at the observation's time (ego-motion compensation).
 

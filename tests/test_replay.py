@@ -1,6 +1,6 @@
 """``cbfqp replay BAG`` on the two shared real recordings (``tests/data/real/``, decompressed
-once per session) and on synthetic bags written here with rosbags' Writer: the issue's "Done
-when" checks, the outputs, and one-line errors for bad bags.
+once per session) and on synthetic bags written here with rosbags' Writer: the checks that a
+replay on human driving must pass, the outputs, and one-line errors for bad bags.
 
 The checks, per bag, on ``replay.csv``:
 
@@ -313,7 +313,8 @@ def _wall_bound(ahead: float, measured_v: float, dt: float) -> float:
     "t_h) head-on: 0.49 m/s at 0.5 m clearance when the recording drove on at 0.5 m/s, dt 0.1 s",
 )
 def test_synthetic_full_ahead_slowed_under_half_a_metre(tmp_path: Path) -> None:
-    """The issue's 0.3 m/s rule on a wall the open-loop recording keeps driving at (0.5 m/s)."""
+    """At most 0.3 m/s within 0.5 m of a wall ahead, on a wall the open-loop recording keeps
+    driving at (0.5 m/s)."""
     rows, _ = _replay(write_wall_bag(tmp_path / "wall"), tmp_path / "out", "--nominal", "1.0,0.0")
     close = [r for r in rows if r["clearance_ahead_m"] < 0.5]
     assert close and all(r["safe_v"] <= 0.3 for r in close)
