@@ -1,6 +1,6 @@
 """Every tracked text file is free of the paths of the machine the runs were made on and of
 work-log wording: the repository says what the code does and where its results are, relative
-to its root, not when or in which sitting of whose work they were made."""
+to its root, not when or during whose work they were made."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ WORK_LOG = re.compile(
     r"\b(?:"
     + "|".join(
         [
-            "sit" + r"tings?",  # "this sitting", "a later sitting"
+            "sit" + r"tings?",  # a period of someone's work
             "this " + "session",
             "this " + "morning",
             "paused " + r"(?:while|with|for)",
@@ -100,7 +100,7 @@ def test_machine_path_pattern(line, hit):
 @pytest.mark.parametrize(
     ("line", "hit"),
     [
-        ("stopped by the end of a " + "sitting", True),
+        ("stopped by the end of a " + "sit" + "ting", True),
         ("the " + "issue's targets", True),
         ("(" + "issue 25, section 4)", True),
         ("other jobs " + "paused while measuring", True),
