@@ -26,6 +26,12 @@ only the committed, curated results):
 ``--seeds`` takes a count ``20`` (seeds 0..19), a half-open range ``100:120`` (seeds 100..119)
 or a comma list ``1,5,9``; at most :data:`models.experiments.evaluation.MAX_ROUNDS`.
 
+The (method, scenario, seed) rounds run in ``--workers`` processes (default: every core; the
+runner of ``cbfqp table1``, :mod:`models.experiments.parallel`), or as tasks on a Ray cluster
+with ``--ray ADDRESS``; the files are the same as one after the other (``--workers 1``, in this
+process), wall times aside, since a round depends only on its seed. One progress bar counts
+the rounds and estimates the time left (``--no-progress``: none).
+
 Every command reads its options with tyro from a typed config whose field docstrings are its
 ``--help`` (:class:`EvaluateConfig`, :class:`DemoConfig`, ``models.rl.train.TrainConfig``,
 ``models.experiments.figures.FiguresConfig``, each benchmark's ``Config``;
@@ -51,6 +57,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -58,7 +65,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from models.cli_util import NonNegativeInt, PositiveFloat, TextValue
+from models.cli_util import NonNegativeInt, PositiveFloat, PositiveInt, TextValue
 from models.experiments.methods import DEFAULT_METHODS, METHODS, POLICY_LAYERS
 from models.experiments.protocol import DEFAULT_SCENARIOS, EVALUATE_OUT
 
@@ -255,10 +262,12 @@ def _checked_methods(
 ) -> tuple[list[Any], list[str]]:
     """Every check before ``cbfqp evaluate`` writes anything: distinct scenario labels, the
     output folder, the methods (an ImportError skips one, with a line on stderr), the policies
-    and their names, each scenario's reset. Returns the built methods and the skipped names;
-    raises :class:`_Refused` with the line to print."""
+    and their names, each scenario's reset. Returns the built methods, each with the
+    :class:`~models.experiments.rounds.MethodRef` a worker rebuilds it from, and the skipped
+    names; raises :class:`_Refused` with the line to print."""
     from envs.files import check_output_dir
     from models.experiments.methods import build_method, policy_method
+    from models.experiments.rounds import MethodRef
 
     for k, label in enumerate(labels):
         if label in labels[:k]:
@@ -275,7 +284,7 @@ def _checked_methods(
     builds = []
     for name in method_names(args.methods or None, bool(args.policy)):
         try:
-            builds.append(build_method(name))
+            builds.append((build_method(name), MethodRef(name)))
         except ImportError as exc:
             print(f"cbfqp evaluate: skipping {name}: {exc}", file=sys.stderr)
             skipped.append(name)
@@ -283,10 +292,11 @@ def _checked_methods(
             raise _Refused(f"--methods {name}: {exc}") from None
     for path in args.policy:
         try:
-            builds.append(policy_method(path, args.policy_layer))
+            built = policy_method(path, args.policy_layer)
+            builds.append((built, MethodRef(built.name, str(path), args.policy_layer)))
         except _INPUT_ERRORS as exc:
             raise _Refused(f"--policy {path}: {exc}") from None
-    names = [b.name for b in builds]
+    names = [built.name for built, _ in builds]
     if len(set(names)) != len(names):
         raise _Refused(f"two methods share a name in {names}")
     for scenario in args.scenarios:
@@ -298,21 +308,42 @@ def _checked_methods(
 
 
 def _evaluate_all(
-    args: EvaluateConfig, builds: list[Any], labels: list[str], out: Path
+    args: EvaluateConfig, builds: list[tuple[Any, Any]], labels: list[str], out: Path
 ) -> dict[str, list[Any]]:
     """Evaluate every built method on every scenario (``out/<method>/<label>/``, the GIF
     episode recorded when ``--gif`` asks), printing one summary line each on stderr; the
-    :class:`EvaluationResult` lists by method name."""
+    :class:`EvaluationResult` lists by method name.
+
+    With ``--workers`` above 1 (and more than one round to run) or ``--ray``, the rounds not
+    stored yet run first as parallel tasks (:func:`models.experiments.rounds.run_round`), each
+    round's files written here as it ends; :func:`~models.experiments.evaluation.evaluate`
+    then reads them back. Else the rounds run one after the other in this process. One bar
+    shows the rounds done and the time left."""
+    from tqdm import tqdm
+
     from models.experiments.evaluation import EvaluationResult, evaluate
 
-    seeds = args.seeds
-    results: dict[str, list[EvaluationResult]] = {}
-    for built in builds:
-        name = built.name
+    seeds = list(args.seeds)
+    setups = []
+    for built, ref in builds:
         for scenario, label in zip(args.scenarios, labels, strict=True):
             gif_seed = None
-            if args.gif and (name, label) == _GIF_SETUP[:2] and _GIF_SETUP[2] in seeds:
+            if args.gif and (built.name, label) == _GIF_SETUP[:2] and _GIF_SETUP[2] in seeds:
                 gif_seed = _GIF_SETUP[2]
+            setups.append((built, ref, scenario, label, gif_seed))
+    tasks = [task for setup in setups for task in _pending_rounds(args, out, setup, seeds)]
+    total = len(setups) * len(seeds)
+    bar = tqdm(
+        total=total, initial=total - len(tasks), desc="rounds", unit="round",
+        disable=not args.progress, file=sys.stderr,
+    )  # fmt: skip
+    parallel = args.ray is not None or (args.workers > 1 and len(tasks) > 1)
+    try:
+        if parallel:
+            _run_rounds(args, out, tasks, bar)
+        results: dict[str, list[EvaluationResult]] = {}
+        for built, _, scenario, label, gif_seed in setups:
+            name = built.name
             result = evaluate(
                 built.policy,
                 scenario,
@@ -320,20 +351,61 @@ def _evaluate_all(
                 env_wrapper=built.env_wrapper,
                 out_dir=out / name / label,
                 record_gif_seed=gif_seed,
-                progress=args.progress,
+                progress=False,
                 method=name,
-                resume=not args.fresh,
+                resume=parallel or not args.fresh,
+                on_round=lambda _: bar.update(1),
                 **built.env_kwargs,
             )
             results.setdefault(name, []).append(result)
             s = result.summary()
-            print(
+            bar.write(
                 f"{name:>13} {label:>18}: success {100 * s['success_rate']:6.2f}%  "
                 f"collision {100 * s['collision_rate']:6.2f}%  time {s['done_time_s']:5.1f} s  "
                 f"({s['wall_time_s']:.1f} s wall)",
                 file=sys.stderr,
             )
+    finally:
+        bar.close()
     return results
+
+
+def _pending_rounds(
+    args: EvaluateConfig, out: Path, setup: tuple[Any, Any, str, str, int | None], seeds: list[int]
+) -> list[Any]:
+    """The :class:`~models.experiments.rounds.Round` tasks of one setup still to run: every
+    seed with ``--fresh``, else those without a stored round of the same setup (the GIF round
+    also when its GIF is missing), as :func:`~models.experiments.evaluation.evaluate` decides."""
+    from models.experiments.evaluation import setup_fingerprint, stored_episodes
+    from models.experiments.rounds import Round
+
+    built, ref, scenario, label, gif_seed = setup
+    done: set[int] = set()
+    if not args.fresh:
+        fingerprint = setup_fingerprint(
+            built.name, label, built.policy, built.env_wrapper, built.env_kwargs
+        )
+        done = set(stored_episodes(out / built.name / label, seeds, fingerprint, gif_seed))
+    return [Round(ref, scenario, seed, seed == gif_seed) for seed in seeds if seed not in done]
+
+
+def _run_rounds(args: EvaluateConfig, out: Path, tasks: list[Any], bar: Any) -> None:
+    """Run the rounds in ``--workers`` processes (or on ``--ray``), one torch thread each,
+    writing each round's files atomically under ``out/<method>/<label>/`` as it ends."""
+    from envs.files import atomic_path
+    from models.experiments.evaluation import scenario_label
+    from models.experiments.parallel import run_tasks
+    from models.experiments.rounds import run_round
+
+    def finish(index: int, files: dict[str, bytes]) -> None:
+        task = tasks[index]
+        folder = out / task.method.name / scenario_label(task.scenario)
+        for name, data in files.items():
+            with atomic_path(folder / name) as tmp:
+                tmp.write_bytes(data)
+        bar.update(1)
+
+    run_tasks(run_round, tasks, finish, workers=args.workers, ray=args.ray)
 
 
 def _write_results(
@@ -437,7 +509,13 @@ class EvaluateConfig:
     fresh: bool = False
     """rerun every round instead of resuming from --out"""
     progress: bool = True
-    """progress bars"""
+    """a progress bar over the rounds, with the time left (stderr)"""
+    workers: PositiveInt = field(default_factory=lambda: PositiveInt(os.cpu_count() or 1))
+    """worker processes running the rounds (default: every core; 1: one after the other in
+    this process); the results are the same for any count"""
+    ray: str | None = None
+    """run the rounds as tasks on a Ray cluster instead (an address, auto, or local for a local
+    instance of --workers CPUs; the ray extra; every worker needs this project installed)"""
 
 
 @dataclass

@@ -70,12 +70,17 @@ __all__ = [
     "EpisodeOutcome",
     "EvaluationResult",
     "RobotOutcome",
+    "episode_file_text",
     "episode_outcome",
+    "episode_path",
     "evaluate",
     "format_table",
     "make_env",
     "run_episode",
+    "save_recording",
     "scenario_label",
+    "setup_fingerprint",
+    "stored_episodes",
 ]
 
 ENV_ID = "cbfqp/MultiRobotNav-v0"
@@ -507,7 +512,7 @@ def _settings(obj: Any) -> dict[str, Any]:
     }
 
 
-def _fingerprint(
+def setup_fingerprint(
     method: str,
     scenario: str,
     policy: Any,
@@ -538,6 +543,7 @@ def evaluate(
     progress: bool = True,
     method: str | None = None,
     resume: bool = True,
+    on_round: Callable[[EpisodeOutcome], None] | None = None,
     **env_kwargs: Any,
 ) -> EvaluationResult:
     """Evaluate ``policy`` on ``scenario`` for the given rounds (protocol: seeds 0..19).
@@ -556,6 +562,8 @@ def evaluate(
         resume: reuse rounds stored in ``out_dir`` by the same setup (same method name,
             scenario, policy class and scalar gains, wrapper and env kwargs); False reruns all.
             Code changes are not detected: use a fresh ``out_dir`` (or False) after editing.
+        on_round: called with each round it runs (not with the stored ones), once its files
+            are written.
         **env_kwargs: passed to ``gymnasium.make`` (scenario overrides, ``lidar_noise_std``...).
 
     Returns:
@@ -574,12 +582,12 @@ def evaluate(
     scenario_name = scenario_label(scenario)
     if record_gif_seed is not None and out_dir is None:
         raise ValueError("record_gif_seed needs an out_dir to write the GIF to")
-    fingerprint = _fingerprint(method, scenario_name, policy, env_wrapper, env_kwargs)
+    fingerprint = setup_fingerprint(method, scenario_name, policy, env_wrapper, env_kwargs)
     out = Path(out_dir) if out_dir is not None else None
 
     done: dict[int, EpisodeOutcome] = {}
     if out is not None and resume:
-        done = _stored_episodes(out, seeds, fingerprint, record_gif_seed)
+        done = stored_episodes(out, seeds, fingerprint, record_gif_seed)
     todo = [s for s in seeds if s not in done]
     bar = tqdm(
         total=len(seeds),
@@ -596,9 +604,11 @@ def evaluate(
             if out is not None:
                 _save_episode(out, seed, fingerprint, episode)
                 if frames is not None:
-                    _save_recording(env.unwrapped.core, frames, out, seed, method, scenario_name)
+                    save_recording(env.unwrapped.core, frames, out, seed, method, scenario_name)
             done[seed] = episode
             bar.update(1)
+            if on_round is not None:
+                on_round(episode)
     finally:
         bar.close()
         if env is not None:
@@ -615,7 +625,7 @@ def evaluate(
     return result
 
 
-def _stored_episodes(
+def stored_episodes(
     out: Path, seeds: list[int], fingerprint: dict[str, Any], record_gif_seed: int | None
 ) -> dict[int, EpisodeOutcome]:
     """The rounds of ``seeds`` stored in ``out`` by the setup ``fingerprint``, by seed (the
@@ -634,18 +644,24 @@ def _save_episode(
     out: Path, seed: int, fingerprint: dict[str, Any], episode: EpisodeOutcome
 ) -> None:
     """Store round ``seed`` in ``out/episodes/`` under the setup ``fingerprint``."""
-    record = {"fingerprint": fingerprint, "episode": episode.to_dict()}
-    text = json.dumps(record, separators=(",", ":"))
-    write_text_atomic(_episode_path(out, seed), text + "\n")
+    write_text_atomic(episode_path(out, seed), episode_file_text(fingerprint, episode))
 
 
-def _episode_path(out: Path, seed: int) -> Path:
+def episode_file_text(fingerprint: Mapping[str, Any], episode: EpisodeOutcome) -> str:
+    """The text of a round's file (:func:`episode_path`): the setup's fingerprint and the
+    round with its per-step log, as one line of JSON."""
+    record = {"fingerprint": dict(fingerprint), "episode": episode.to_dict()}
+    return json.dumps(record, separators=(",", ":")) + "\n"
+
+
+def episode_path(out: Path, seed: int) -> Path:
+    """Where round ``seed`` of the setup stored in ``out`` is written."""
     return out / "episodes" / f"seed_{seed:04d}.json"
 
 
 def _load_episode(out: Path, seed: int, fingerprint: Mapping[str, Any]) -> EpisodeOutcome | None:
     """A stored round of the same setup, or None (missing, unreadable or another setup)."""
-    path = _episode_path(out, seed)
+    path = episode_path(out, seed)
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -655,9 +671,11 @@ def _load_episode(out: Path, seed: int, fingerprint: Mapping[str, Any]) -> Episo
     return EpisodeOutcome.from_dict(record["episode"])
 
 
-def _save_recording(
+def save_recording(
     core: Any, frames: list[np.ndarray], out: Path, seed: int, method: str, scenario: str
 ) -> None:
+    """Write round ``seed``'s GIF (``episode_seed<seed>.gif``, from ``frames``) and trajectory
+    plot (``trajectories_seed<seed>.png``, from the ``NavCore`` ``core``) into ``out``."""
     from envs.render import plot_core, save_episode
 
     save_episode(frames, out / f"episode_seed{seed}.gif")

@@ -8,14 +8,14 @@ under ``eval/<policy sha>/<scenario>/`` of the run). A failing job never raises:
 as a :class:`~models.experiments.table1.jobs.JobOutcome` with its ``error`` and
 ``traceback``, and the others go on. Nothing here writes to the results folder.
 
-Standard library at import time; torch, the simulator and :mod:`models` in the job; tqdm,
-multiprocessing and ray (the ``ray`` extra) in :func:`run_jobs`.
+Standard library at import time; torch, the simulator and :mod:`models` in the job; tqdm
+and the shared runner of :mod:`models.experiments.parallel` (multiprocessing, ray: the ``ray``
+extra) in :func:`run_jobs`.
 """
 
 from __future__ import annotations
 
 import hashlib
-import os
 import sys
 import time
 import traceback
@@ -23,23 +23,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from models.experiments.parallel import run_tasks, set_threads
 from models.experiments.table1.config import RUN_FILES
 from models.experiments.table1.jobs import Job, JobOutcome, check_run_config
 from models.experiments.table1.storage import write_bytes_if_changed
 
 __all__ = ["run_job", "run_jobs", "set_threads"]
-
-Finish = Callable[[int, JobOutcome], None]
-"""Called with (index in the jobs, outcome) as each job finishes."""
-
-
-def set_threads(threads: int) -> None:
-    """Limit this process's torch and OpenMP threads (a worker's first act)."""
-    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[name] = str(threads)
-    import torch
-
-    torch.set_num_threads(threads)
 
 
 def _sha(data: bytes) -> str:
@@ -158,83 +147,15 @@ def run_jobs(
     try:
         if not jobs:
             pass
-        elif ray is not None:
-            _run_ray(jobs, ray, workers, finish)
-        elif workers == 0:
+        elif workers == 0 and ray is None:
             for index, job in enumerate(jobs):
                 finish(index, run_job(job))
         else:
-            _run_processes(jobs, workers, finish)
+            run_tasks(
+                run_job, jobs, finish, workers=workers, ray=ray,
+                threads=max(job.threads for job in jobs),
+                failed=lambda index, exc: _failed(jobs[index], exc),
+            )  # fmt: skip
     finally:
         bar.close()
     return [outcomes[i] for i in range(len(jobs))]
-
-
-def _run_processes(jobs: Sequence[Job], workers: int, finish: Finish) -> None:
-    """The jobs in ``workers`` spawned local processes (at most one per job)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    threads = max(job.threads for job in jobs)
-    context = multiprocessing.get_context("spawn")  # no forked torch / OpenMP state
-    pool = ProcessPoolExecutor(
-        max_workers=min(workers, len(jobs)), mp_context=context,
-        initializer=set_threads, initargs=(threads,),
-    )  # fmt: skip
-    try:
-        futures = {pool.submit(run_job, job): index for index, job in enumerate(jobs)}
-        for future in as_completed(futures):
-            index = futures[future]
-            try:
-                outcome = future.result()
-            except Exception as exc:  # the worker died (killed, out of memory, ...)
-                outcome = _failed(jobs[index], exc)
-            finish(index, outcome)
-    except BaseException:  # Ctrl-C: drop the queued jobs, leave (runs resume from checkpoints)
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
-
-
-def _import_ray() -> Any:
-    """The ``ray`` package (ImportError naming the extra when it is missing)."""
-    try:
-        import ray
-    except ImportError as exc:
-        raise ImportError(
-            "cbfqp table1 --ray needs the ray package, the project's `ray` extra: "
-            'pip install -e ".[ray]"'
-        ) from exc
-    return ray
-
-
-def _run_ray(jobs: Sequence[Job], address: str, workers: int, finish: Finish) -> None:
-    """The jobs as Ray tasks of ``threads`` CPUs each, on the cluster at ``address`` (or a local
-    instance of ``workers x threads`` CPUs for ``"local"``, shut down at the end)."""
-    ray = _import_ray()
-    threads = max(job.threads for job in jobs)
-    started = not ray.is_initialized()
-    if started:
-        if address == "local":
-            ray.init(
-                num_cpus=max(workers, 1) * threads, include_dashboard=False,
-                log_to_driver=False,
-            )  # fmt: skip
-        else:
-            ray.init(address=address, log_to_driver=False)
-    try:
-        task = ray.remote(num_cpus=threads, max_retries=0)(run_job)
-        refs = {task.remote(job): index for index, job in enumerate(jobs)}
-        pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            for ref in ready:
-                index = refs[ref]
-                try:
-                    outcome = ray.get(ref)
-                except Exception as exc:  # the task's worker died
-                    outcome = _failed(jobs[index], exc)
-                finish(index, outcome)
-    finally:
-        if started:
-            ray.shutdown()
