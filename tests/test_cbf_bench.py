@@ -72,20 +72,25 @@ def test_filter_bench_quick(
     assert results["meta"]["quick"]
     assert results["meta"]["anchor_path"] == str(path)
     for setting in ("relin0", "relin2"):
-        for inputs in ("random", "recorded"):
+        for inputs in ("random", "recorded", "real"):
             for size in ("1", "8"):
                 r = results["filter"][setting][inputs][size]
                 assert r["calls"] > 0 and 0 < r["time_us"]["median"] <= r["time_us"]["p90"]
-                assert 0.0 <= r["intervened"] <= 1.0
+                assert 0.0 <= r["qp"] <= 1.0 and 0.0 <= r["intervened"] <= 1.0
+    assert set(results["meta"]["real_observations"]) == {"macfirst_floor_take_2",
+                                                         "wean_robotdata1"}  # fmt: skip
     if anchor == "missing":
         assert results["anchor"] is None and "No anchor" in text
         return
     assert set(results["anchor"]) == {"relin0", "relin2"} and "| anchor median |" in text
-    for r in results["anchor"].values():
-        assert r["maps"] == 16 and r["anchor_us"] > 0
-        for size in ("1", "8"):
-            ours = r[size]["ours_us_per_robot"]
-            assert ours > 0 and r[size]["ratio"] == pytest.approx(ours / r["anchor_us"])
+    for sets in results["anchor"].values():
+        assert set(sets) == {"random", "real"}
+        for r in sets.values():
+            assert r["maps"] == 16 and r["anchor_us"] > 0
+            assert 0.0 <= r["qp"]["ours"] <= 1.0 and 0.0 <= r["qp"]["anchor"] <= 1.0
+            for size in ("1", "8"):
+                ours = r[size]["ours_us_per_robot"]
+                assert ours > 0 and r[size]["ratio"] == pytest.approx(ours / r["anchor_us"])
 
 
 def test_env_bench_quick_writes_json_and_docs(

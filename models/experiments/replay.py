@@ -44,7 +44,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -67,7 +67,9 @@ __all__ = [
     "ReplayConfig",
     "ReplayError",
     "ReplayRun",
+    "first_scan",
     "main",
+    "observations",
     "read_recording",
     "replay",
     "write_outputs",
@@ -378,6 +380,40 @@ def _clearances(points: np.ndarray, radius: float) -> tuple[float, float]:
     return nearest, float(ahead.min() - radius) if ahead.size else math.inf
 
 
+def first_scan(rec: Recording) -> int:
+    """The recording's first scan at or after its first odometry message (the replay skips
+    the scans before it)."""
+    return int(np.searchsorted(rec.scan_t, rec.odom[0, 0], side="left"))
+
+
+def observations(
+    config: ReplayConfig, rec: Recording
+) -> Iterator[tuple[int, float, dict[str, np.ndarray], np.ndarray]]:
+    """``(scan index, scan time s, observation, nominal action [2])`` per scan from
+    :func:`first_scan` on, in recording order: the observation of
+    :class:`~cbfqp.observation.ObservationBuilder` (``--persistence``, ``--self-mask-radius``)
+    fed the odometry up to the scan, and the nominal action (module docstring)."""
+    builder = ObservationBuilder(
+        mount=rec.mount,
+        persistence=config.persistence,
+        self_mask_radius=config.self_mask_radius,
+    )
+    odom_next = 0
+    for k in range(first_scan(rec), len(rec.scans)):
+        t = rec.scan_t[k]
+        while odom_next < len(rec.odom) and rec.odom[odom_next, 0] <= t:
+            builder.add_odometry(*rec.odom[odom_next])
+            odom_next += 1
+        builder.add_scan(t, *rec.scans[k])
+        obs = builder.observation()
+        if config.nominal is not None:
+            nominal = np.asarray(config.nominal, dtype=np.float64)
+        else:
+            c = int(np.searchsorted(rec.cmd[:, 0], t, side="right")) - 1
+            nominal = rec.cmd[c, 1:] if c >= 0 else np.zeros(2)
+        yield k, t, obs, nominal
+
+
 def replay(config: ReplayConfig, recording: Recording | None = None) -> ReplayRun:
     """Filter every scan of the bag (module docstring); ``recording`` if already read.
 
@@ -396,30 +432,18 @@ def replay(config: ReplayConfig, recording: Recording | None = None) -> ReplayRu
     layer = _layer(config.layer, dt)
     radius = layer.config.barrier.robot_radius
     bounds = ActionBounds()
-    builder = ObservationBuilder(
-        mount=rec.mount,
-        persistence=config.persistence,
-        self_mask_radius=config.self_mask_radius,
-    )
-    first = int(np.searchsorted(rec.scan_t, rec.odom[0, 0], side="left"))
-    odom_next = 0
+    first = first_scan(rec)
     gif_rows = set(np.linspace(first, len(rec.scans) - 1, _GIF_FRAMES).astype(int).tolist())
     rows: list[dict[str, Any]] = []
     gif_obs: list[tuple[int, np.ndarray]] = []
-    for k in tqdm(
-        range(first, len(rec.scans)), desc="replay", unit="scan", disable=not config.progress
-    ):
-        t = rec.scan_t[k]
-        while odom_next < len(rec.odom) and rec.odom[odom_next, 0] <= t:
-            builder.add_odometry(*rec.odom[odom_next])
-            odom_next += 1
-        builder.add_scan(t, *rec.scans[k])
-        obs = builder.observation()
-        if config.nominal is not None:
-            nominal = np.asarray(config.nominal, dtype=np.float64)
-        else:
-            c = int(np.searchsorted(rec.cmd[:, 0], t, side="right")) - 1
-            nominal = rec.cmd[c, 1:] if c >= 0 else np.zeros(2)
+    steps = tqdm(
+        observations(config, rec),
+        total=len(rec.scans) - first,
+        desc="replay",
+        unit="scan",
+        disable=not config.progress,
+    )
+    for k, t, obs, nominal in steps:
         result = layer.filter(obs, nominal)
         safe = np.asarray(result.action, dtype=np.float64).reshape(2)
         nearest, ahead = _clearances(rec.points(k), radius)

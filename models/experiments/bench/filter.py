@@ -1,11 +1,11 @@
 """Whole-filter benchmark: wall time of ``SafetyFilter.filter`` for 1 robot and batches of 8.
 
-``cbfqp bench filter [--quick] [--cache rec.npz] [--rounds 0 1 ...]``
+``cbfqp bench filter [--quick] [--cache rec.npz] [--rounds 0 1 ...] [--bags DIR ...]``
 
 What is timed: one call of :meth:`cbfqp.safety_filter.SafetyFilter.filter` (what ``cbfqp.filter(obs,
 action)`` runs, validation and the dense outputs included) with the quasi-static model and the
 default :class:`~cbfqp.config.FilterConfig` (``relinearize_rounds`` from ``--rounds``), wall
-clock by ``time.perf_counter`` around the call, on two sets of inputs:
+clock by ``time.perf_counter`` around the call, on three sets of inputs:
 
 * ``random``: 64 x 64 costmaps (all ``K`` frames alike) with 50 to 600 occupied cells drawn
   uniformly at random, velocity ``(v, w)`` and nominal action uniform in the action box
@@ -13,11 +13,18 @@ clock by ``time.perf_counter`` around the call, on two sets of inputs:
 * ``recorded``: robot observations and go-to-goal nominal actions recorded from simulator
   rollouts (:func:`models.experiments.bench.solvers.record`; ``dense_4`` and ``empty_8`` by
   default, reused from ``--cache``), pooled over robots: single robots, and batches of 8
-  consecutive robots of the pool.
+  consecutive robots of the pool;
+* ``real``: observations of the real recordings (``--bags``: rosbag2 folders; by default the
+  repository's :data:`REAL_DATA`, ``tests/data/real/<name>/``, xz-decompressed into a temporary
+  folder), built scan by scan with :class:`cbfqp.ObservationBuilder` exactly as ``cbfqp replay``
+  does (:func:`models.experiments.replay.observations`, default replay options), the recorded
+  command as the nominal action, pooled over the bags in recording order (:func:`real_pool`),
+  spread as ``recorded``: single observations, and batches of 8 consecutive ones.
 
 Every case is run ``--repeats`` times after one warm-up pass. Reported per setting and input
 set: median and p90 of the call time (us) for 1 robot and for a batch of 8, the batch figures
-per robot, the fraction of robots the filter changed, and ``backend_us``, the median summed
+per robot, the fraction of robots the filter changed, the fraction that solved a QP (a
+backend ran: ``FilterResult.solver`` not empty), and ``backend_us``, the median summed
 backend time (``FilterResult.solve_time_s``) of a call. Torch threads are fixed
 (``--threads``) although the quasi-static model does not use torch. The machine may be
 shared: compare medians and ratios within one run.
@@ -29,8 +36,11 @@ repository's folder (:data:`ANCHOR_PATH`), when it exists: a plain numpy quasi-s
 setting, on the anchor's own maps (its ``random_cases()``: 200 maps of 50-600 random cells,
 the velocity and nominal action of each case), every call of ours is followed by the anchor on
 the same map(s) in the same process (``--repeats`` passes, ``--anchor-cases`` maps, batches of
-8 consecutive maps): median us per robot of ours and of the anchor, and their ratio. Without
-the file the output says so and the JSON has ``"anchor": null``.
+8 consecutive maps), and likewise on the ``real`` observations (``--anchor-cases`` of them, in
+batches of 8 consecutive ones spread over the pool; the anchor reads a map's last frame, as it
+does for its own maps): median us per robot of ours and of the anchor, their ratio, and the
+fraction of calls of each that solved a QP. Without the file the output says so and the JSON
+has ``"anchor": null``.
 
 Output: markdown tables, then, as the LAST line, one JSON object with every figure
 (:mod:`models.experiments.bench.__main__`).
@@ -39,7 +49,10 @@ Output: markdown tables, then, as the LAST line, one JSON object with every figu
 from __future__ import annotations
 
 import importlib.util
+import lzma
 import os
+import shutil
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -56,10 +69,14 @@ from models.experiments.bench.options import BenchOptions
 __all__ = [
     "ANCHOR_ENV",
     "ANCHOR_PATH",
+    "REAL_DATA",
     "Config",
     "anchor",
     "anchor_path",
+    "anchor_real_cases",
     "random_cases",
+    "real_cases",
+    "real_pool",
     "recorded_cases",
     "report",
     "run",
@@ -74,6 +91,8 @@ ANCHOR_ENV = "CBFQP_BENCH_ANCHOR"
 ANCHOR_PATH = Path(__file__).resolve().parents[3].parent / "shared" / "bench" / "proto_filter.py"
 """The default timing anchor: ``../shared/bench/proto_filter.py`` beside the repository's
 folder (module docstring); used when it exists."""
+REAL_DATA = Path(__file__).resolve().parents[3] / "tests" / "data" / "real"
+"""The repository's real recordings: one folder per bag (``metadata.yaml``, ``*.db3.xz``)."""
 
 
 def anchor_path(given: Path | None = None) -> Path:
@@ -112,7 +131,51 @@ def recorded_cases(rec: Any, count: int, batch: int) -> list[Case]:
     :class:`~models.experiments.bench.solvers.Recording`, evenly spread over its robot-steps."""
     costmap = np.concatenate(rec.costmap).astype(np.float32)
     velocity = np.concatenate(rec.velocity).astype(np.float32)
-    nominal = np.concatenate(rec.nominal)
+    return _spread(costmap, velocity, np.concatenate(rec.nominal), count, batch)
+
+
+def real_pool(bags: Sequence[Path] | None = None) -> dict[str, Any]:
+    """Every observation of the real recordings (module docstring): ``costmap`` [N, K, H, W]
+    float32, ``velocity`` [N, 2] float32, ``nominal`` [N, 2], ``bags`` {name: observations}.
+    ``bags`` None: the folders of :data:`REAL_DATA`, decompressed into a temporary folder."""
+    from models.experiments.replay import ReplayConfig, observations, read_recording
+
+    with tempfile.TemporaryDirectory(prefix="cbfqp-real-") as tmp:
+        if bags is None:
+            bags = []
+            for packed in sorted(p for p in REAL_DATA.iterdir() if (p / "metadata.yaml").is_file()):
+                folder = Path(tmp) / packed.name
+                folder.mkdir()
+                shutil.copy(packed / "metadata.yaml", folder)
+                for xz in packed.glob("*.xz"):
+                    (folder / xz.stem).write_bytes(lzma.decompress(xz.read_bytes()))
+                bags.append(folder)
+        costmap, velocity, nominal, counts = [], [], [], {}
+        for bag in bags:
+            config = ReplayConfig(bag=Path(bag), progress=False)
+            rec = read_recording(config)
+            steps = list(observations(config, rec))
+            counts[rec.name] = len(steps)
+            costmap += [obs["costmap"] for _, _, obs, _ in steps]
+            velocity += [obs["velocity"] for _, _, obs, _ in steps]
+            nominal += [action for _, _, _, action in steps]
+    return {
+        "costmap": np.stack(costmap).astype(np.float32),
+        "velocity": np.stack(velocity).astype(np.float32),
+        "nominal": np.stack(nominal).astype(np.float64),
+        "bags": counts,
+    }
+
+
+def real_cases(pool: dict[str, Any], count: int, batch: int) -> list[Case]:
+    """Up to ``count`` inputs of ``batch`` robots from :func:`real_pool`, evenly spread."""
+    return _spread(pool["costmap"], pool["velocity"], pool["nominal"], count, batch)
+
+
+def _spread(
+    costmap: np.ndarray, velocity: np.ndarray, nominal: np.ndarray, count: int, batch: int
+) -> list[Case]:
+    """Up to ``count`` groups of ``batch`` consecutive rows, evenly spread over the rows."""
     groups = costmap.shape[0] // batch
     picks = np.unique(np.linspace(0, groups - 1, min(count, groups)).round().astype(int))
     cases = []
@@ -131,7 +194,7 @@ def time_filter(flt: Any, cases: Sequence[Case], repeats: int) -> dict[str, Any]
     """Median / p90 wall time (us) of ``flt.filter`` over ``cases`` x ``repeats``."""
     for obs, action in cases:  # warm-up: imports, caches, allocator
         flt.filter(obs, action)
-    times, backend, changed, robots = [], [], 0, 0
+    times, backend, changed, robots, solved = [], [], 0, 0, 0
     for _ in range(repeats):
         for obs, action in cases:
             start = time.perf_counter()
@@ -140,12 +203,20 @@ def time_filter(flt: Any, cases: Sequence[Case], repeats: int) -> dict[str, Any]
             backend.append(float(np.sum(result.solve_time_s)))
             changed += int(np.sum(result.intervened))
             robots += int(np.size(result.intervened))
+            solved += _solved(result)
     return {
         "time_us": _stats(times),
         "backend_us": float(np.median(backend) * 1e6),
         "intervened": changed / max(robots, 1),
+        "qp": solved / max(robots, 1),
         "calls": len(times),
     }
+
+
+def _solved(result: Any) -> int:
+    """How many robots of a ``FilterResult`` solved a QP (a backend ran)."""
+    solver = result.solver
+    return int(bool(solver)) if isinstance(solver, str) else sum(bool(s) for s in solver)
 
 
 def anchor(path: Path) -> ModuleType | None:
@@ -159,12 +230,22 @@ def anchor(path: Path) -> ModuleType | None:
     return module
 
 
+def anchor_real_cases(pool: dict[str, Any], count: int) -> list[tuple[Any, ...]]:
+    """About ``count`` real observations as the anchor's cases ``(costmap [K, H, W], velocity
+    [2], action [2])``: batches of 8 consecutive ones of :func:`real_cases`, flattened."""
+    return [
+        (obs["costmap"][k], obs["velocity"][k], action[k])
+        for obs, action in real_cases(pool, max(count // BATCH, 1), BATCH)
+        for k in range(BATCH)
+    ]
+
+
 def time_against_anchor(
-    flt: Any, proto: ModuleType, count: int, repeats: int
-) -> dict[str, dict[str, float]]:
-    """Our ``flt.filter`` and the anchor's ``anchor_filter`` interleaved on the first ``count``
-    of the anchor's ``random_cases()``: per robot, 1 robot and batches of 8 (module docstring)."""
-    cases = proto.random_cases()[:count]
+    flt: Any, proto: ModuleType, cases: Sequence[tuple[Any, ...]], repeats: int
+) -> dict[str, Any]:
+    """Our ``flt.filter`` and the anchor's ``anchor_filter`` interleaved on ``cases`` (``(costmap
+    [K, H, W], velocity [2], action [2])``, as the anchor's ``random_cases()``): per robot, 1
+    robot and batches of 8 consecutive cases (module docstring)."""
     batches = [cases[i : i + BATCH] for i in range(0, len(cases) - BATCH + 1, BATCH)]
 
     def ours(group: Sequence[Any]) -> float:
@@ -174,19 +255,27 @@ def time_against_anchor(
         if len(group) == 1:
             obs, action = _single(obs, action)
         start = time.perf_counter()
-        flt.filter(obs, action)
-        return time.perf_counter() - start
+        result = flt.filter(obs, action)
+        elapsed = time.perf_counter() - start
+        if len(group) == 1:
+            solved[0] += _solved(result)
+        return elapsed
 
     def theirs(group: Sequence[Any]) -> list[float]:
         times = []
         for case in group:
             start = time.perf_counter()
-            proto.anchor_filter(*case)
+            status = proto.anchor_filter(*case)[1]
             times.append(time.perf_counter() - start)
+            if len(group) == 1:
+                solved[1] += status == "optimal"
         return times
+
+    solved = [0, 0]
 
     for group in [[c] for c in cases] + batches:  # warm-up
         ours(group), theirs(group)
+    solved = [0, 0]
     one, eight, base = [], [], []
     for _ in range(repeats):
         for case in cases:
@@ -196,7 +285,9 @@ def time_against_anchor(
             eight.append(ours(group) / BATCH)
             base += theirs(group)
     anchor_us = float(np.median(base) * 1e6)
-    out = {"anchor_us": anchor_us, "maps": len(cases)}
+    out: dict[str, Any] = {"anchor_us": anchor_us, "maps": len(cases),
+                           "qp": {"ours": solved[0] / max(len(one), 1),
+                                  "anchor": solved[1] / max(len(one), 1)}}  # fmt: skip
     for key, values in (("1", one), (str(BATCH), eight)):
         median = float(np.median(values) * 1e6) if values else float("nan")
         out[key] = {"ours_us_per_robot": median, "ratio": median / anchor_us}
@@ -228,13 +319,16 @@ class Config(BenchOptions):
     anchor: Path | None = None
     """timing anchor file (default: $CBFQP_BENCH_ANCHOR, else ANCHOR_PATH when it exists)"""
     anchor_cases: PositiveInt = 200
-    """anchor maps (of its random_cases) per setting"""
+    """anchor maps (of its random_cases, and of the real observations) per setting"""
+    bags: list[Path] | None = None
+    """rosbag2 folders of the real input set (default: tests/data/real/*, decompressed)"""
 
 
 def report(results: dict[str, Any]) -> str:
     """Markdown tables of the results."""
     header = ["rounds", "inputs", "1 robot median us", "1 robot p90 us", "8 robots median us",
-              "8 robots p90 us", "8 robots median us / robot", "intervened (1 / 8)"]  # fmt: skip
+              "8 robots p90 us", "8 robots median us / robot", "intervened (1 / 8)",
+              "QP solved (1 / 8)"]  # fmt: skip
     lines = ["### Whole filter (quasi-static model, daqp)", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]  # fmt: skip
     for key, sets in results["filter"].items():
@@ -245,20 +339,25 @@ def report(results: dict[str, Any]) -> str:
                 f"{eight['time_us']['median']:.0f}", f"{eight['time_us']['p90']:.0f}",
                 f"{eight['time_us']['median'] / BATCH:.0f}",
                 f"{one['intervened']:.2f} / {eight['intervened']:.2f}",
+                f"{one['qp']:.2f} / {eight['qp']:.2f}",
             ]) + " |")  # fmt: skip
     lines += ["", "### Against the timing anchor (same maps, same run; us per robot)", ""]
     if results["anchor"] is None:
         lines.append(f"No anchor: {results['meta']['anchor_path']} not found.")
         return "\n".join(lines)
-    header = ["rounds", "maps", "anchor median", "ours 1 robot median", "ratio",
-              f"ours batch of {BATCH} median / robot", "ratio"]  # fmt: skip
+    header = ["rounds", "inputs", "maps", "anchor median", "ours 1 robot median", "ratio",
+              f"ours batch of {BATCH} median / robot", "ratio",
+              "QP solved, ours / anchor"]  # fmt: skip
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for key, r in results["anchor"].items():
-        one, eight = r["1"], r[str(BATCH)]
-        lines.append("| " + " | ".join([
-            key, str(r["maps"]), f"{r['anchor_us']:.0f}", f"{one['ours_us_per_robot']:.0f}",
-            f"{one['ratio']:.2f}", f"{eight['ours_us_per_robot']:.0f}", f"{eight['ratio']:.2f}",
-        ]) + " |")  # fmt: skip
+    for key, sets in results["anchor"].items():
+        for name, r in sets.items():
+            one, eight = r["1"], r[str(BATCH)]
+            lines.append("| " + " | ".join([
+                key, name, str(r["maps"]), f"{r['anchor_us']:.0f}",
+                f"{one['ours_us_per_robot']:.0f}", f"{one['ratio']:.2f}",
+                f"{eight['ours_us_per_robot']:.0f}", f"{eight['ratio']:.2f}",
+                f"{r['qp']['ours']:.2f} / {r['qp']['anchor']:.2f}",
+            ]) + " |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -279,10 +378,12 @@ def run(args: Config) -> tuple[dict[str, Any], str]:
     path = anchor_path(args.anchor)
     proto = anchor(path)
     rec = load_or_record(args, config)
+    pool = real_pool(args.bags)
     inputs = {
         size: {
             "random": random_cases(config, args.cases, size, seed=size),
             "recorded": recorded_cases(rec, args.cases, size),
+            "real": real_cases(pool, args.cases, size),
         }
         for size in (1, BATCH)
     }
@@ -292,6 +393,7 @@ def run(args: Config) -> tuple[dict[str, Any], str]:
             "repeats": args.repeats,
             "recorded_robot_steps": int(sum(c.shape[0] for c in rec.costmap)),
             "scenarios": sorted(set(rec.scenario)),
+            "real_observations": pool["bags"],
             "threads": args.threads,
             "quick": bool(args.quick),
             "anchor_path": str(path),
@@ -299,15 +401,20 @@ def run(args: Config) -> tuple[dict[str, Any], str]:
         "filter": {},
         "anchor": None if proto is None else {},
     }
+    anchor_inputs = {} if proto is None else {
+        "random": proto.random_cases()[: args.anchor_cases],
+        "real": anchor_real_cases(pool, args.anchor_cases),
+    }  # fmt: skip
     for rounds in args.rounds:
         flt = SafetyFilter(config.override(relinearize_rounds=rounds))
         results["filter"][f"relin{rounds}"] = {
             name: {str(size): time_filter(flt, inputs[size][name], args.repeats)
                    for size in (1, BATCH)}
-            for name in ("random", "recorded")
+            for name in ("random", "recorded", "real")
         }  # fmt: skip
         if proto is not None:
-            results["anchor"][f"relin{rounds}"] = time_against_anchor(
-                flt, proto, args.anchor_cases, args.repeats
-            )
+            results["anchor"][f"relin{rounds}"] = {
+                name: time_against_anchor(flt, proto, cases, args.repeats)
+                for name, cases in anchor_inputs.items()
+            }
     return results, report(results)
