@@ -7,6 +7,10 @@ Filter configs:
   ``Condition.distance_floor``, ``Solve.stop_check``; :mod:`cbfqp.config`).
 * :func:`paper`: the paper's formulation (eqs. 6-8): signed velocity term, ``(1 - alpha) h`` on
   every cell, no distance floor, no stop check; every other field as in ``FilterConfig()``.
+* :func:`braking`: a braking horizon for a real robot whose driver (a person, or a policy that
+  never met the filter) may already be too fast: ``crowd_safe(t_h=BRAKING_T_H, alpha=1,
+  unsafe_cells="paper")``, so every step must end with ``h_next >= 0`` whatever the measured
+  speed was (``cbfqp replay``'s default).
 
 Both take overrides by their flat names (``paper(r_min=0.28, relinearize_rounds=0)``), each
 routed to its part (:meth:`FilterConfig.override <cbfqp.config.FilterConfig.override>`).
@@ -44,9 +48,11 @@ from cbfqp.world_model import QuasiStaticModel, WorldModel
 
 __all__ = [
     "BACKSTOP_R_MIN",
+    "BRAKING_T_H",
     "LAYERS",
     "LEAN_R_MIN",
     "LayerPreset",
+    "braking",
     "build_layer",
     "crowd_safe",
     "lean",
@@ -59,6 +65,11 @@ BACKSTOP_R_MIN = 0.30
 #: m, safe distance of both stages of :func:`lean`: robot radius plus half a cell's diagonal
 #: and a little (module docstring)
 LEAN_R_MIN = 0.28
+
+#: s, look-ahead of :func:`braking`: head-on, the speed towards an obstacle at centre distance
+#: ``r`` is bounded by ``(r - r_min) / (dt + t_h)`` (m/s), 0.29 m/s at 0.5 m clearance from
+#: a 0.2 m robot (``r`` = 0.7 m, ``dt`` = 0.1 s)
+BRAKING_T_H = 1.1
 
 _PAPER_RULES: Mapping[str, Any] = MappingProxyType(
     {
@@ -83,6 +94,17 @@ def paper(**overrides: Any) -> FilterConfig:
     linearisation), each routed to its part. Raises ``ValueError`` (naming the part and
     field) for an invalid value, ``TypeError`` for an unknown name."""
     return FilterConfig().override(**(dict(_PAPER_RULES) | overrides))
+
+
+def braking(**overrides: Any) -> FilterConfig:
+    """The braking-horizon preset (module docstring): ``t_h = BRAKING_T_H`` s, ``alpha = 1``
+    and ``unsafe_cells = "paper"``, so ``required_next(h) = 0`` on every cell: each step must
+    end with every obstacle outside ``r_min + v t_h`` along the closing direction, a bound on
+    the speed that the measured speed cannot loosen (under ``"no_worse"`` a robot that is
+    already too fast only has to get no worse). The distance floor and the contact rule are
+    the default's. ``overrides`` as :func:`crowd_safe`."""
+    rules = {"t_h": BRAKING_T_H, "alpha": 1.0, "unsafe_cells": "paper"}
+    return FilterConfig().override(**(rules | overrides))
 
 
 def paper_with_backstop(

@@ -6,11 +6,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cbfqp import CascadeFilter, FilterConfig, QuasiStaticModel, SafetyFilter, presets
 from cbfqp.config import Barrier, Condition
 from cbfqp.exceptions import InputError
+from cbfqp.presets import BRAKING_T_H, braking
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
@@ -83,3 +85,19 @@ def test_every_stored_layer_name_builds() -> None:
     assert stored and stored <= set(presets.LAYERS)
     for name in stored:
         presets.build_layer(name)
+
+
+def test_braking_bounds_the_speed_whatever_the_measured_speed() -> None:
+    # a wall 0.7 m ahead (0.5 m clearance from a 0.2 m robot): the braking horizon allows at
+    # most (r - r_min) / (dt + t_h) head-on, also when the robot already drives at 0.5 m/s
+    costmap = np.zeros((4, 64, 64), np.float32)
+    costmap[:, 24, 24:40] = 1.0  # cell centres 0.75 m ahead
+    config = braking()
+    bound = (0.75 - config.barrier.r_min) / (config.condition.dt + BRAKING_T_H)
+    for v0 in (0.0, 0.5, 1.0):
+        obs = {"costmap": costmap, "velocity": np.array([v0, 0.0])}
+        result = SafetyFilter(config)(obs, [1.0, 0.0])
+        assert result.action[0] <= bound + 0.01, v0  # the nearest cell is 0.752 m away
+        crowd = SafetyFilter()(obs, [1.0, 0.0])
+        if v0 == 1.0:  # the crowd-safe default lets a fast robot keep more of its speed
+            assert crowd.action[0] > bound

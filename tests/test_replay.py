@@ -35,6 +35,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from cbfqp.presets import BRAKING_T_H, braking
 from models.experiments.cli import main
 from models.experiments.replay import ReplayConfig, read_recording
 
@@ -307,17 +308,23 @@ def _wall_bound(ahead: float, measured_v: float, dt: float) -> float:
     return max(alpha * (r - r_min) + (1 - alpha) * measured_v * t_h, 0.0) / (dt + t_h)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the default filter allows (alpha (r - r_min) + (1 - alpha) v_measured t_h) / (dt + "
-    "t_h) head-on: 0.49 m/s at 0.5 m clearance when the recording drove on at 0.5 m/s, dt 0.1 s",
-)
 def test_synthetic_full_ahead_slowed_under_half_a_metre(tmp_path: Path) -> None:
     """At most 0.3 m/s within 0.5 m of a wall ahead, on a wall the open-loop recording keeps
-    driving at (0.5 m/s)."""
+    driving at (0.5 m/s), behind the replay's default braking horizon."""
     rows, _ = _replay(write_wall_bag(tmp_path / "wall"), tmp_path / "out", "--nominal", "1.0,0.0")
     close = [r for r in rows if r["clearance_ahead_m"] < 0.5]
     assert close and all(r["safe_v"] <= 0.3 for r in close)
+
+
+def test_the_crowd_safe_filter_lets_a_fast_recording_keep_its_speed(tmp_path: Path) -> None:
+    """Why the replay's default is the braking horizon: the crowd-safe default only asks a cell
+    already inside ``r_min + v0 t_h`` not to get worse, so with the recording's measured 0.5
+    m/s it allows ``(alpha (r - r_min) + (1 - alpha) v0 t_h) / (dt + t_h)`` head-on, above
+    0.3 m/s at 0.5 m clearance."""
+    wall = write_wall_bag(tmp_path / "wall")
+    rows, _ = _replay(wall, tmp_path / "out", "--nominal", "1.0,0.0", "--layer", "single")
+    close = [r for r in rows if r["clearance_ahead_m"] < 0.5]
+    assert close and max(r["safe_v"] for r in close) > 0.3
 
 
 def test_synthetic_recorded_command(tmp_path: Path) -> None:
@@ -325,7 +332,9 @@ def test_synthetic_recorded_command(tmp_path: Path) -> None:
     bag = write_wall_bag(tmp_path / "wall", steps=34)
     rows, _ = _replay(bag, tmp_path / "out")
     assert all(r["nominal_v"] == pytest.approx(0.5) for r in rows)
-    far = [r for r in rows if r["nearest_m"] > 0.8]
+    # the braking horizon leaves 0.5 m/s alone while the wall is beyond r_min + v (dt + t_h)
+    reach = braking().barrier.r_min + 0.5 * (0.1 + BRAKING_T_H)
+    far = [r for r in rows if r["nearest_m"] > reach + 0.05]
     assert far and not any(_changed(r) for r in far)
     assert rows[-1]["safe_v"] < 0.5
 

@@ -10,8 +10,10 @@ Per ``sensor_msgs/LaserScan`` on ``--scan-topic``, in recording order:
 * the nominal action is the latest recorded command (``geometry_msgs/Twist`` on
   ``--cmd-topic``: ``linear.x`` m/s, ``angular.z`` rad/s) at or before the scan (0 before the
   first), or the constant ``--nominal V,W``;
-* the safety layer (``--layer``) filters it with ``Condition.dt`` set to the control period,
-  here the recording's median scan period (s; printed, and stored in ``summary.json``).
+* the safety layer (``--layer``; default :func:`cbfqp.presets.braking`, a braking horizon for
+  a driver who may already be too fast) filters it with ``Condition.dt`` set to the control
+  period, here the recording's median scan period (s; printed, and stored in
+  ``summary.json``).
 
 Times are the messages' header stamps (s), or the bag's receive time where a stamp is zero and
 for the unstamped commands. Outputs, written only after the bag was read and checked, each file
@@ -56,7 +58,7 @@ from cbfqp.actions import ActionBounds
 from cbfqp.cascade import CascadeFilter
 from cbfqp.config import FilterConfig
 from cbfqp.observation import LidarMount, ObservationBuilder, scan_points
-from cbfqp.presets import build_layer
+from cbfqp.presets import braking, build_layer
 from cbfqp.safety_filter import SafetyFilter
 from models.cli_util import TextValue, one_line
 
@@ -152,8 +154,9 @@ class ReplayConfig:
     """output folder (default: runs/replay/<bag name>)"""
     progress: bool = True
     """a progress bar"""
-    layer: Literal["single", "cascade", "lean"] = "single"
-    """safety layer (cbfqp.presets.build_layer): single = the crowd-safe SafetyFilter"""
+    layer: Literal["braking", "single", "cascade", "lean"] = "braking"
+    """safety layer: braking = cbfqp.presets.braking() (a real robot's braking horizon),
+    single = the crowd-safe SafetyFilter, cascade / lean = cbfqp.presets.build_layer's"""
     persistence: bool = False
     """keep a return missing from one scan (a dropout) from the frame before (ObservationBuilder)"""
     self_mask_radius: float = 0.0
@@ -364,6 +367,8 @@ def _read(reader: Any, config: ReplayConfig, path: Path) -> Recording:
 def _layer(name: str, dt: float) -> SafetyFilter | CascadeFilter:
     """The safety layer ``name`` (:func:`cbfqp.presets.build_layer`) with every stage's
     ``Condition.dt`` (and so its quasi-static world model) set to ``dt`` (s)."""
+    if name == "braking":
+        return SafetyFilter(braking(dt=dt))
     if name == "single":
         return SafetyFilter(FilterConfig().override(dt=dt))
     cascade = build_layer(name)
