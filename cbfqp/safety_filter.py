@@ -184,7 +184,9 @@ class FilterResult:
     objective: np.ndarray
     r_c: np.ndarray  # [N] CBF reward, -L_sigma at the nominal action (dimensionless, <= 0)
     solver: list[str]  # [N] backend that produced the action ("" when no QP was solved)
-    solve_time_s: np.ndarray  # [N] s, backend wall time, all rounds (calls that raised add 0)
+    # [N] s, backend wall time, all rounds (calls that raised add 0); a compiled DAQP round
+    # (cbfqp.solvers.daqp_batch) charges each of its robots an equal share of its time
+    solve_time_s: np.ndarray
     iterations: np.ndarray  # [N] int64, backend iterations summed over rounds (>= 0)
     primal_residual: np.ndarray  # [N] of the kept QP (m), 0 when no QP was solved
     dual_residual: np.ndarray  # [N] of the kept QP, 0 when no QP was solved (NaN unknown)
@@ -218,6 +220,10 @@ def _as_numeric(
     structured), an inexact conversion with ``exact`` or, with ``check_finite``, a NaN or an
     infinity (the filter checks its main inputs in ``kernels.box_inputs`` instead, in the pass
     that reads them)."""
+    if type(value) is np.ndarray and value.dtype.kind in "biuf" and value.dtype.itemsize <= 8:
+        if check_finite and value.dtype.kind == "f" and not _all_finite(value):
+            raise InputError(f"{name} contains NaN or inf")
+        return value  # the common case, with nothing to convert
     if isinstance(value, np.ma.MaskedArray) and np.ma.is_masked(value):
         raise InputError(
             f"{name} is a masked array with masked entries; fill them with the value they "
@@ -517,6 +523,13 @@ class SafetyFilter:
             self.barrier.r.ravel() <= self.config.barrier.robot_radius
         )
         self._finite = isinstance(model, FinitePredictionsModel) and bool(model.finite_predictions)
+        # DAQP first: every robot's QP of a round in one compiled call (cbfqp.solvers.daqp_batch;
+        # the same results as the per-robot path), where that path checks out on this install
+        self._daqp_batch: ModuleType | None = None
+        if self.config.solve.chain[0] == "daqp" and "daqp" in self._array_solvers:
+            batch = importlib.import_module("cbfqp.solvers.daqp_batch")
+            self._daqp_batch = batch if batch.usable() else None
+        self._box_rows = np.array(self._box)  # [2, 2]: the box's low and high (v, w)
 
     def __call__(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
         return self.filter(obs, action)
@@ -606,15 +619,16 @@ class SafetyFilter:
         return np.array([any(seen[k] == row for seen in call.seen) for k, row in enumerate(rows)])
 
     def _solve(
-        self, arrays: ProblemArrays, problem: Callable[[], CBFQP]
+        self, arrays: ProblemArrays, problem: Callable[[], CBFQP], first: int = 0
     ) -> tuple[Solution | None, float, int]:
-        """First solution of the chain; also the summed time and iterations of all attempts.
+        """First solution of the chain from position ``first``; also the summed time and
+        iterations of all attempts.
 
         A backend of ``solvers.ARRAY_SOLVERS`` solves ``arrays``; the others the
         :class:`CBFQP` that ``problem()`` builds (once) from the same data."""
         spent, iterations = 0.0, 0
         qp = None
-        for name in self.config.solve.chain:
+        for name in self.config.solve.chain[first:]:
             try:
                 if name in self._array_solvers:
                     sol = self._solvers.solve_arrays(arrays, name)
@@ -737,8 +751,11 @@ class SafetyFilter:
             dense = None
             # without a solve or a non-finite robot every safe action is the nominal one,
             # predicted first; otherwise e.g. the stop action of a fallback may be new
-            unseen = not (bad | self._predicted(call, safe)).all()
-            if not self._finite and (solved or any_bad) and unseen:
+            if (
+                not self._finite
+                and (solved or any_bad)
+                and not (bad | self._predicted(call, safe)).all()
+            ):
                 self._cells(call, safe, False)
                 any_bad = call.any_nonfinite
         else:  # the dense one, reused when nothing changed and for the outputs
@@ -796,9 +813,11 @@ class SafetyFilter:
                        for name, (values, dtype) in per_robot.items()}  # fmt: skip
         else:  # one robot: its entries (numpy scalars of each field's dtype, as indexing gives)
             fields = {name: value[0] for name, value in arrays.items()}
-            fields |= {name: values[0] if dtype is None else dtype(values[0])
-                       for name, (values, dtype) in per_robot.items()}  # fmt: skip
-            fields |= dict.fromkeys(_DENSE_FIELDS, grids.first())
+            for name, (values, dtype) in per_robot.items():
+                fields[name] = values[0] if dtype is None else dtype(values[0])
+            first = grids.first()
+            for name in _DENSE_FIELDS:
+                fields[name] = first
         fields["filter_time_s"] = time.perf_counter() - start
         return frozen_record(FilterResult, fields)
 
@@ -903,8 +922,11 @@ class SafetyFilter:
         trial = out.action.copy()
         found: dict[int, _RoundSolution] = {}
         starts, nominal = problem.starts, problem.nominal
+        batch, retry = self._solve_batch(problem, todo, out) if self._daqp_batch else ({}, {})
         for k in todo:
-            solution = self._solve_robot(problem, k, out)
+            solution = (
+                batch[k] if k in batch else self._solve_robot(problem, k, out, retry.get(k, 0))
+            )
             if solution is None:
                 if round_ == 0:  # every backend failed: the documented stop action
                     out.action[k] = (self._stop_v, nominal[k, 1])
@@ -974,13 +996,54 @@ class SafetyFilter:
             k for k in robots if safe[k, 0] <= stop_v and abs(safe[k, 1] - nominal[k, 1]) > _W_TOL
         ]
 
+    def _solve_batch(
+        self, problem: _RoundProblem, todo: list[int], out: _RobotOutputs
+    ) -> tuple[dict[int, _RoundSolution], dict[int, int]]:
+        """DAQP on the QPs of the robots ``todo`` of one round, in one compiled call
+        (:mod:`cbfqp.solvers.daqp_batch`): the accepted solutions by robot, and the robots
+        the per-robot path takes on, each with the position in the chain it starts from (1
+        where DAQP failed, 0 where the QP data are malformed: that path raises the error).
+        Robots without rows are left to it too. Each solved robot is charged an equal share of
+        the call's time; its DAQP iterations are added to ``out``."""
+        rows, starts, batch = problem.rows, problem.starts, self._daqp_batch
+        assert batch is not None
+        got = batch.solve_round(
+            self._P, problem.q, rows.G, rows.b, np.array(starts, dtype=np.int64),
+            np.array(todo, dtype=np.int64), self._lb, self._ub, self._box_rows, problem.a_lin,
+            problem.trust, self._solvers.PRIMAL_TOL, _ACTIVE_TOL,
+        )  # fmt: skip
+        flags, iterations, offsets = got.status.tolist()
+        no_rows, bad_data = batch.NO_ROWS, batch.BAD_DATA
+        share = got.seconds / max(sum(f != no_rows for f in flags[: len(todo)]), 1)
+        values = got.values.tolist()
+        solved: dict[int, _RoundSolution] = {}
+        retry: dict[int, int] = {}
+        for i, k in enumerate(todo):
+            flag = flags[i]
+            if flag in (no_rows, bad_data):
+                continue
+            out.solve_time[k] += share
+            out.iterations[k] += max(iterations[i], 0)
+            if flag != 1:
+                retry[k] = 1
+                continue
+            lo, hi = starts[k], starts[k + 1]
+            v, w, eps, primal, dual = values[i]
+            span = slice(offsets[i], offsets[i + 1])
+            solved[k] = _RoundSolution(
+                v, w, eps, "daqp", primal, dual, hi - lo, rows.cell[lo:hi], got.duals[span],
+                got.tight[span],
+            )  # fmt: skip
+        return solved, retry
+
     def _solve_robot(
-        self, problem: _RoundProblem, k: int, out: _RobotOutputs
+        self, problem: _RoundProblem, k: int, out: _RobotOutputs, first: int = 0
     ) -> _RoundSolution | None:
         """Robot ``k``'s QP of one round from its rows of ``problem`` (linearised at its
-        ``a_lin``, within the trust region when there is one). Adds the solve time and
-        iterations to ``out``; None when every backend failed. With no row left after pruning no
-        row can bind and the projected nominal action is the solution, without a solve."""
+        ``a_lin``, within the trust region when there is one), with the backends of the chain
+        from position ``first`` on. Adds the solve time and iterations to ``out``; None when
+        every backend failed. With no row left after pruning no row can bind and the projected
+        nominal action is the solution, without a solve."""
         rows, lo, hi = problem.rows, problem.starts[k], problem.starts[k + 1]
         q, a_lin, trust = problem.q[k], problem.a_lin[k], problem.trust
         m = hi - lo
@@ -995,6 +1058,7 @@ class SafetyFilter:
         sol, spent, its = self._solve(
             self._checked_arrays(self._problem_arrays(self._P, q, G, b, lb, ub)),
             lambda: make_qp(self.config, q, G, b, cell, a_lin, trust=trust),
+            first,
         )
         out.solve_time[k] += spent
         out.iterations[k] += its

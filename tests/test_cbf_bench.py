@@ -72,7 +72,7 @@ def test_filter_bench_quick(
     assert results["meta"]["quick"]
     assert results["meta"]["anchor_path"] == str(path)
     for setting in ("relin0", "relin2"):
-        for inputs in ("random", "recorded", "real"):
+        for inputs in ("random", "recorded", "real", "real_drive"):
             for size in ("1", "8"):
                 r = results["filter"][setting][inputs][size]
                 assert r["calls"] > 0 and 0 < r["time_us"]["median"] <= r["time_us"]["p90"]
@@ -84,7 +84,7 @@ def test_filter_bench_quick(
         return
     assert set(results["anchor"]) == {"relin0", "relin2"} and "| anchor median |" in text
     for sets in results["anchor"].values():
-        assert set(sets) == {"random", "real"}
+        assert set(sets) == {"random", "real", "real_drive"}
         for r in sets.values():
             assert r["maps"] == 16 and r["anchor_us"] > 0
             assert 0.0 <= r["qp"]["ours"] <= 1.0 and 0.0 <= r["qp"]["anchor"] <= 1.0

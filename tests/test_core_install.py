@@ -83,7 +83,7 @@ def test_the_core_install_filters_an_observation_and_runs_the_exported_policy(
     assert out["importable"] == []
     plain = {re.split(r"[\s<>=!~\[;]", r, maxsplit=1)[0] for r in out["requires"]
              if "extra ==" not in r}  # fmt: skip
-    assert plain == {"numpy", "numba", "scipy", "qpsolvers", "daqp", "piqp", "clarabel"}
+    assert plain == {"numpy", "numba", "llvmlite", "scipy", "qpsolvers", "daqp", "piqp", "clarabel"}
     costmap = np.zeros((4, 64, 64), np.float32)
     costmap[-1, 23, 20:44] = 1.0
     here = cbfqp.filter(

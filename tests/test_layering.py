@@ -34,7 +34,7 @@ FIRST_PARTY = {"cbfqp", "envs", "models", "tests"}
 DISTRIBUTION_OF = {"PIL": "pillow", "irsim": "ir-sim", "IPython": "ipython"}
 #: submodules of a declared package that need another distribution (imported as the key)
 NEEDS = {"torch.utils.tensorboard": "tensorboard"}
-CORE = {"numpy", "numba", "scipy", "qpsolvers", "daqp", "piqp", "clarabel"}
+CORE = {"numpy", "numba", "llvmlite", "scipy", "qpsolvers", "daqp", "piqp", "clarabel"}
 
 
 def _name(requirement: str) -> str:

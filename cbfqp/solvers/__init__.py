@@ -6,7 +6,9 @@ Every backend module exposes ``solve(problem, *, warm_start=None, **settings) ->
 ...)`` on :class:`ProblemArrays` (:data:`ARRAY_SOLVERS`, :func:`solve_arrays`): the filter
 builds those arrays itself and checks them with :func:`checked_arrays`, which skips the
 :class:`~cbfqp.qp.CBFQP` and the copies that cost more than DAQP's own solve. ``cvxpy`` is the
-independent reference formulation (slow; for checks).
+independent reference formulation (slow; for checks). When the chain starts with DAQP, the
+filter solves the QPs of all robots of a round in one compiled call instead
+(:mod:`cbfqp.solvers.daqp_batch`, the same results).
 
 Speed, accuracy and failures of every backend on recorded QPs: ``cbfqp bench
 solvers`` (figures in docs/design.md). Filter chain (``FilterConfig``): daqp, then piqp (a

@@ -19,7 +19,10 @@ clock by ``time.perf_counter`` around the call, on three sets of inputs:
   folder), built scan by scan with :class:`cbfqp.ObservationBuilder` exactly as ``cbfqp replay``
   does (:func:`models.experiments.replay.observations`, default replay options), the recorded
   command as the nominal action, pooled over the bags in recording order (:func:`real_pool`),
-  spread as ``recorded``: single observations, and batches of 8 consecutive ones.
+  spread as ``recorded``: single observations, and batches of 8 consecutive ones;
+* ``real_drive``: the same real observations with nominal actions drawn uniformly in the
+  anchor's action range (``v`` in [0, 1] m/s, ``w`` in [-1.5, 1.5] rad/s; seeded), so that the
+  QP path runs on real maps too (the recorded commands rarely need the filter).
 
 Every case is run ``--repeats`` times after one warm-up pass. Reported per setting and input
 set: median and p90 of the call time (us) for 1 robot and for a batch of 8, the batch figures
@@ -74,6 +77,7 @@ __all__ = [
     "anchor",
     "anchor_path",
     "anchor_real_cases",
+    "drive_pool",
     "random_cases",
     "real_cases",
     "real_pool",
@@ -165,6 +169,14 @@ def real_pool(bags: Sequence[Path] | None = None) -> dict[str, Any]:
         "nominal": np.stack(nominal).astype(np.float64),
         "bags": counts,
     }
+
+
+def drive_pool(pool: dict[str, Any], seed: int = 0) -> dict[str, Any]:
+    """:func:`real_pool` with the ``real_drive`` nominal actions (module docstring)."""
+    rng = np.random.default_rng(seed)
+    n = pool["nominal"].shape[0]
+    nominal = np.column_stack([rng.uniform(0.0, 1.0, n), rng.uniform(-1.5, 1.5, n)])
+    return pool | {"nominal": nominal}
 
 
 def real_cases(pool: dict[str, Any], count: int, batch: int) -> list[Case]:
@@ -379,11 +391,13 @@ def run(args: Config) -> tuple[dict[str, Any], str]:
     proto = anchor(path)
     rec = load_or_record(args, config)
     pool = real_pool(args.bags)
+    drive = drive_pool(pool)
     inputs = {
         size: {
             "random": random_cases(config, args.cases, size, seed=size),
             "recorded": recorded_cases(rec, args.cases, size),
             "real": real_cases(pool, args.cases, size),
+            "real_drive": real_cases(drive, args.cases, size),
         }
         for size in (1, BATCH)
     }
@@ -404,13 +418,14 @@ def run(args: Config) -> tuple[dict[str, Any], str]:
     anchor_inputs = {} if proto is None else {
         "random": proto.random_cases()[: args.anchor_cases],
         "real": anchor_real_cases(pool, args.anchor_cases),
+        "real_drive": anchor_real_cases(drive, args.anchor_cases),
     }  # fmt: skip
     for rounds in args.rounds:
         flt = SafetyFilter(config.override(relinearize_rounds=rounds))
         results["filter"][f"relin{rounds}"] = {
             name: {str(size): time_filter(flt, inputs[size][name], args.repeats)
                    for size in (1, BATCH)}
-            for name in ("random", "recorded", "real")
+            for name in inputs[1]
         }  # fmt: skip
         if proto is not None:
             results["anchor"][f"relin{rounds}"] = {
