@@ -23,12 +23,18 @@ independent test oracle only: :func:`envs.oracle.pymunk_space` builds the same w
 ``Space``, and the tests check the ray casts and distances against its shape queries.
 
 Range culling keeps the cost per robot flat as the swarm grows: the nearest other robot of the
-clearances comes from a k-d tree (scipy's ``cKDTree``) over the robot centres, and the lidar
-tests each robot against the discs and segments within its reach only
-(:func:`envs.lidar.cast_rays`); below :data:`envs.geometry.INDEX_MIN_PAIRS` pairs both test
+clearances comes from a k-d tree (scipy's ``cKDTree``) over the robot centres, the clearance to
+the obstacles is computed to the shapes that can hold the nearest surface only
+(:meth:`envs.geometry.ObstacleGeometry.signed_distance`), and the lidar tests each robot against
+the discs and segments within its reach only, and the walls for the robots near them only
+(:func:`envs.lidar.cast_rays`); below :data:`envs.geometry.INDEX_MIN_PAIRS` pairs they test
 every pair, which costs less there. Either way the floats are those of testing every pair
-(``tests/test_env_culling.py``). The clearance to the obstacles stays an exact nearest-surface
-distance over all of the episode's obstacles (a few dozen at most): O(N M) for M obstacles.
+(``tests/test_env_culling.py``).
+
+Per step nothing of size ``[N, K, ...]`` is copied but the observation itself: the stack keeps
+the scan's returns only (:meth:`NavCore._scan_returns`) and its raw ranges in a ring
+(:class:`envs.costmap.CostmapStack`), and :attr:`NavCore.last_scan_points`, every beam's end
+point, is built when it is read (by the renderer, say).
 """
 
 from __future__ import annotations
@@ -214,7 +220,7 @@ class NavCore:
         self.min_clearance_m = self.clearances()
         self._ready = True
         self._scan()
-        self._stack.reset(self.last_scan_points, self._last_hits, self.last_scan_ranges)
+        self._stack_reset()
 
     def _require_reset(self) -> None:
         if not self._ready:
@@ -268,10 +274,45 @@ class NavCore:
         )
         ranges = add_noise(ranges, self.max_range, self.lidar_noise_std, self._rng)
         self.last_scan_ranges = ranges
-        self.last_scan_points = self.positions[:, None, :] + ranges[..., None] * np.stack(
-            [dx, dy], axis=-1
-        )
         self._last_hits = ranges < self.max_range
+        self._beams = (self.positions, dx, dy)  # the origins and directions of the beams
+        self._scan_points: np.ndarray | None = None
+
+    @property
+    def last_scan_points(self) -> np.ndarray:
+        """End points [N, B, 2] (world frame, m) of every beam of the last scan, misses at
+        ``max_range``; computed when first read after a scan (the costmaps need the returns
+        only, :meth:`_scan_returns`)."""
+        if self._scan_points is None:
+            origins, dx, dy = self._beams
+            self._scan_points = origins[:, None, :] + self.last_scan_ranges[..., None] * np.stack(
+                [dx, dy], axis=-1
+            )
+        return self._scan_points
+
+    @last_scan_points.setter
+    def last_scan_points(self, points: np.ndarray) -> None:
+        self._scan_points = points
+
+    def _scan_returns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World-frame end points ``(x [P], y [P])`` (m) of the last scan's returns (beams
+        below ``max_range``), row by row, and the robot ``[P]`` of each: the entries of
+        :attr:`last_scan_points` at the returns, the same floats, without the others."""
+        origins, dx, dy = self._beams
+        flat = np.flatnonzero(self._last_hits)
+        robot = flat // self.num_beams
+        ranges = self.last_scan_ranges.reshape(-1)[flat]
+        x = origins[robot, 0] + ranges * dx.reshape(-1)[flat]
+        y = origins[robot, 1] + ranges * dy.reshape(-1)[flat]
+        return x, y, robot
+
+    def _stack_reset(self) -> None:
+        """Fill the costmap stack with the first scan of an episode."""
+        self._stack.reset(self._scan_returns(), self.last_scan_ranges)
+
+    def _stack_push(self) -> None:
+        """Push the last scan onto the costmap stack."""
+        self._stack.push(self._scan_returns(), self.last_scan_ranges)
 
     # ------------------------------------------------------------------ dynamics
     def step(self, actions: np.ndarray) -> StepResult:
@@ -298,7 +339,7 @@ class NavCore:
         self._pos_hist.append(self.positions.copy())
         self._head_hist.append(self.headings.copy())
         self._scan()
-        self._stack.push(self.last_scan_points, self._last_hits, self.last_scan_ranges)
+        self._stack_push()
 
         rewards, terms = compute_rewards(
             self.reward_config, was_active, prev_dist, dist, arrived_now, collided_now, clearance

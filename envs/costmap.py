@@ -42,11 +42,12 @@ class CostmapStack:
 
     Each frame keeps the world-frame end points of its returns only (beams with range below
     max range), with the index of the robot that measured them, so re-projection touches
-    returns only.
+    returns only. The raw ranges are kept as float32 (the dtype of the observation) in a ring
+    of ``k`` slots: a new scan overwrites the oldest slot, nothing else is moved.
 
     Attributes:
-        ranges: [N, K, B] measured ranges (m), every beam.
-        frames: K tuples ``(x [P], y [P], robot [P])`` of world-frame return points (m).
+        frames: K tuples ``(x [P], y [P], robot [P])`` of world-frame return points (m),
+            oldest first.
     """
 
     def __init__(
@@ -62,25 +63,22 @@ class CostmapStack:
         self.k, self.height, self.width, self.resolution = k, height, width, resolution
         self.grid = GridSpec(height, width, resolution)
         self.num_robots = num_robots
-        self.ranges = np.zeros((num_robots, k, num_beams))
+        self._ring = np.zeros((num_robots, k, num_beams), dtype=np.float32)
+        self._oldest = 0  # slot of the oldest scan in the ring
         self.frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
-    @staticmethod
-    def _frame(points: np.ndarray, hits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        robot, beam = np.nonzero(hits)
-        pts = points[robot, beam]
-        return pts[:, 0].copy(), pts[:, 1].copy(), robot
+    def reset(self, returns: tuple[np.ndarray, np.ndarray, np.ndarray], ranges: np.ndarray) -> None:
+        """Fill every frame with the first scan: its ``returns`` ``(x [P], y [P], robot [P])``
+        (world frame, m) and its ``ranges`` [N, B] (m)."""
+        self.frames = [returns] * self.k
+        self._ring[:] = ranges[:, None]
+        self._oldest = 0
 
-    def reset(self, points: np.ndarray, hits: np.ndarray, ranges: np.ndarray) -> None:
-        """Fill every frame with the first scan (points [N, B, 2], hits, ranges [N, B])."""
-        self.frames = [self._frame(points, hits)] * self.k
-        self.ranges[:] = ranges[:, None]
-
-    def push(self, points: np.ndarray, hits: np.ndarray, ranges: np.ndarray) -> None:
-        """Drop the oldest frame and append the newest scan."""
-        self.frames = [*self.frames[1:], self._frame(points, hits)]
-        self.ranges[:, :-1] = self.ranges[:, 1:].copy()
-        self.ranges[:, -1] = ranges
+    def push(self, returns: tuple[np.ndarray, np.ndarray, np.ndarray], ranges: np.ndarray) -> None:
+        """Drop the oldest frame and append the newest scan (arguments as in :meth:`reset`)."""
+        self.frames = [*self.frames[1:], returns]
+        self._ring[:, self._oldest] = ranges
+        self._oldest = (self._oldest + 1) % self.k
 
     def costmaps(self, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
         """Stacked occupancy [N, K, H, W] float32, every frame in the current robot frame."""
@@ -91,5 +89,8 @@ class CostmapStack:
         return stack_costmaps(x, y, robot, frame, positions, headings, self.k, self.grid)
 
     def scans(self) -> np.ndarray:
-        """Raw ranges [N, K, B] float32, oldest first."""
-        return self.ranges.astype(np.float32)
+        """Raw ranges [N, K, B] float32, oldest first (a new array)."""
+        start = self._oldest
+        if start == 0:
+            return self._ring.copy()
+        return np.concatenate([self._ring[:, start:], self._ring[:, :start]], axis=1)

@@ -4,9 +4,11 @@ Used by scenario validation, the placement of random obstacles, start/goal sampl
 simulator's ground-truth events (collisions, clearances). Everything here is exact analytic
 geometry, independent of the lidar.
 
-Spatial queries (:func:`pairs_within`, :func:`nearest_other_distances`) are what keeps the cost
-per robot flat in a swarm: from :data:`INDEX_MIN_PAIRS` candidate pairs on they use a k-d tree
-(scipy's ``cKDTree``), below it they test every pair, which is faster for a handful of robots.
+Spatial queries (:func:`pairs_within`, :func:`nearest_other_distances`,
+:meth:`ObstacleGeometry.signed_distance`) are what keeps the cost per robot flat in a swarm:
+from :data:`INDEX_MIN_PAIRS` candidate pairs on they use a k-d tree (scipy's ``cKDTree``) or,
+for the distance to the obstacles, each shape's bounding disc to leave out the shapes that
+cannot be the nearest; below it they test every pair, which is faster for a handful of robots.
 Both strategies give the same pairs and bit-identical distances.
 """
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -22,11 +25,16 @@ from scipy.spatial import cKDTree
 INDEX_MIN_PAIRS = 2048
 """Number of (query, point) pairs from which :func:`pairs_within` and
 :func:`nearest_other_distances` use a k-d tree instead of testing every pair (below it the
-all-pairs numpy arithmetic costs less than building the trees)."""
+all-pairs numpy arithmetic costs less than building the trees), and (point, shape) pairs from
+which :meth:`ObstacleGeometry.signed_distance` tests each point's candidate shapes only."""
 
 #: Relative and absolute slack (m) on the radius of :func:`pairs_within`, so that roundoff in
 #: the distances it compares never drops a pair that a caller's exact test keeps.
 _REACH_SLACK = 1e-9
+
+#: Slack (m, and relative) of the bounds by which :meth:`ObstacleGeometry.signed_distance`
+#: leaves out the shapes that cannot be the nearest.
+_NEAREST_SLACK = 1e-6
 
 
 def point_segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -123,9 +131,16 @@ class ObstacleGeometry:
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance (m) from each point [P, 2] to the nearest obstacle surface.
 
-        Negative inside an obstacle; ``+inf`` when there are no obstacles.
+        Negative inside an obstacle; ``+inf`` when there are no obstacles. From
+        :data:`INDEX_MIN_PAIRS` (point, shape) pairs on, each point's distance is computed to
+        the shapes that can be the nearest only (:meth:`_nearest_candidates`); below it to
+        every shape. The floats are the same either way: each shape's distance is the same
+        arithmetic on the same numbers, and the minimum is exact.
         """
         points = np.asarray(points, dtype=float).reshape(-1, 2)
+        shapes = len(self.circle_radii) + len(self.polygons)
+        if shapes and len(points) * shapes >= INDEX_MIN_PAIRS:
+            return self._signed_distance_culled(points)
         best = np.full(len(points), np.inf)
         if len(self.circle_radii):
             d = np.hypot(
@@ -143,6 +158,69 @@ class ObstacleGeometry:
             inside = np.maximum.reduceat(side, starts, axis=1) < 0.0  # [P, num_polygons]
             dk = np.minimum.reduceat(dist, starts, axis=1)
             best = np.minimum(best, np.min(np.where(inside, -dk, dk), axis=1))
+        return best
+
+    @cached_property
+    def _bounding_discs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Discs (centres [K, 2], radii [K], m) holding each shape: the circles themselves,
+        then per polygon the disc about its vertex mean through its farthest vertex."""
+        if not len(self.polygons):
+            return self.circle_centers, self.circle_radii
+        counts = np.diff(np.append(self.poly_starts, len(self.seg_a)))
+        means = np.add.reduceat(self.seg_a, self.poly_starts, axis=0) / counts[:, None]
+        offset = self.seg_a - np.repeat(means, counts, axis=0)
+        radii = np.maximum.reduceat(np.hypot(offset[:, 0], offset[:, 1]), self.poly_starts)
+        centers = np.concatenate([self.circle_centers, means])
+        return centers, np.concatenate([self.circle_radii, radii])
+
+    def _nearest_candidates(self, points: np.ndarray) -> np.ndarray:
+        """Bool [P, K] (K shapes: the circles, then the polygons): the shapes that can hold
+        the nearest surface of each point, a superset. With a bounding disc ``(c_k, R_k)`` a
+        shape's signed distance lies in ``[|p - c_k| - R_k, |p - c_k| + R_k]``, so a shape
+        whose lower bound exceeds the least upper bound over the shapes cannot be the nearest;
+        a slack of 1e-6 m (and 1e-9 relative) covers the roundoff of both sides."""
+        centers, radii = self._bounding_discs
+        dx = points[:, 0:1] - centers[None, :, 0]
+        dy = points[:, 1:2] - centers[None, :, 1]
+        d = np.sqrt(dx * dx + dy * dy)  # a bound only: cheaper than hypot, as accurate here
+        upper = (d + radii[None]).min(axis=1, keepdims=True)
+        return d - radii[None] <= upper + _NEAREST_SLACK * (1.0 + np.abs(upper))
+
+    def _signed_distance_culled(self, points: np.ndarray) -> np.ndarray:
+        """:meth:`signed_distance` over each point's candidate shapes only (same floats)."""
+        best = np.full(len(points), np.inf)
+        candidates = self._nearest_candidates(points)
+        num_circles = len(self.circle_radii)
+        if num_circles:
+            i, k = np.nonzero(candidates[:, :num_circles])
+            d = np.hypot(
+                points[i, 0] - self.circle_centers[k, 0], points[i, 1] - self.circle_centers[k, 1]
+            )
+            np.minimum.at(best, i, d - self.circle_radii[k])
+        if len(self.polygons):
+            i, k = np.nonzero(candidates[:, num_circles:])
+            ends = np.append(self.poly_starts[1:], len(self.seg_a))
+            counts = (ends - self.poly_starts)[k]
+            offsets = np.cumsum(counts) - counts  # first (point, edge) row of each pair
+            rows = np.arange(counts.sum()) - np.repeat(offsets, counts)
+            p = np.repeat(i, counts)  # the point and the edge of every (point, edge) row
+            s = np.repeat(self.poly_starts[k], counts) + rows
+            a, b = self.seg_a, self.seg_b
+            # point_segment_distances and the side test of signed_distance, row by row
+            ex, ey = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]  # [S]
+            length2 = np.maximum(ex * ex + ey * ey, 1e-18)
+            ex, ey = ex[s], ey[s]
+            qx = points[p, 0] - a[s, 0]
+            qy = points[p, 1] - a[s, 1]
+            t = np.clip((qx * ex + qy * ey) / length2[s], 0.0, 1.0)
+            dist = np.hypot(qx - t * ex, qy - t * ey)
+            side = (points[p, 0] - a[s, 0]) * self.edge_normals[s, 0] + (
+                points[p, 1] - a[s, 1]
+            ) * self.edge_normals[s, 1]
+            if len(offsets):
+                inside = np.maximum.reduceat(side, offsets) < 0.0
+                dk = np.minimum.reduceat(dist, offsets)
+                np.minimum.at(best, i, np.where(inside, -dk, dk))
         return best
 
 

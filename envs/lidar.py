@@ -13,7 +13,9 @@ robot the shapes that can lie within ``max_range`` (a disc whose centre is withi
 plus the largest radius, a segment whose midpoint is within ``max_range`` plus the longest
 half-length), so the work per robot does not grow with the number of robots and shapes. The
 exact tests of the all-pairs version then run on those pairs only, with the same floating-point
-operations, so the ranges are bit-identical to it (``tests/test_env_culling.py``). Every pair
+operations, so the ranges are bit-identical to it (``tests/test_env_culling.py``). The border
+walls are intersected for the robots within ``max_range`` of one only (the others cannot see
+them). Beam directions are gathered from the flat ``[N * B]`` arrays. Every pair
 within range is intersected only with the beams inside the angular window the shape subtends
 (plus one beam of margin on each side), all pairs of all robots in one flat batch; the exact
 intersection test decides each beam.
@@ -88,7 +90,9 @@ def cast_rays(
     n, num_beams = dx.shape
     best = np.full((n, num_beams), float(max_range))
     if arena_size is not None:
-        best = np.minimum(best, _wall_ranges(origins, dx, dy, arena_size))
+        near = _near_walls(origins, max_range, arena_size)
+        walls = _wall_ranges(origins[near], dx[near], dy[near], arena_size)
+        best[near] = np.minimum(best[near], walls)
     beams = _Beams(origins, headings, dx, dy, max_range)
     if len(circle_radii) and n:
         _hit_circles(best, beams, circle_centers, circle_radii, own_disc)
@@ -106,6 +110,20 @@ class _Beams:
     dx: np.ndarray  # [N, B] world-frame unit beam directions, x
     dy: np.ndarray  # [N, B] and y
     max_range: float  # m
+
+
+def _near_walls(
+    origins: np.ndarray, max_range: float, arena_size: tuple[float, float]
+) -> np.ndarray:
+    """Bool [N]: the origins within ``max_range`` (and 0.1 % more) of a border wall. A beam
+    from any other origin meets the walls beyond ``max_range`` (the range along a unit
+    direction is at least the distance to the wall, and the 0.1 % is far more than the
+    roundoff of the directions), so its range stays ``max_range``: the walls are intersected
+    for these origins only, with the same arithmetic."""
+    w, h = arena_size
+    x, y = origins[:, 0], origins[:, 1]
+    gap = np.minimum(np.minimum(x, w - x), np.minimum(y, h - y))
+    return ~(gap > max_range * 1.001)
 
 
 def _wall_ranges(
@@ -150,12 +168,13 @@ def _hit_circles(
         center = np.arctan2(-fy, -fx)
         pair, rn, beam = _windows(n_idx, center, np.arcsin(rho / d), beams.headings, num_beams)
         px, py = fx[pair], fy[pair]
-        ux, uy = beams.dx[rn, beam], beams.dy[rn, beam]
+        cell = rn * num_beams + beam
+        ux, uy = beams.dx.reshape(-1)[cell], beams.dy.reshape(-1)[cell]
         b = ux * px + uy * py
         disc = b * b - (d[pair] ** 2 - rho[pair] ** 2)
         t = -b - np.sqrt(np.maximum(disc, 0.0))
         ok = (disc >= 0.0) & (t >= 0.0)
-        np.minimum.at(flat, (rn * num_beams + beam)[ok], t[ok])
+        np.minimum.at(flat, cell[ok], t[ok])
 
 
 def _hit_segments(best: np.ndarray, beams: _Beams, seg_a: np.ndarray, seg_b: np.ndarray) -> None:
@@ -186,7 +205,8 @@ def _hit_segments(best: np.ndarray, beams: _Beams, seg_a: np.ndarray, seg_b: np.
         center = ang_a + 0.5 * span
         pair, rn, beam = _windows(n_idx, center, 0.5 * np.abs(span), beams.headings, num_beams)
         qx, qy = qax[pair], qay[pair]
-        ux, uy = beams.dx[rn, beam], beams.dy[rn, beam]
+        cell = rn * num_beams + beam
+        ux, uy = beams.dx.reshape(-1)[cell], beams.dy.reshape(-1)[cell]
         sx, sy = ex[pair], ey[pair]
         denom = ux * sy - uy * sx
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -194,7 +214,7 @@ def _hit_segments(best: np.ndarray, beams: _Beams, seg_a: np.ndarray, seg_b: np.
             t = (qx * sy - qy * sx) * inv
             s = (qx * uy - qy * ux) * inv
         ok = (t >= 0.0) & (s >= 0.0) & (s <= 1.0)
-        np.minimum.at(flat, (rn * num_beams + beam)[ok], t[ok])
+        np.minimum.at(flat, cell[ok], t[ok])
 
 
 def add_noise(

@@ -125,15 +125,21 @@ class MultiRobotNavEnv(CoreEnvMixin, ParallelEnv):
         terms: dict[str, np.ndarray],
         agents: list[str] | None = None,
     ) -> dict[str, dict[str, Any]]:
+        # Every [N] array becomes a list of Python scalars once (``tolist`` gives what
+        # ``_scalar`` gives for each entry), then each agent's entry indexes the lists.
+        columns = {
+            key: (value if key == "time_s" else _column(value)) for key, value in info.items()
+        }
+        robot_reward = _column(np.asarray(rewards, dtype=float))
+        term_columns = {k: _column(np.asarray(v, dtype=float)) for k, v in terms.items()}
         out = {}
         for agent in self.agents if agents is None else agents:
             i = self._index[agent]
             entry = {
-                key: (value if key == "time_s" else _scalar(value[i]))
-                for key, value in info.items()
+                key: (value if key == "time_s" else value[i]) for key, value in columns.items()
             }
-            entry["robot_reward"] = float(rewards[i])
-            entry["reward_terms"] = {k: float(v[i]) for k, v in terms.items()}
+            entry["robot_reward"] = robot_reward[i]
+            entry["reward_terms"] = {k: v[i] for k, v in term_columns.items()}
             out[agent] = entry
         return out
 
@@ -146,6 +152,13 @@ class MultiRobotNavEnv(CoreEnvMixin, ParallelEnv):
         return np.concatenate(
             [core.positions, core.headings[:, None], core.velocities, core.goals], axis=1
         ).astype(np.float32)
+
+
+def _column(values: Any) -> list[Any]:
+    """An [N] array (or sequence) as a list of Python scalars (:func:`_scalar` of each)."""
+    if isinstance(values, np.ndarray) and values.dtype.kind in "biuf":
+        return values.tolist()
+    return [_scalar(v) for v in values]
 
 
 def _scalar(value: Any) -> Any:

@@ -254,9 +254,16 @@ def _rejection(
 
     Each robot takes the first candidate of a uniform batch of 256 that keeps clear of the
     obstacles, of the points already drawn (``separation``, centre to centre, m) and of its
-    anchor. The batch is checked in order, its first 16 candidates before the rest, so that a
-    robot placed at the first tries (the usual case even at 256 robots) costs 16 candidate
-    checks rather than 256; the draws and the choice are those of checking the whole batch.
+    anchor, drawing batch after batch (up to ``max_tries`` candidates). What is drawn and chosen
+    is that, but computed faster:
+
+    * the batches are drawn ahead, one per robot in one call (the same numbers: the generator
+      yields them in the same order), and the generator is left where drawing batch by batch
+      leaves it (its state restored, then advanced by the batches used);
+    * the obstacle clearance of the first 16 candidates of every batch is computed at once,
+      and a batch's other 240 candidates are checked only when none of its first 16 fits;
+    * the separation is checked against the points drawn so far within reach only, found in
+      a grid of cells of 2/3 of the separation (:class:`_Placed`), with the same distances.
     """
     s = scenario.sampling
     n = scenario.num_robots
@@ -266,30 +273,103 @@ def _rejection(
     if 2 * margin >= min(w, h):
         raise RuntimeError(f"scenario {scenario.name}: the arena is too small for a robot")
     batch = 256
-    chosen = np.zeros((n, 2))
-    for i in range(n):
-        found = None
-        for _ in range(math.ceil(s.max_tries / batch)):
-            cand = rng.uniform([margin, margin], [w - margin, h - margin], size=(batch, 2))
-            for part in (cand[:_FIRST_CANDIDATES], cand[_FIRST_CANDIDATES:]):
-                ok = geometry.signed_distance(part) >= r + s.obstacle_clearance
-                if i:
-                    gap = np.linalg.norm(part[:, None] - chosen[None, :i], axis=-1)
-                    ok &= np.all(gap >= separation, axis=1)
-                if anchors is not None:
-                    ok &= np.linalg.norm(part - anchors[i], axis=1) >= s.min_start_goal_distance
-                hits = np.flatnonzero(ok)
-                if len(hits):
-                    found = part[hits[0]]
+    low, high = [margin, margin], [w - margin, h - margin]
+    clear = r + s.obstacle_clearance
+    placed = _Placed(separation, (w, h), n)
+    state = rng.bit_generator.state
+    drawn: list[tuple[np.ndarray, np.ndarray]] = []  # (candidates, first 16 clear) per batch
+    used = 0
+
+    def draw_ahead(count: int) -> None:
+        cand = rng.uniform(low, high, size=(count, batch, 2))
+        first = cand[:, :_FIRST_CANDIDATES].reshape(-1, 2)
+        ok = (geometry.signed_distance(first) >= clear).reshape(count, _FIRST_CANDIDATES)
+        drawn.extend(zip(cand, ok, strict=True))
+
+    try:
+        draw_ahead(n)
+        for i in range(n):
+            found = None
+            for _ in range(math.ceil(s.max_tries / batch)):
+                if used == len(drawn):
+                    draw_ahead(max(n - i, 1))
+                cand, first_ok = drawn[used]
+                used += 1
+                for k, part in enumerate((cand[:_FIRST_CANDIDATES], cand[_FIRST_CANDIDATES:])):
+                    ok = first_ok if k == 0 else geometry.signed_distance(part) >= clear
+                    if i:
+                        ok = ok & placed.apart(part)
+                    if anchors is not None:
+                        ok &= np.linalg.norm(part - anchors[i], axis=1) >= s.min_start_goal_distance
+                    hits = np.flatnonzero(ok)
+                    if len(hits):
+                        found = part[hits[0]]
+                        break
+                if found is not None:
                     break
-            if found is not None:
-                break
-        if found is None:
-            raise RuntimeError(
-                f"scenario {scenario.name}: could not place the {what} of robot {i} after "
-                f"{s.max_tries} tries; relax sampling.min_{what}_separation, "
-                "sampling.obstacle_clearance or sampling.min_start_goal_distance, "
-                "or use fewer robots"
-            )
-        chosen[i] = found
-    return chosen
+            if found is None:
+                raise RuntimeError(
+                    f"scenario {scenario.name}: could not place the {what} of robot {i} after "
+                    f"{s.max_tries} tries; relax sampling.min_{what}_separation, "
+                    "sampling.obstacle_clearance or sampling.min_start_goal_distance, "
+                    "or use fewer robots"
+                )
+            placed.add(found)
+    finally:  # leave the generator where drawing only the batches used would have left it
+        rng.bit_generator.state = state
+        rng.uniform(low, high, size=(used, batch, 2))
+    return placed.points
+
+
+class _Placed:
+    """The points placed so far (``points`` [N, 2], m; the first ``count`` rows used) and
+    whether candidates keep ``separation`` (m, centre to centre) from all of them.
+
+    A point is in the cell ``floor(p / cell)`` of a grid with ``cell = separation / 1.5``: a
+    cell's diagonal is below the separation, so a cell holds at most one placed point, and
+    every placed point closer than the separation to a candidate lies in the 5 x 5 cells
+    around the candidate's (2 cells = 1.33 separations each way). Those are the points whose
+    distance :meth:`apart` computes, as ``np.linalg.norm`` of the same differences as over all
+    points; the others are farther than the separation. Without a positive separation, or for a
+    grid of more than 2^22 cells, every placed point is checked.
+    """
+
+    _REACH = 2  # cells each way
+
+    def __init__(self, separation: float, arena_size: tuple[float, float], capacity: int) -> None:
+        self.separation = separation
+        self.points = np.zeros((capacity, 2))
+        self.count = 0
+        self.grid: np.ndarray | None = None
+        if separation > 0.0:
+            self.cell = separation / 1.5
+            shape = [int(side // self.cell) + 1 + 2 * self._REACH for side in arena_size]
+            if shape[0] * shape[1] <= 2**22:
+                self.grid = np.full(shape, -1, dtype=np.int64)  # index of the point, or -1
+                reach = np.arange(-self._REACH, self._REACH + 1)
+                self._dx, self._dy = (a.reshape(1, -1) for a in np.meshgrid(reach, reach))
+
+    def _cells(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cells = np.floor(points / self.cell).astype(np.int64) + self._REACH
+        return cells[:, 0], cells[:, 1]
+
+    def apart(self, candidates: np.ndarray) -> np.ndarray:
+        """Bool [C]: the candidates [C, 2] at least ``separation`` from every placed point."""
+        if self.grid is None:
+            gap = np.linalg.norm(candidates[:, None] - self.points[None, : self.count], axis=-1)
+            return np.all(gap >= self.separation, axis=1)
+        cx, cy = self._cells(candidates)
+        near = self.grid[cx[:, None] + self._dx, cy[:, None] + self._dy]  # [C, 25]
+        gap = np.linalg.norm(candidates[:, None] - self.points[np.maximum(near, 0)], axis=-1)
+        return np.all((gap >= self.separation) | (near < 0), axis=1)
+
+    def add(self, point: np.ndarray) -> None:
+        """Place ``point`` [2] (m)."""
+        self.points[self.count] = point
+        if self.grid is not None:
+            cx, cy = self._cells(point[None])
+            if self.grid[cx[0], cy[0]] >= 0:  # two points in a cell: check all pairs from now
+                self.grid = None
+            else:
+                self.grid[cx[0], cy[0]] = self.count
+        self.count += 1

@@ -111,8 +111,10 @@ _SAMPLING_DEFAULTS: dict[str, Any] = {
 }
 _FIXED_KEYS = ("starts", "goals", "headings")
 MAX_ROBOTS = 1024
-"""The most robots a scenario may have: four times ``swarm_256``, the largest scene measured
-(``docs/scale.md``). Far more would take minutes to build and reset, and an episode hours."""
+"""The most robots a scenario may have: those of ``swarm_1024``, the largest scene measured
+(``docs/scale.md``: a step in about 27 ms of CPU with the filter, a reset in 0.2 s, a frame in
+0.2-0.4 s).
+An episode of it runs up to 4,800 steps; far more robots would make one take hours."""
 RANDOM_OBSTACLE_TYPES = ("circle", "box")
 _RANDOM_OBSTACLE_DEFAULTS: dict[str, Any] = {
     "types": list(RANDOM_OBSTACLE_TYPES),

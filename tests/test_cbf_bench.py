@@ -152,8 +152,8 @@ def test_scale_bench_quick(capsys: pytest.CaptureFixture[str], tmp_path: Path) -
     results, text = last_json(capsys.readouterr().out)
     assert json.loads(path.read_text()) == results
     assert results["meta"]["quick"] and results["meta"]["ratio_against"] == 8
-    assert set(results) == {"8", "64", "256", "meta"}
-    for n in ("8", "64", "256"):
+    assert set(results) == {"8", "64", "256", "1024", "meta"}
+    for n in ("8", "64", "256", "1024"):
         r = results[n]
         assert r["num_robots"] == int(n) and r["steps"] == 3
         for key in (
@@ -166,8 +166,14 @@ def test_scale_bench_quick(capsys: pytest.CaptureFixture[str], tmp_path: Path) -
         ):
             assert r[key] > 0
         assert r["total_us_per_robot"] == pytest.approx(r["total_ms"] * 1e3 / int(n))
+        parts = r["parts_cpu_ms"]
+        assert set(parts) == {"dynamics", "collisions", "lidar", "stack", "costmaps",
+                              "observation", "info", "other", "env_step", "filter"}  # fmt: skip
+        assert all(v >= 0 for k, v in parts.items() if k != "other") and parts["env_step"] > 0
     assert results["8"]["per_robot_ratio"] == 1.0
-    assert "| 256 | swarm_256 |" in text
+    assert results["meta"]["profile_steps"] == 2 and len(results["meta"]["load_average_end"]) == 3
+    assert "| 256 | swarm_256 |" in text and "| 1024 | swarm_1024 |" in text
+    assert "### Where the step goes" in text
 
 
 def test_replace_section_keeps_the_rest_and_appends_when_missing() -> None:

@@ -6,6 +6,7 @@ import pytest
 
 import envs
 from envs.core import NavCore
+from envs.reward import REWARD_TERMS
 from envs.scenario import load_scenario
 
 RNG = np.random.default_rng
@@ -248,3 +249,52 @@ def test_step_before_reset_is_an_error():
         core.step(np.zeros((4, 2)))
     with pytest.raises(RuntimeError, match="reset"):
         core.observe()
+
+
+def _infos_entry_by_entry(env, info, rewards, terms, agents):
+    """``MultiRobotNavEnv._infos`` before it converted whole columns: every entry on its own."""
+
+    def scalar(value):
+        if isinstance(value, np.bool_):
+            return bool(value)
+        if isinstance(value, np.integer):
+            return int(value)
+        if isinstance(value, np.floating):
+            return float(value)
+        return value
+
+    out = {}
+    for agent in agents:
+        i = env._index[agent]
+        entry = {k: (v if k == "time_s" else scalar(v[i])) for k, v in info.items()}
+        entry["robot_reward"] = float(rewards[i])
+        entry["reward_terms"] = {k: float(v[i]) for k, v in terms.items()}
+        out[agent] = entry
+    return out
+
+
+def _same(a, b):
+    """Equal values of the same types, recursively (no tolerance)."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    return type(a) is type(b) and a == b
+
+
+def test_pettingzoo_infos_equal_those_built_entry_by_entry():
+    """Straight at full speed in dense_4: collisions, done times and clipped commands."""
+    env = envs.MultiRobotNavEnv("dense_4")
+    env.reset(seed=3)
+    core, kinds = env.core, set()
+    for _ in range(60):
+        live = list(env.agents)
+        if not live:
+            break
+        _, rewards, _, _, infos = env.step({a: np.array([1.4, 0.3]) for a in live})
+        info = core.info(np.ones(core.num_robots, dtype=np.int64))
+        terms = {k: np.arange(core.num_robots) * 0.5 for k in REWARD_TERMS}
+        robot = np.linspace(-1.0, 1.0, core.num_robots)
+        expected = _infos_entry_by_entry(env, info, robot, terms, live)
+        assert _same(env._infos(info, robot, terms, live), expected)
+        assert all(infos[a]["robot_reward"] == rewards[a] for a in live)
+        kinds |= {infos[a]["collision_kind"] for a in live}
+    assert kinds - {""}  # some robot collided

@@ -1,9 +1,13 @@
-"""Range culling (spatial index) against the brute-force all-pairs simulator: bit-identical.
+"""The simulator against its brute-force reference: bit-identical.
 
-The simulator culls by range: the nearest other robot of the clearances comes from a k-d tree
-and the lidar tests each robot against the shapes within its reach only (``envs.core``,
-``envs.lidar``). :class:`AllPairsCore` below is the simulator as it was before, testing every
-(robot, robot) and (robot, shape) pair; both are run side by side on the same episodes, each
+The simulator culls by range (``envs.core``, ``envs.lidar``, ``envs.geometry``): the nearest
+other robot of the clearances comes from a k-d tree, the clearance to the obstacles is computed
+to the shapes that can be the nearest only, the lidar tests each robot against the shapes within
+its reach only and intersects the walls for the robots near them only, and the costmap stack
+keeps its raw ranges in a ring and reads the scan's returns without building every beam's end
+point. :class:`AllPairsCore` below is the simulator as it was before all of that, verbatim:
+every (robot, robot), (robot, shape) and (robot, wall) pair tested, every beam's end point
+built, the stack of :class:`ShiftedStack`. Both are run side by side on the same episodes, each
 driven by its own observations, and every float they produce must be equal (no tolerance).
 """
 
@@ -14,9 +18,73 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from cbfqp.observation import stack_costmaps
 from envs import geometry
 from envs.core import NavCore
+from envs.costmap import CostmapStack
+from envs.geometry import ObstacleGeometry, box_vertices, point_segment_distances, wall_distance
 from envs.lidar import _windows, add_noise, beam_directions, cast_rays
+
+
+def signed_distance_all_shapes(self: ObstacleGeometry, points: np.ndarray) -> np.ndarray:
+    """``ObstacleGeometry.signed_distance`` before culling: every (point, shape) pair."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    best = np.full(len(points), np.inf)
+    if len(self.circle_radii):
+        d = np.hypot(
+            points[:, 0:1] - self.circle_centers[None, :, 0],
+            points[:, 1:2] - self.circle_centers[None, :, 1],
+        )
+        best = np.minimum(best, np.min(d - self.circle_radii[None], axis=1))
+    if len(self.seg_a):
+        dist = point_segment_distances(points, self.seg_a, self.seg_b)  # [P, S]
+        nx, ny = self.edge_normals[:, 0], self.edge_normals[:, 1]
+        side = (points[:, 0:1] - self.seg_a[None, :, 0]) * nx + (
+            points[:, 1:2] - self.seg_a[None, :, 1]
+        ) * ny
+        starts = self.poly_starts
+        inside = np.maximum.reduceat(side, starts, axis=1) < 0.0  # [P, num_polygons]
+        dk = np.minimum.reduceat(dist, starts, axis=1)
+        best = np.minimum(best, np.min(np.where(inside, -dk, dk), axis=1))
+    return best
+
+
+class ShiftedStack:
+    """``envs.costmap.CostmapStack`` before its ring: float64 ranges shifted by one frame at
+    every push, frames built from every beam's end point."""
+
+    def __init__(self, num_robots: int, num_beams: int, *, k: int, height: int, width: int,
+                 resolution: float) -> None:  # fmt: skip
+        self.k = k
+        self.grid = CostmapStack(num_robots, num_beams, k=k, height=height, width=width,
+                                 resolution=resolution).grid  # fmt: skip
+        self.ranges = np.zeros((num_robots, k, num_beams))
+        self.frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    @staticmethod
+    def _frame(points: np.ndarray, hits: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        robot, beam = np.nonzero(hits)
+        pts = points[robot, beam]
+        return pts[:, 0].copy(), pts[:, 1].copy(), robot
+
+    def reset(self, points: np.ndarray, hits: np.ndarray, ranges: np.ndarray) -> None:
+        self.frames = [self._frame(points, hits)] * self.k
+        self.ranges[:] = ranges[:, None]
+
+    def push(self, points: np.ndarray, hits: np.ndarray, ranges: np.ndarray) -> None:
+        self.frames = [*self.frames[1:], self._frame(points, hits)]
+        self.ranges[:, :-1] = self.ranges[:, 1:].copy()
+        self.ranges[:, -1] = ranges
+
+    def costmaps(self, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
+        x = np.concatenate([f[0] for f in self.frames])
+        y = np.concatenate([f[1] for f in self.frames])
+        robot = np.concatenate([f[2] for f in self.frames])
+        frame = np.repeat(np.arange(self.k), [len(f[2]) for f in self.frames])
+        return stack_costmaps(x, y, robot, frame, positions, headings, self.k, self.grid)
+
+    def scans(self) -> np.ndarray:
+        return self.ranges.astype(np.float32)
 
 
 def cast_rays_all_pairs(
@@ -95,15 +163,26 @@ def cast_rays_all_pairs(
 
 
 class AllPairsCore(NavCore):
-    """NavCore with the brute-force clearances and lidar it had before range culling."""
+    """NavCore with the brute-force clearances, lidar and costmap stack it had before range
+    culling (module docstring)."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)
+        g = self.grid_size
+        self._stack = ShiftedStack(self.num_robots, self.num_beams, k=self.history, height=g,
+                                   width=g, resolution=self.resolution)  # fmt: skip
 
     def _clearance_parts(self) -> np.ndarray:
-        parts = super()._clearance_parts()
+        p = self.positions
+        robot = np.full(len(p), np.inf)
         if self.num_robots > 1:
-            d = np.linalg.norm(self.positions[:, None] - self.positions[None], axis=-1)
+            d = np.linalg.norm(p[:, None] - p[None], axis=-1)
             np.fill_diagonal(d, np.inf)
-            parts[:, 0] = d.min(axis=1) - 2.0 * self.radius
-        return parts
+            robot = d.min(axis=1)
+        robot = robot - 2.0 * self.radius
+        obstacle = signed_distance_all_shapes(self.geometry, p) - self.radius
+        wall = wall_distance(p, self._arena) - self.radius
+        return np.stack([robot, obstacle, wall], axis=-1)
 
     def _scan(self) -> None:
         n = self.num_robots
@@ -130,6 +209,12 @@ class AllPairsCore(NavCore):
         )
         self._last_hits = ranges < self.max_range
 
+    def _stack_reset(self) -> None:
+        self._stack.reset(self.last_scan_points, self._last_hits, self.last_scan_ranges)
+
+    def _stack_push(self) -> None:
+        self._stack.push(self.last_scan_points, self._last_hits, self.last_scan_ranges)
+
 
 def drive(obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
     """Go-to-goal on the robot-frame goal with random turns and speeds above the bound (then
@@ -155,6 +240,7 @@ def drive(obs: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
         ("train_4", 300, 0.02, True),  # random obstacles, redrawn at each reset, lidar noise
         ("circle_crossing_16", 300, 0.0, True),
         ("swarm_64", 200, 0.0, False),  # above INDEX_MIN_PAIRS: the k-d trees by default
+        ("swarm_1024", 10, 0.0, False),  # a few steps of the largest swarm (no contact yet)
     ],
 )
 def test_culled_simulator_is_bit_identical_to_all_pairs(
@@ -196,7 +282,7 @@ def test_culled_simulator_is_bit_identical_to_all_pairs(
     # robot-obstacle contacts where there are obstacles.
     if scenario in ("circle_crossing_16", "swarm_64"):
         assert events["robot"] > 0
-    if scenario != "circle_crossing_16":
+    if scenario not in ("circle_crossing_16", "swarm_1024"):
         assert events["obstacle"] > 0
 
 
@@ -217,6 +303,9 @@ def test_cast_rays_culled_matches_all_pairs_on_a_crowd(
     seg_b = seg_a + rng.uniform(-3.0, 3.0, (80, 2))
     seg_a[0] = origins[1]  # robot 1 sits on a segment's end point
     centers[n] = origins[2]  # robot 2 inside an obstacle disc
+    # robots at the edge of the walls' reach: exactly max_range from the wall, inside the
+    # 0.1 % margin of envs.lidar._near_walls, just beyond it, and at a wall's corner region
+    origins[3:7] = [[4.0, 15.0], [30.0 - 4.003, 12.0], [15.0, 4.005], [3.999, 26.0]]
     angles = 2.0 * np.pi * np.arange(num_beams) / num_beams
     directions = beam_directions(headings, angles)
     exclude = np.zeros((n, len(radii)), dtype=bool)
@@ -242,3 +331,28 @@ def test_nearest_other_distances_tree_equals_all_pairs(count: int) -> None:
     assert np.array_equal(got, expected)
     if count > 2:
         assert got[0] == got[1] == 0.0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_signed_distance_culled_equals_all_shapes(seed: int) -> None:
+    """The clearance to the obstacles from each point's candidate shapes only: the floats of
+    every (point, shape) pair, for points far away, near, on and inside discs and boxes."""
+    rng = np.random.default_rng(seed)
+    count = 5 + 4 * seed
+    centers, radii = rng.uniform(0.0, 40.0, (count, 2)), rng.uniform(0.1, 2.0, count)
+    circles = [((x, y), r) for (x, y), r in zip(centers, radii, strict=True)]
+    boxes = [
+        box_vertices(rng.uniform(0.0, 40.0, 2), rng.uniform(0.2, 3.0, 2), rng.uniform(0.0, np.pi))
+        for _ in range(3 + 5 * seed)
+    ]
+    shapes = ObstacleGeometry.build(circles, boxes)
+    points = [rng.uniform(-10.0, 50.0, (2000, 2))]
+    points += [np.array([c for c, _ in circles])]  # disc centres
+    points += [np.array([(c[0] + r, c[1]) for c, r in circles])]  # on the circles
+    points += [np.concatenate(boxes), np.array([b.mean(axis=0) for b in boxes])]  # corners, centres
+    points += [np.array([0.5 * (b[0] + b[1]) for b in boxes])]  # on the edges
+    points = np.concatenate(points)
+    assert len(points) * (len(circles) + len(boxes)) >= geometry.INDEX_MIN_PAIRS  # culled
+    got = shapes.signed_distance(points)
+    assert np.array_equal(got, signed_distance_all_shapes(shapes, points))
+    assert (got < 0.0).sum() > len(boxes) and (got == 0.0).sum() >= len(circles)

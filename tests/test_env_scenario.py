@@ -35,6 +35,7 @@ BUILTIN = [
     "dense_4",
     "empty_8",
     "sparse_4",
+    "swarm_1024",
     "swarm_256",
     "swarm_64",
     "train_4",
@@ -71,7 +72,7 @@ def test_builtin_scenarios():
     assert any(isinstance(o, PolygonObstacle) for o in sparse.obstacles)
 
 
-@pytest.mark.parametrize("name", ["swarm_64", "swarm_256"])
+@pytest.mark.parametrize("name", ["swarm_64", "swarm_256", "swarm_1024"])
 def test_swarm_scenarios_keep_the_density_of_empty_8(name):
     """The swarms: empty_8's arena area per robot, random starts and goals placed as in
     empty_8 and a few random obstacles, reset fast."""
@@ -87,9 +88,11 @@ def test_swarm_scenarios_keep_the_density_of_empty_8(name):
     core.reset(rng)  # imports and caches
     start = time.perf_counter()
     core.reset(rng)
-    assert time.perf_counter() - start < 5.0  # about 0.25 s for 256 robots (2 s before)
+    # about 0.03 s for 256 robots (2 s before the first batch checks), 0.2 s for 1024
+    assert time.perf_counter() - start < 5.0
     low, high = swarm.random_obstacles.count
     assert low <= len(core.obstacles) <= high
+    assert (low + high) / 2 / np.prod(swarm.arena_size) == pytest.approx(0.5 / 100, rel=1e-3)
     r, s = swarm.robot_radius, swarm.sampling
     for points, separation in ((core.positions, s.min_start_separation),
                                (core.goals, s.min_goal_separation)):  # fmt: skip

@@ -12,8 +12,9 @@ Commands (each module's docstring says what is measured and how):
                    (models.experiments.bench.solvers).
     world          the deep world model: prediction errors on held-out data and whole-filter
                    latency with each world model (models.experiments.bench.world).
-    scale          env step and filter time per step at N = 8, 64 and 256 robots, per robot and
-                   against N = 8, reset and render times (models.experiments.bench.scale).
+    scale          env step and filter time per step at N = 8, 64, 256 and 1024 robots, per
+                   robot and against N = 8, reset and render times, where the step goes
+                   (models.experiments.bench.scale).
     safety-layers  latency of the practitioner's safety layers against the CBF filter, per call
                    on one robot (models.experiments.bench.safety_layers).
     td3-update     one TD3 update of each network variant (models.experiments.bench.td3_update).
