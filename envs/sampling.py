@@ -187,6 +187,11 @@ def sample_starts_goals(
             goals = 2.0 * center - starts
         elif starts is None:
             starts = 2.0 * center - goals
+    elif s.start_regions is not None:
+        if starts is None:
+            starts = _in_regions(scenario, geometry, rng, goals, "start")
+        if goals is None:
+            goals = _in_regions(scenario, geometry, rng, starts, "goal")
     else:
         if starts is None:
             starts = _rejection(scenario, geometry, rng, goals, s.min_start_separation, "start")
@@ -319,6 +324,56 @@ def _rejection(
         rng.bit_generator.state = state
         rng.uniform(low, high, size=(used, batch, 2))
     return placed.points
+
+
+def _in_regions(
+    scenario: Scenario,
+    geometry: ObstacleGeometry,
+    rng: np.random.Generator,
+    anchors: np.ndarray | None,
+    what: str,
+) -> np.ndarray:
+    """Mode "random" with regions: robot ``i``'s ``what`` point ("start" or "goal") is the
+    first of uniform batches of 256 candidates in its rectangle (``sampling.start_regions`` or
+    ``goal_regions``, entry ``i % R``, within ``robot_radius + wall_clearance`` of the walls)
+    that keeps the obstacle clearance, the separation (``min_start_separation`` or
+    ``min_goal_separation``) from the points drawn before it and ``min_start_goal_distance``
+    from ``anchors[i]`` if given; RuntimeError after ``max_tries`` candidates."""
+    s = scenario.sampling
+    regions = s.start_regions if what == "start" else s.goal_regions
+    assert regions is not None
+    separation = s.min_start_separation if what == "start" else s.min_goal_separation
+    w, h = scenario.arena_size
+    margin = scenario.robot_radius + s.wall_clearance
+    clear = scenario.robot_radius + s.obstacle_clearance
+    batch = 256
+    points = np.zeros((scenario.num_robots, 2))
+    for i in range(scenario.num_robots):
+        (x0, y0), (x1, y1) = regions[i % len(regions)]
+        low = [max(x0, margin), max(y0, margin)]
+        high = [min(x1, w - margin), min(y1, h - margin)]
+        found = None
+        for _ in range(math.ceil(s.max_tries / batch)):
+            cand = rng.uniform(low, high, size=(batch, 2))
+            ok = geometry.signed_distance(cand) >= clear
+            if i:
+                gaps = np.linalg.norm(cand[:, None] - points[None, :i], axis=-1)
+                ok &= (gaps >= separation).all(axis=1)
+            if anchors is not None:
+                ok &= np.linalg.norm(cand - anchors[i], axis=1) >= s.min_start_goal_distance
+            hits = np.flatnonzero(ok)
+            if len(hits):
+                found = cand[hits[0]]
+                break
+        if found is None:
+            raise RuntimeError(
+                f"scenario {scenario.name}: could not place the {what} of robot {i} in "
+                f"sampling.{what}_regions[{i % len(regions)}] after {s.max_tries} tries; widen "
+                f"the region, or relax sampling.min_{what}_separation, "
+                "sampling.obstacle_clearance or sampling.min_start_goal_distance"
+            )
+        points[i] = found
+    return points
 
 
 class _Placed:

@@ -36,7 +36,10 @@ border:
 
   - ``mode = "random"`` (the default; rejection sampling) with ``min_start_separation``,
     ``min_goal_separation`` (centre-to-centre, m), ``min_start_goal_distance`` (m) and
-    ``max_tries`` (candidates per robot);
+    ``max_tries`` (candidates per robot); optionally ``start_regions`` and ``goal_regions``,
+    two lists of as many rectangles ``[[x_min, y_min], [x_max, y_max]]`` (m): robot ``i`` draws
+    its start in ``start_regions[i % R]`` and its goal in ``goal_regions[i % R]`` (e.g. one
+    group crossing a wall through a door, or two groups swapping ends of a corridor);
   - ``mode = "circle"`` (robots evenly spaced on a circle, each goal diametrically opposite)
     with ``radius`` (m), optional ``center`` (default the arena centre) and ``random_rotation``
     (bool: rotate the layout by a random angle);
@@ -108,8 +111,11 @@ _SAMPLING_DEFAULTS: dict[str, Any] = {
     "starts": None,
     "goals": None,
     "headings": None,
+    "start_regions": None,
+    "goal_regions": None,
 }
 _FIXED_KEYS = ("starts", "goals", "headings")
+_REGION_KEYS = ("start_regions", "goal_regions")
 MAX_ROBOTS = 1024
 """The most robots a scenario may have: those of ``swarm_1024``, the largest scene measured
 (``docs/scale.md``: a step in about 27 ms of CPU with the filter, a reset in 0.2 s, a frame in
@@ -165,6 +171,10 @@ class RandomObstacleConfig:
     max_tries: int
 
 
+Region = tuple[tuple[float, float], tuple[float, float]]
+"""An axis-aligned rectangle ``((x_min, y_min), (x_max, y_max))`` (world frame, m)."""
+
+
 @dataclass(frozen=True)
 class SamplingConfig:
     """How starts and goals are drawn (see the module docstring for each field).
@@ -188,6 +198,10 @@ class SamplingConfig:
     starts: tuple[tuple[float, float], ...] | None = None
     goals: tuple[tuple[float, float], ...] | None = None
     headings: tuple[float, ...] | None = None
+    # mode "random" only: ((x_min, y_min), (x_max, y_max)) rectangles (m); robot i draws its
+    # start in start_regions[i % R] and its goal in goal_regions[i % R] (None: the whole arena)
+    start_regions: tuple[Region, ...] | None = None
+    goal_regions: tuple[Region, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -544,6 +558,7 @@ def _sampling(
                 f"field 'sampling.{given[0]}': only allowed with mode = 'fixed' "
                 f"(mode is {merged['mode']!r})"
             )
+    regions = _regions(merged, arena, robot_radius + values["wall_clearance"])
     return SamplingConfig(
         mode=merged["mode"],
         heading=heading,
@@ -552,7 +567,63 @@ def _sampling(
         random_rotation=merged["random_rotation"],
         **values,
         **fixed,
+        **regions,
     )
+
+
+def _regions(
+    merged: Mapping[str, Any], arena: tuple[float, float], margin: float
+) -> dict[str, tuple[Region, ...] | None]:
+    """The checked ``start_regions`` and ``goal_regions`` of ``merged`` (both or neither; mode
+    "random" only; as many of each, every one a rectangle ``[[x_min, y_min], [x_max, y_max]]``
+    that keeps room for a robot inside the walls, ``margin`` = robot radius + wall clearance)."""
+    given = [k for k in _REGION_KEYS if merged[k] is not None]
+    if not given:
+        return dict.fromkeys(_REGION_KEYS)
+    if merged["mode"] != "random":
+        raise ValueError(
+            f"field 'sampling.{given[0]}': only allowed with mode = 'random' "
+            f"(mode is {merged['mode']!r})"
+        )
+    if len(given) == 1:
+        other = next(k for k in _REGION_KEYS if k not in given)
+        raise ValueError(f"field 'sampling.{other}': missing (required with 'sampling.{given[0]}')")
+    out: dict[str, tuple[Region, ...] | None] = {}
+    for key in _REGION_KEYS:
+        value = merged[key]
+        where = f"'sampling.{key}'"
+        if not isinstance(value, list) or not value:
+            raise ValueError(
+                f"field {where}: expected a non-empty list of rectangles, got {value!r}"
+            )
+        regions = []
+        for i, region in enumerate(value):
+            if not isinstance(region, list) or len(region) != 2:
+                raise ValueError(
+                    f"field {where}[{i}]: expected [[x_min, y_min], [x_max, y_max]], got {region!r}"
+                )
+            low, high = (_point(p, f"{where}[{i}]") for p in region)
+            if not (low[0] < high[0] and low[1] < high[1]):
+                raise ValueError(
+                    f"field {where}[{i}]: expected x_min < x_max and y_min < y_max, got "
+                    f"{[list(low), list(high)]}"
+                )
+            if not (max(low[0], margin) < min(high[0], arena[0] - margin)
+                    and max(low[1], margin) < min(high[1], arena[1] - margin)):  # fmt: skip
+                raise ValueError(
+                    f"field {where}[{i}]: {[list(low), list(high)]} leaves no room for a robot "
+                    f"inside the walls of [0, {arena[0]}] x [0, {arena[1]}] (robot_radius + "
+                    f"sampling.wall_clearance = {margin:.3f} m from them)"
+                )
+            regions.append((low, high))
+        out[key] = tuple(regions)
+    if len(out["start_regions"]) != len(out["goal_regions"]):  # type: ignore[arg-type]
+        raise ValueError(
+            "field 'sampling.goal_regions': expected as many rectangles as "
+            f"'sampling.start_regions' ({len(out['start_regions'])}), got "  # type: ignore[arg-type]
+            f"{len(out['goal_regions'])}"  # type: ignore[arg-type]
+        )
+    return out
 
 
 def _sampling_values(raw: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -30,9 +30,12 @@ radius = 0.4
 
 
 BUILTIN = [
+    "bottleneck_8",
     "circle_crossing",
     "circle_crossing_16",
+    "corridor_swap_4",
     "dense_4",
+    "doorway_4",
     "empty_8",
     "sparse_4",
     "swarm_1024",
