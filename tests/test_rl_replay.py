@@ -93,3 +93,17 @@ def test_bad_input_names_the_field():
                    action=np.zeros((1, 2)))  # fmt: skip
     with pytest.raises(ValueError, match="empty"):
         ReplayBuffer(10, OBS, FIELDS).sample(1)
+
+
+@pytest.mark.parametrize("shape", [(4, 32, 32), (4, 64, 64), (3, 13), (5,), (2, 8, 9)])
+@pytest.mark.parametrize("dtype", ["float32", "bool"])
+def test_the_lookup_table_unpacks_what_unpackbits_gives(shape: tuple[int, ...], dtype: str):
+    rng = np.random.default_rng(3)
+    f = Field(shape, dtype=dtype, binary=True)
+    values = rng.random((7, *shape)) < 0.4
+    packed = f.pack(values, "map")
+    unpacked = f.unpack(packed)
+    expected = np.unpackbits(packed, axis=-1, count=shape[-1]).astype(dtype)
+    assert unpacked.dtype == np.dtype(dtype) and unpacked.shape == (7, *shape)
+    np.testing.assert_array_equal(unpacked, expected)
+    np.testing.assert_array_equal(unpacked, values)

@@ -145,3 +145,57 @@ def test_pendulum_short_budget_clearly_beats_a_random_policy():
 def test_pendulum_is_repeatable_for_a_seed():
     args = Args(total_steps=400, learning_starts=200, eval_episodes=1, threads=1, progress=False)
     assert train(args) == train(args)
+
+
+def _nav_agent(speed, pre_activation_weight: float = 0.0) -> TD3:
+    from models.rl.networks import Actor as NavActor
+    from models.rl.networks import NetConfig
+    from models.rl.networks import TwinCritic as NavCritic
+
+    net = NetConfig(grid=16, channels=(4, 8), hidden=(16, 8), embed=8)
+    torch.manual_seed(7)
+    config = TD3Config(pre_activation_weight=pre_activation_weight)
+    return TD3(NavActor(net), NavCritic(net), config, seed=7, speed=speed)
+
+
+def _nav_batch(seed: int) -> tuple:
+    g = torch.Generator().manual_seed(seed)
+
+    def obs() -> dict[str, torch.Tensor]:
+        maps = (torch.rand(6, 4, 8, 8, generator=g) < 0.2).float()
+        return {"costmap": maps, "goal": torch.randn(6, 2, generator=g),
+                "velocity": torch.randn(6, 2, generator=g)}  # fmt: skip
+
+    return (
+        obs(),
+        torch.rand(6, 2, generator=g) * 2 - 1,
+        torch.randn(6, generator=g),
+        obs(),
+        torch.zeros(6),
+    )
+
+
+@pytest.mark.parametrize("pre_activation_weight", [0.0, 0.1])
+def test_every_speed_switch_gives_the_same_numbers_bit_for_bit(pre_activation_weight: float):
+    from models.rl.td3 import UpdateSpeed
+
+    off = UpdateSpeed(freeze_critic=False, first_head_only=False, foreach_polyak=False)
+    speeds = [UpdateSpeed(), UpdateSpeed(True, False, False), UpdateSpeed(False, True, False),
+              UpdateSpeed(False, False, True)]  # fmt: skip
+    runs = []
+    for speed in [off, *speeds]:
+        agent = _nav_agent(speed, pre_activation_weight)
+        metrics = [agent.update(*_nav_batch(k)) for k in range(6)]
+        runs.append((metrics, agent.state_dict(), agent))
+    for metrics, state, agent in runs[1:]:
+        assert metrics == runs[0][0]
+        for name in ("actor", "critic", "actor_target", "critic_target"):
+            for key, value in state[name].items():
+                assert torch.equal(value, runs[0][1][name][key]), (agent.speed, name, key)
+        assert all(p.requires_grad for p in agent.critic.parameters())  # unfrozen again
+    # the pendulum's critic has no first_q: the actor step falls back to forward()[0]
+    plain, fast = _agent(2), _agent(2)
+    fast.speed = UpdateSpeed()
+    plain.speed = off
+    for k in range(4):
+        assert plain.update(*_batch(k)) == fast.update(*_batch(k))

@@ -305,6 +305,11 @@ class TwinCritic(nn.Module):
         self.q1 = _head(self.trunk.features + config.embed, config.hidden, 1)
         self.q2 = _head(self.trunk.features + config.embed, config.hidden, 1)
 
+    def first_q(self, obs: Obs, action: torch.Tensor) -> torch.Tensor:
+        """``q1 [B]`` alone, the same numbers as ``forward(obs, action)[0]`` (what the actor
+        step of :class:`models.rl.td3.TD3` needs)."""
+        return self.q1(torch.cat([self.trunk(obs), self.action1(action)], dim=-1)).squeeze(-1)
+
     def forward(self, obs: Obs, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         features = self.trunk(obs)
         features2 = features if self.trunk2 is None else self.trunk2(obs)

@@ -21,6 +21,7 @@ array; :meth:`ReplayBuffer.load` reads it without pickle and refuses (one-line
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Mapping
@@ -64,16 +65,28 @@ class Field:
             )
         if not self.binary:
             return values.astype(self.dtype, copy=False)
-        if not np.isin(values, (0, 1)).all():
+        if values.dtype != np.bool_ and not ((values == 0) | (values == 1)).all():
             raise ValueError(f"replay field {name!r} is binary: values must be 0 or 1")
         return np.packbits(values.astype(bool), axis=-1)
 
     def unpack(self, stored: np.ndarray) -> np.ndarray:
-        """Storage form back to ``[B, *shape]`` of ``dtype``."""
+        """Storage form back to ``[B, *shape]`` of ``dtype``: each byte looks up its 8 values in
+        :func:`_bit_table` (one gather straight into ``dtype``, about half the time of
+        ``np.unpackbits`` followed by a cast; the same values)."""
         if not self.binary:
             return stored
-        bits = np.unpackbits(stored, axis=-1, count=self.shape[-1])
-        return bits.astype(self.dtype, copy=False)
+        bits = np.take(_bit_table(self.dtype), stored, axis=0)  # [B, *lead, bytes, 8]
+        bits = bits.reshape(*stored.shape[:-1], stored.shape[-1] * 8)
+        return bits if bits.shape[-1] == self.shape[-1] else bits[..., : self.shape[-1]]
+
+
+@functools.cache
+def _bit_table(dtype: str) -> np.ndarray:
+    """``[256, 8]`` of ``dtype``: row ``k`` holds the bits of byte ``k``, most significant first
+    (the order of ``np.packbits``)."""
+    table = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1).astype(dtype)
+    table.flags.writeable = False
+    return table
 
 
 class ReplayBuffer:

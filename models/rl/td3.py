@@ -25,6 +25,15 @@ critic's gradient, and it stays at the bound after the critic has changed its mi
 0`` the actor must have a method ``pre_activation(obs) -> u`` (``forward = tanh o
 pre_activation``).
 
+Speed (:class:`UpdateSpeed`, every switch on by default): the actor step runs the critic with
+its parameters frozen, so the backward pass stops at the critic's inputs instead of filling
+weight gradients that the step throws away (with a shared trunk, the critic's whole trunk drops
+out of that backward pass: its input is the observation, which needs no gradient); it evaluates
+only the first head when the critic offers ``first_q(obs, action) -> q1`` (the second head's
+output is not used); and the Polyak step moves every target tensor in one ``torch._foreach_lerp_``
+call. Each switch gives the same numbers, bit for bit (tested), in less time (the figures:
+``cbfqp bench td3-update``, ``docs/benchmarks.md``).
+
 Randomness (target noise) comes from the agent's own ``torch.Generator``, saved with
 :meth:`TD3.state_dict`, so a resumed run draws the same noise as an uninterrupted one.
 """
@@ -86,6 +95,23 @@ _TD3_SPECS: Mapping[str, Spec] = {
 }
 
 
+@dataclass(frozen=True)
+class UpdateSpeed:
+    """How :meth:`TD3.update` computes its step (module docstring). Every switch gives the same
+    numbers, bit for bit, as the switch off; they exist so that ``cbfqp bench td3-update`` can
+    time each one. Not part of a checkpoint."""
+
+    freeze_critic: bool = True
+    """the actor step runs the critic with ``requires_grad`` off on its parameters (no weight
+    gradients of the critic in the actor's backward pass)"""
+    first_head_only: bool = True
+    """the actor step evaluates the critic's first head alone, through ``critic.first_q``
+    when the critic has it"""
+    foreach_polyak: bool = True
+    """the target networks move by one ``torch._foreach_lerp_`` over all their tensors, not
+    one ``lerp_`` per tensor"""
+
+
 def scale_action(normalised: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """Map actions from ``[-1, 1]`` to the box ``[low, high]`` (affine, per dimension)."""
     return low + (np.asarray(normalised, dtype=np.float64) + 1.0) * 0.5 * (high - low)
@@ -105,15 +131,20 @@ class TD3:
         critic: the twin critic; its target copy is made here.
         config: hyper-parameters.
         seed: seeds the generator of the target smoothing noise.
+        speed: how the update is computed (:class:`UpdateSpeed`; the same numbers either way).
     """
 
-    def __init__(self, actor: nn.Module, critic: nn.Module, config: TD3Config, seed: int = 0):
+    def __init__(
+        self, actor: nn.Module, critic: nn.Module, config: TD3Config, seed: int = 0,
+        speed: UpdateSpeed | None = None,
+    ) -> None:  # fmt: skip
         if config.pre_activation_weight > 0.0 and not hasattr(actor, "pre_activation"):
             raise ValueError(
                 "TD3Config.pre_activation_weight > 0 needs an actor with a pre_activation(obs) "
                 f"method (its output before the tanh); {type(actor).__name__} has none"
             )
         self.config = config
+        self.speed = UpdateSpeed() if speed is None else speed
         self.actor, self.critic = actor, critic
         self.actor_target = copy.deepcopy(actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(critic).requires_grad_(False)
@@ -124,6 +155,11 @@ class TD3:
         )
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = 0
+        # the Polyak pairs, (target, online) tensors in parameter order
+        self._polyak = [
+            (list(target.parameters()), list(online.parameters()))
+            for online, target in ((actor, self.actor_target), (critic, self.critic_target))
+        ]
 
     @torch.no_grad()
     def act(self, obs: Obs) -> np.ndarray:
@@ -153,30 +189,52 @@ class TD3:
         self.updates += 1
         metrics = {"critic_loss": critic_loss.item(), "target_q": target.mean().item()}
         if self.updates % cfg.policy_delay == 0:
+            metrics |= self._actor_step(obs)
+            self._polyak_step()
+        return metrics
+
+    def _actor_step(self, obs: Obs) -> dict[str, float]:
+        """The delayed actor step: ascend ``Q1(s, pi(s))`` (less the pre-activation penalty)."""
+        cfg, speed = self.config, self.speed
+        first_q = getattr(self.critic, "first_q", None) if speed.first_head_only else None
+        frozen = [p for p in self.critic.parameters() if p.requires_grad]
+        if speed.freeze_critic:
+            for p in frozen:
+                p.requires_grad_(False)
+        try:
             if cfg.pre_activation_weight > 0.0:
                 pre = self.actor.pre_activation(obs)
-                q1_pi, _ = self.critic(obs, torch.tanh(pre))
-                penalty = pre.square().sum(dim=1).mean()
-                actor_loss = -q1_pi.mean() + cfg.pre_activation_weight * penalty
-                metrics["pre_activation_sq"] = penalty.item()
+                action = torch.tanh(pre)
             else:
-                q1_pi, _ = self.critic(obs, self.actor(obs))
-                actor_loss = -q1_pi.mean()
+                action = self.actor(obs)
+            q1_pi = self.critic(obs, action)[0] if first_q is None else first_q(obs, action)
+            actor_loss = -q1_pi.mean()
+            metrics = {}
+            if cfg.pre_activation_weight > 0.0:
+                penalty = pre.square().sum(dim=1).mean()
+                actor_loss = actor_loss + cfg.pre_activation_weight * penalty
+                metrics["pre_activation_sq"] = penalty.item()
             self.actor_optimizer.zero_grad(set_to_none=True)
             actor_loss.backward()
-            self.actor_optimizer.step()
+        finally:
+            if speed.freeze_critic:
+                for p in frozen:
+                    p.requires_grad_(True)
+        self.actor_optimizer.step()
+        if not speed.freeze_critic:
             self.critic.zero_grad(set_to_none=True)  # the actor step left gradients there
-            with torch.no_grad():
-                for online, target_net in (
-                    (self.actor, self.actor_target),
-                    (self.critic, self.critic_target),
-                ):
-                    for p, p_target in zip(
-                        online.parameters(), target_net.parameters(), strict=True
-                    ):
-                        p_target.lerp_(p, cfg.tau)
-            metrics["actor_loss"] = actor_loss.item()
+        metrics["actor_loss"] = actor_loss.item()
         return metrics
+
+    @torch.no_grad()
+    def _polyak_step(self) -> None:
+        """Every target tensor moves ``tau`` of the way to its online tensor."""
+        for targets, online in self._polyak:
+            if self.speed.foreach_polyak:
+                torch._foreach_lerp_(targets, online, self.config.tau)
+            else:
+                for p_target, p in zip(targets, online, strict=True):
+                    p_target.lerp_(p, self.config.tau)
 
     def state_dict(self) -> dict[str, Any]:
         """Everything a resumed run needs: networks, targets, optimisers, noise generator (a deep

@@ -17,7 +17,8 @@ Commands (each module's docstring says what is measured and how):
                    (models.experiments.bench.scale).
     safety-layers  latency of the practitioner's safety layers against the CBF filter, per call
                    on one robot (models.experiments.bench.safety_layers).
-    td3-update     one TD3 update of each network variant (models.experiments.bench.td3_update).
+    td3-update     one TD3 update of each network variant and with each lever of the update
+                   (models.experiments.bench.td3_update).
 
 Options every command takes (:class:`~models.experiments.bench.options.BenchOptions`; each
 command's own options are the fields of its ``Config``, ``cbfqp bench <command> --help``):
