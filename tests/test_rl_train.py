@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -478,3 +479,23 @@ def test_train_cli_names_an_unknown_scenario_without_a_traceback(capsys):
     err = capsys.readouterr().err
     assert "cbfqp train: --scenario nope: unknown scenario 'nope'" in err
     assert "Traceback" not in err
+
+
+def test_saturation_reads_a_runs_checkpoint(tmp_path, capsys):
+    """``python -m models.rl.saturation`` on a tiny run: its figures, in their ranges, and a
+    one-line error for a folder without a checkpoint."""
+    from models.rl import saturation
+
+    train(_tiny(tmp_path / "run", method="rl"))
+    record = saturation.saturation(tmp_path / "run", samples=64)
+    assert record["episode"] == 2 and 0.0 <= record["v_median"] <= 1.0
+    assert 0.0 <= record["saturated"] <= 1.0
+    assert set(record["q_at_speed"]) == {str(v) for v in saturation.SPEEDS}
+    assert saturation.main([str(tmp_path / "run"), "--samples", "64"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("| run | episode |") and json.loads(out[-1])[0]["episode"] == 2
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "config.json").write_text((tmp_path / "run" / "config.json").read_text())
+    with pytest.raises(SystemExit) as exit_info:
+        saturation.main([str(tmp_path / "empty")])
+    assert exit_info.value.code == 2 and "no checkpoint" in capsys.readouterr().err
