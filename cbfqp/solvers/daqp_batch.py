@@ -289,6 +289,9 @@ def solve_round(
     entry = _entry()
     assert entry is not None, "solve_round needs usable()"
     address, settings = entry
+    # a private copy: DAQP writes to its settings in modes the filter does not use (branch and
+    # bound, AVI), and concurrent calls must never share what it could write
+    settings = settings.copy()
     use_trust = trust is not None
     start = time.perf_counter()
     size = 3 + G.shape[0]
