@@ -529,7 +529,6 @@ class SafetyFilter:
         if self.config.solve.chain[0] == "daqp" and "daqp" in self._array_solvers:
             batch = importlib.import_module("cbfqp.solvers.daqp_batch")
             self._daqp_batch = batch if batch.usable() else None
-        self._box_rows = np.array(self._box)  # [2, 2]: the box's low and high (v, w)
 
     def __call__(self, obs: Mapping[str, Any], action: Any) -> FilterResult:
         return self.filter(obs, action)
@@ -1009,7 +1008,7 @@ class SafetyFilter:
         assert batch is not None
         got = batch.solve_round(
             self._P, problem.q, rows.G, rows.b, np.array(starts, dtype=np.int64),
-            np.array(todo, dtype=np.int64), self._lb, self._ub, self._box_rows, problem.a_lin,
+            np.array(todo, dtype=np.int64), self._lb, self._ub, problem.a_lin,
             problem.trust, self._solvers.PRIMAL_TOL, _ACTIVE_TOL,
         )  # fmt: skip
         flags, iterations, offsets = got.status.tolist()

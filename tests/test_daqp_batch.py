@@ -20,7 +20,6 @@ pytestmark = pytest.mark.skipif(
 
 P = np.diag([2.0, 0.02, 2.0])
 LB, UB = np.array([0.0, -1.5, 0.0]), np.array([1.0, 1.5, 1e3])
-BOX = np.array([LB[:2], UB[:2]])
 
 
 def test_usable_on_the_mirrored_release() -> None:
@@ -53,7 +52,7 @@ def test_round_equals_daqp_solve(seed: int, trust: np.ndarray | None) -> None:
 
     G, b, starts, q, a_lin = _rounds(seed, 40)
     todo = np.arange(40, dtype=np.int64)
-    got = daqp_batch.solve_round(P, q, G, b, starts, todo, LB, UB, BOX, a_lin, trust,
+    got = daqp_batch.solve_round(P, q, G, b, starts, todo, LB, UB, a_lin, trust,
                                  PRIMAL_TOL, 1e-7)  # fmt: skip
     flags, iterations, offsets = got.status
     solved = 0
@@ -90,7 +89,7 @@ def test_malformed_data_is_flagged() -> None:
     G, b, starts, q, a_lin = _rounds(0, 3)
     b = b.copy()
     b[starts[1]] = np.nan
-    got = daqp_batch.solve_round(P, q, G, b, starts, np.arange(3, dtype=np.int64), LB, UB, BOX,
+    got = daqp_batch.solve_round(P, q, G, b, starts, np.arange(3, dtype=np.int64), LB, UB,
                                  a_lin, None, PRIMAL_TOL, 1e-7)  # fmt: skip
     assert got.status[0, 1] == daqp_batch.BAD_DATA
     assert got.status[0, 0] != daqp_batch.BAD_DATA

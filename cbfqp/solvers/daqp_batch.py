@@ -120,7 +120,6 @@ def _solve_round(
     todo: np.ndarray,
     lb: np.ndarray,
     ub: np.ndarray,
-    box: np.ndarray,
     a_lin: np.ndarray,
     trust: np.ndarray,
     use_trust: bool,
@@ -130,8 +129,8 @@ def _solve_round(
     floats: np.ndarray,
     ints: np.ndarray,
 ) -> tuple[np.ndarray, ...]:
-    """The loop of :func:`solve_round` (its docstring; ``box [2, 2]`` the action box's low and
-    high rows, ``trust [2]`` read only with ``use_trust``).
+    """The loop of :func:`solve_round` (its docstring; ``trust [2]`` read only with
+    ``use_trust``).
 
     Every buffer DAQP reads or writes through a pointer is a view of an argument: ``floats``
     (``3 + 3 S`` float64: ``x``, then DAQP's ``bupper``, ``blower`` and the duals, ``S = 3 + M``
@@ -213,8 +212,8 @@ def _solve_round(
         if not violation <= primal_tol:
             flag[i] = NOT_ACCEPTED + 1
             continue
-        v = min(max(x[0], box[0, 0]), box[1, 0])
-        w = min(max(x[1], box[0, 1]), box[1, 1])
+        v = min(max(x[0], lb[0]), ub[0])  # the action box: (v, w) of lb, ub
+        w = min(max(x[1], lb[1]), ub[1])
         eps = max(x[2], 0.0)
         values[i, 0], values[i, 1], values[i, 2] = v, w, eps
         kept, clipped = kernels.kept_rows(rows, h, (v, w, eps), lam[3 : 3 + m], active_tol)
@@ -226,7 +225,7 @@ def _solve_round(
 class RoundSolutions:
     """What :func:`solve_round` found, per robot ``i`` of its ``todo`` (``T`` robots).
 
-    ``values [T, 5]``: ``(v, w, eps)`` (m/s, rad/s, m; ``v``, ``w`` clipped into the box,
+    ``values [T, 5]``: ``(v, w, eps)`` (m/s, rad/s, m; ``v``, ``w`` clipped into ``lb``, ``ub``,
     ``eps >= 0``) where accepted, then the primal (m) and dual residuals (NaN where DAQP found
     nothing). ``status [3, T + 1]`` int64: DAQP's exit flag (1: solved and accepted), or
     :data:`NO_ROWS`, :data:`BAD_DATA`, ``NOT_ACCEPTED + 1``; DAQP's iterations; and the row
@@ -273,7 +272,6 @@ def solve_round(
     todo: np.ndarray,
     lb: np.ndarray,
     ub: np.ndarray,
-    box: np.ndarray,
     a_lin: np.ndarray,
     trust: np.ndarray | None,
     primal_tol: float,
@@ -296,7 +294,7 @@ def solve_round(
     start = time.perf_counter()
     size = 3 + G.shape[0]
     arrays = _solve_round(
-        address, settings, P, q_all, G, b, starts, todo, lb, ub, box, a_lin,
+        address, settings, P, q_all, G, b, starts, todo, lb, ub, a_lin,
         trust if use_trust else lb[:2], use_trust, _NO_LOWER, primal_tol, active_tol,
         np.empty(3 + 3 * size), np.zeros(18 + size, np.int64),
     )  # fmt: skip
@@ -323,8 +321,7 @@ def usable() -> bool:
         upper, lower = kernels.daqp_bounds(lb, ub, b, _NO_LOWER)
         x, _, flag, info = daqp.solve(P, q, G, upper, lower, np.zeros(3 + rows, np.intc),
                                       **DEFAULTS)  # fmt: skip
-        box = np.array([lb[:2], ub[:2]])
-        got = solve_round(P, q[None], G, b, np.array([0, rows]), np.array([0]), lb, ub, box,
+        got = solve_round(P, q[None], G, b, np.array([0, rows]), np.array([0]), lb, ub,
                           np.zeros((1, 2)), None, np.inf, 0.0)  # fmt: skip
         if got.status[0, 0] != flag or got.status[1, 0] != info["iterations"]:
             return False
