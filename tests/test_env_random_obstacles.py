@@ -120,7 +120,7 @@ def _pymunk_gap(obstacles: tuple, k: int, spacing: float) -> float:
 def test_training_scenarios_are_built_in_but_not_evaluated():
     from models.experiments.cli import DEFAULT_SCENARIOS
 
-    training = {"train_4", "train_4_clutter", "train_8"}
+    training = {"train_4", "train_4_clutter", "train_4_lab_reward", "train_8"}
     assert training <= set(available_scenarios())
     assert not training & set(DEFAULT_SCENARIOS)
     train_4, train_8 = load_scenario("train_4"), load_scenario("train_8")
@@ -131,6 +131,10 @@ def test_training_scenarios_are_built_in_but_not_evaluated():
     assert clutter.random_obstacles.count == (4, 14)
     assert train_4.random_obstacles.types == ("circle", "box")
     assert train_4.arena_size == (10.0, 10.0) and train_4.sampling.heading == "random"
+    lab = load_scenario("train_4_lab_reward")
+    assert (lab.random_obstacles, lab.sampling) == (train_4.random_obstacles, train_4.sampling)
+    assert (lab.reward.progress_weight, lab.reward.arrival_bonus) == (9.0, 20.0)
+    assert lab.reward.collision_penalty == 20.0
     for name in ("sparse_4", "dense_4", "empty_8", "circle_crossing"):
         assert load_scenario(name).random_obstacles is None
 

@@ -43,6 +43,7 @@ BUILTIN = [
     "swarm_64",
     "train_4",
     "train_4_clutter",
+    "train_4_lab_reward",
     "train_8",
 ]
 
