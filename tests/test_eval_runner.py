@@ -6,6 +6,7 @@ import csv
 import json
 import math
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -67,6 +68,7 @@ class FakeEnv:
         self.log, self.fail_on, self.interventions = log, fail_on, interventions
         self.filter_log = filter_log
         self.unwrapped = self
+        self.action_space = gym.spaces.Box(-2.0, 2.0, (4, 2))
 
     def reset(self, *, seed: int):
         if seed == self.fail_on:
@@ -248,12 +250,14 @@ def test_resume_from_episode_files_without_log(fake_make, tmp_path):
     log, settings = fake_make
     evaluate(ZeroPolicy(), "fake", seeds=[1], out_dir=tmp_path, progress=False)
     record = _stored(tmp_path, 1)
-    assert "steps_log" not in record["episode"] and record["episode"]["status_counts"] == {}
+    assert set(record["episode"]["steps_log"]) == {"action"}  # no filter: the executed action
+    assert record["episode"]["status_counts"] == {}
     settings["filter_log"] = True
     evaluate(ZeroPolicy(), "fake", seeds=[2], out_dir=tmp_path, progress=False)
-    old = _stored(tmp_path, 2)  # made into a file written before logs existed
-    del old["episode"]["steps_log"], old["episode"]["status_counts"]
-    (tmp_path / "episodes" / "seed_0002.json").write_text(json.dumps(old))
+    for seed in (1, 2):  # made into files written before logs existed
+        old = _stored(tmp_path, seed)
+        del old["episode"]["steps_log"], old["episode"]["status_counts"]
+        (tmp_path / "episodes" / f"seed_000{seed}.json").write_text(json.dumps(old))
     log.clear()
     result = evaluate(ZeroPolicy(), "fake", seeds=[1, 2], out_dir=tmp_path, progress=False)
     assert log == []

@@ -25,6 +25,13 @@ def test_a_filter_flipping_the_turn_every_step_is_an_oscillation():
     assert classify_timeout(actions, np.zeros(T)) == "wandering"
 
 
+def test_without_a_filter_the_policy_flipping_its_turn_is_an_oscillation():
+    actions = np.stack([np.full(T, 0.3), np.where(np.arange(T) % 4 < 2, 0.8, -0.8)], axis=1)
+    assert classify_timeout(actions, None, filtered=False) == "oscillation"
+    assert classify_timeout(np.tile([0.5, 0.6], (T, 1)), None, filtered=False) == "wandering"
+    assert classify_timeout(np.tile([0.0, 0.6], (T, 1)), None, filtered=False) == "deadlock"
+
+
 def test_a_robot_driving_a_steady_arc_is_wandering():
     actions = np.tile([0.5, 0.6], (T, 1))
     assert classify_timeout(actions, np.ones(T)) == "wandering"
@@ -77,3 +84,29 @@ def test_report_splits_deadlocks_by_who_holds_the_robot(tmp_path):
     (record,) = failure_modes(tmp_path)
     assert record["timeouts"] == {"deadlock": 2, "wandering": 1}
     assert record["deadlocks_held_by"] == {"filter": 1, "policy": 1}
+
+
+class _WaitOrDrive:
+    """Robot 0 waits, the others ask for more than the top speed (clipped by the env)."""
+
+    def reset(self, env):
+        self.n = env.unwrapped.core.num_robots
+
+    def act(self, obs):
+        action = np.tile([3.0, 0.0], (self.n, 1))
+        action[0] = [0.0, 0.0]
+        return action
+
+
+def test_unfiltered_rounds_log_the_executed_action_and_are_classified(tmp_path):
+    out = tmp_path / "eval"
+    result = evaluate(_WaitOrDrive(), "empty_8", [0], out_dir=out, progress=False,
+                      time_limit_s=2.0)  # fmt: skip
+    log = result.episodes[0].steps_log
+    assert "nominal" not in log and "status" not in log
+    assert log["action"].shape == (20, 8, 2)
+    assert np.all(log["action"][:, 0] == 0.0) and np.all(log["action"][:, 1:, 0] == 1.0)
+    (record,) = failure_modes(tmp_path)
+    assert "unclassified" not in record["timeouts"]
+    assert record["timeouts"]["deadlock"] == 1 and record["deadlocks_held_by"] == {"policy": 1}
+    assert record["timeouts"]["wandering"] == 8 - 1 - sum(record["collisions"].values())

@@ -30,7 +30,8 @@ step's info offers it (the ``cbf_*`` ones come from :mod:`cbfqp.wrappers`):
   ``"unchanged"``, ``"optimal"``, ``"relaxed"``, ``"fallback"``);
 * ``slack`` [T, N]: the QP slack eps (m); ``r_c`` [T, N]: the CBF reward (<= 0);
 * ``nominal``, ``action`` [T, N, 2]: the policy's nominal and the filtered action
-  (v m/s, w rad/s);
+  (v m/s, w rad/s); without a filter only ``action``, the policy's action clipped to the
+  env's action space (what the env executes);
 * ``intervention`` [T, N]: ``|action - nominal|``, the Euclidean norm over (v, w), which adds
   m/s and rad/s as plain numbers (so 1 reads as 1 m/s or 1 rad/s of change); it includes the
   projection of a nominal action outside the bounds;
@@ -400,11 +401,14 @@ def run_episode(
     steps = 0
     terminated = truncated = False
     while not (terminated or truncated):
-        obs, _, terminated, truncated, info = env.step(policy.act(obs))
+        action = policy.act(obs)
+        obs, _, terminated, truncated, info = env.step(action)
         steps += 1
         for info_key, log_key in _INFO_LOG_KEYS.items():
             if info_key in info:
                 records.setdefault(log_key, []).append(info[info_key])
+        if "cbf_action" not in info:
+            records.setdefault("action", []).append(_executed(env, action))
         if callable(clearances):
             records.setdefault("clearance_m", []).append(clearances())
         if frames is not None:
@@ -417,6 +421,12 @@ def run_episode(
         start,
         steps_log=_steps_log(records, steps),
     )
+
+
+def _executed(env: Any, action: Any) -> np.ndarray:
+    """The action an unfiltered env executes: the policy's, clipped to the action space."""
+    space = env.action_space
+    return np.clip(np.asarray(action, dtype=float), space.low, space.high)
 
 
 def _steps_log(records: Mapping[str, list[Any]], steps: int) -> dict[str, np.ndarray] | None:

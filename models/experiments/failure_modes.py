@@ -6,22 +6,25 @@ under each DIR (an evaluation's ``out_dir``, or a folder above several) and prin
 row per (folder, scenario), the last line one JSON object.
 
 A timeout is a robot still driving when the round ended (time limit). It is classified over the
-last :data:`WINDOW_S` seconds of its executed actions (the filter's log, so filtered methods
-only; unfiltered rounds log no actions and their timeouts stay ``unclassified``):
+last :data:`WINDOW_S` seconds of its executed actions (the filtered action of a filtered
+round, the policy's clipped action of an unfiltered one; rounds stored before unfiltered
+actions were logged leave their timeouts ``unclassified``):
 
 * ``deadlock``: the mean executed speed is below :data:`STUCK_SPEED` (m/s): the robot waits
   (blocked by the filter or by its own policy);
 * ``oscillation``: not stuck, the executed turn rate ``w`` changes sign (between values beyond
   :data:`TURN_THRESHOLD` rad/s) at least :data:`FLIPS_PER_S` times per second, while the filter
   changed the action in at least half of those steps: the refinement flips the robot from one
-  side of an obstacle to the other (the paper's "oscillating refinements");
+  side of an obstacle to the other (the paper's "oscillating refinements"). Without a filter
+  the flips alone count: the policy itself dithers between the two sides;
 * ``wandering``: any other timeout (moving, not oscillating, not arriving).
 
 A deadlock is held either by the policy or by the filter (:func:`deadlock_holder`, from the
 policy's nominal actions over the same window): ``policy`` when the nominal speed is below
 :data:`STUCK_SPEED` as well (the policy itself asks to wait), ``filter`` when the policy asks to
 drive and the filter stops it. A policy trained against ``r_c`` that learned to wait shows as
-``policy``; a filter margin that a policy keeps pushing into shows as ``filter``.
+``policy``; a filter margin that a policy keeps pushing into shows as ``filter``. Every
+deadlock of an unfiltered round is the policy's.
 """
 
 from __future__ import annotations
@@ -59,18 +62,23 @@ def _window_steps() -> int:
     return max(1, round(WINDOW_S / DT))
 
 
-def classify_timeout(actions: np.ndarray, intervention: np.ndarray) -> str:
+def classify_timeout(
+    actions: np.ndarray, intervention: np.ndarray | None, filtered: bool = True
+) -> str:
     """``"deadlock"``, ``"oscillation"`` or ``"wandering"`` (module docstring) of one timed-out
-    robot, from its executed actions ``[T, 2]`` (m/s, rad/s) and ``|a* - a|`` per step ``[T]``."""
+    robot, from its executed actions ``[T, 2]`` (m/s, rad/s) and ``|a* - a|`` per step ``[T]``
+    (``filtered=False``: no filter ran, ``intervention`` is not read)."""
     window = _window_steps()
-    actions, intervention = np.asarray(actions)[-window:], np.asarray(intervention)[-window:]
+    actions = np.asarray(actions)[-window:]
     if np.mean(np.abs(actions[:, 0])) < STUCK_SPEED:
         return "deadlock"
     w = actions[:, 1]
     sides = np.sign(w[np.abs(w) > TURN_THRESHOLD])
     flips = int(np.count_nonzero(np.diff(sides)))
     seconds = len(actions) * DT
-    if flips >= FLIPS_PER_S * seconds and np.mean(intervention > INTERVENED) >= 0.5:
+    if flips >= FLIPS_PER_S * seconds and (
+        not filtered or np.mean(np.asarray(intervention)[-window:] > INTERVENED) >= 0.5
+    ):
         return "oscillation"
     return "wandering"
 
@@ -107,17 +115,21 @@ def failure_modes(folder: str | Path) -> list[dict[str, Any]]:
             actions = np.asarray(log["action"]) if "action" in log else None
             intervention = np.asarray(log["intervention"]) if "intervention" in log else None
             nominal = np.asarray(log["nominal"]) if "nominal" in log else None
+            filtered = "status" in log or "nominal" in log
+            if actions is not None and not filtered:
+                nominal = actions  # no filter: the executed action is the policy's
             for robot in episode["robots"]:
                 outcome["robot_episodes"] += 1
                 if robot["success"]:
                     outcome["success"] += 1
                 elif robot["collision"]:
                     collisions[robot["collision_kind"] or "unknown"] += 1
-                elif actions is None or intervention is None:
+                elif actions is None or (filtered and intervention is None):
                     timeouts["unclassified"] += 1
                 else:
                     k = robot["robot"]
-                    kind = classify_timeout(actions[:, k], intervention[:, k])
+                    changed = None if intervention is None else intervention[:, k]
+                    kind = classify_timeout(actions[:, k], changed, filtered)
                     timeouts[kind] += 1
                     if kind == "deadlock" and nominal is not None:
                         held_by[deadlock_holder(nominal[:, k])] += 1
