@@ -15,7 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.geometry import ObstacleGeometry, box_vertices, shape_gaps, wall_distance
-from envs.scenario import CircleObstacle, Obstacle, PolygonObstacle, Scenario, obstacle_geometry
+from envs.scenario import (
+    DOOR_POST_M,
+    CircleObstacle,
+    Obstacle,
+    PolygonObstacle,
+    Scenario,
+    obstacle_geometry,
+)
 
 _OBSTACLE_BATCH = 64
 _FIRST_CANDIDATES = 16  # start / goal candidates checked before the rest of a batch
@@ -52,7 +59,8 @@ def sample_episode(
     First the obstacles (:func:`sample_obstacles`; they keep clear of the ``mode = "fixed"``
     points and of the given ``starts`` / ``goals``), then the starts, goals and headings
     (:func:`sample_starts_goals`, clear of every obstacle of the episode). Without
-    ``[random_obstacles]`` nothing is drawn for the obstacles, so a seed keeps its layout.
+    ``[random_obstacles]`` and ``[random_wall]`` nothing is drawn for the obstacles, so a seed
+    keeps its layout.
     """
     sampling = scenario.sampling  # its starts / goals are None unless mode = "fixed"
     known = (
@@ -62,7 +70,7 @@ def sample_episode(
     points = [np.asarray(p, dtype=float).reshape(-1, 2) for p in known if p is not None]
     keep_clear = np.concatenate(points) if points else None
     obstacles = sample_obstacles(scenario, rng, keep_clear=keep_clear)
-    if scenario.random_obstacles is None:
+    if scenario.random_obstacles is None and scenario.random_wall is None:
         geometry = scenario.geometry
     else:
         geometry = obstacle_geometry(obstacles)
@@ -75,15 +83,17 @@ def sample_episode(
 def sample_obstacles(
     scenario: Scenario, rng: np.random.Generator, *, keep_clear: np.ndarray | None = None
 ) -> tuple[Obstacle, ...]:
-    """The obstacles of one episode: the fixed ones, then those of ``[random_obstacles]``.
+    """The obstacles of one episode: the fixed ones, the pieces of the ``[random_wall]``
+    (:func:`sample_wall`), then those of ``[random_obstacles]``.
 
-    Without ``[random_obstacles]`` the fixed obstacles are returned and nothing is drawn. Else,
-    from ``rng`` in this order: the count; per obstacle its type, its shape (radius; or both
-    sides, then the angle in [0, pi)), then candidate centres in batches, uniform over the
-    positions where the shape keeps ``clearance`` from the walls, until one also keeps
-    ``clearance`` from every obstacle placed so far (fixed ones included) and
-    ``robot_radius + sampling.obstacle_clearance`` from each ``keep_clear`` point ([P, 2], m).
-    The shape is not redrawn, so sizes stay uniform over their ranges.
+    Without either table the fixed obstacles are returned and nothing is drawn. The random
+    obstacles are drawn from ``rng`` in this order: the count; per obstacle its type, its shape
+    (radius; or both sides, then the angle in [0, pi)), then candidate centres in batches,
+    uniform over the positions where the shape keeps ``clearance`` from the walls, until one
+    also keeps ``clearance`` from every obstacle placed so far (fixed ones and the wall
+    included) and ``robot_radius + sampling.obstacle_clearance`` from each ``keep_clear``
+    point ([P, 2], m) and from the wall's door points. The shape is not redrawn, so sizes stay
+    uniform over their ranges.
 
     Raises:
         RuntimeError: an arena too full: ``max_tries`` candidates for one obstacle did not fit
@@ -91,12 +101,19 @@ def sample_obstacles(
             never placed silently.
     """
     config = scenario.random_obstacles
-    if config is None:
+    if config is None and scenario.random_wall is None:
         return scenario.obstacles
     width, height = scenario.arena_size
     robot_gap = scenario.robot_radius + scenario.sampling.obstacle_clearance
     keep_clear = np.zeros((0, 2)) if keep_clear is None else np.asarray(keep_clear, dtype=float)
     placed, geometry = list(scenario.obstacles), scenario.geometry
+    if scenario.random_wall is not None:
+        wall = sample_wall(scenario, rng, keep_clear=keep_clear)
+        placed += wall.pieces
+        keep_clear = np.concatenate([keep_clear, wall.door_points])
+        geometry = obstacle_geometry(tuple(placed))
+    if config is None:
+        return tuple(placed)
     count = int(rng.integers(config.count[0], config.count[1] + 1))
     for k in range(count):
         kind = config.types[int(rng.integers(len(config.types)))]
@@ -141,6 +158,83 @@ def sample_obstacles(
         placed.append(obstacle)
         geometry = obstacle_geometry(tuple(placed))
     return tuple(placed)
+
+
+@dataclass(frozen=True)
+class WallDraw:
+    """The ``[random_wall]`` of one episode (world frame, m): see :func:`sample_wall`.
+
+    Attributes:
+        pieces: the wall's boxes between the doors (none without a wall this episode).
+        door_points: [3 D, 2] each door's centre and the points 0.5 m in front of and behind
+            it (past the wall's faces), which random obstacles keep clear of.
+    """
+
+    pieces: tuple[PolygonObstacle, ...]
+    door_points: np.ndarray
+
+
+_DOOR_APPROACH_M = 0.5
+_WALL_TRIES = 1000
+
+
+def sample_wall(
+    scenario: Scenario, rng: np.random.Generator, *, keep_clear: np.ndarray | None = None
+) -> WallDraw:
+    """The ``[random_wall]`` of one episode (``envs.scenario`` module docstring).
+
+    From ``rng`` in this order: whether there is a wall (one uniform draw against
+    ``probability``), then its orientation, the position of its centre line, its thickness,
+    the number of doors ``D``, and per section (the wall cut into ``D`` equal lengths, west to
+    east or south to north) the door's width and centre, which keeps ``DOOR_POST_M`` of wall
+    to the section's ends. The pieces between the doors run from arena wall to arena wall.
+    A wall that comes within ``robot_radius + sampling.obstacle_clearance`` of a ``keep_clear``
+    point ([P, 2], m: starts or goals given to the reset) is drawn again.
+
+    Raises:
+        RuntimeError: no wall clear of the ``keep_clear`` points in 1000 draws.
+    """
+    config = scenario.random_wall
+    none = WallDraw((), np.zeros((0, 2)))
+    if config is None or rng.random() >= config.probability:
+        return none
+    robot_gap = scenario.robot_radius + scenario.sampling.obstacle_clearance
+    keep_clear = np.zeros((0, 2)) if keep_clear is None else np.asarray(keep_clear, dtype=float)
+    for _ in range(_WALL_TRIES):
+        orientation = config.orientations[int(rng.integers(len(config.orientations)))]
+        horizontal = orientation == "horizontal"
+        length, across = scenario.arena_size if horizontal else scenario.arena_size[::-1]
+        line = float(rng.uniform(*config.position_range)) * across
+        thickness = float(rng.uniform(*config.thickness_range))
+        doors = int(rng.integers(config.doors[0], config.doors[1] + 1))
+        section = length / doors
+        edges, centres = [0.0], []
+        for j in range(doors):
+            width = float(rng.uniform(*config.door_width_range))
+            lowest = j * section + DOOR_POST_M + width / 2.0
+            centre = float(rng.uniform(lowest, (j + 1) * section - DOOR_POST_M - width / 2.0))
+            edges += [centre - width / 2.0, centre + width / 2.0]
+            centres.append(centre)
+        edges.append(length)
+        axes = slice(None) if horizontal else slice(None, None, -1)  # (along, across) -> (x, y)
+        pieces = []
+        for start, end in zip(edges[::2], edges[1::2], strict=True):
+            centre, size = np.array([(start + end) / 2.0, line]), (end - start, thickness)
+            vertices = box_vertices(centre[axes], np.array(size)[axes], 0.0)
+            pieces.append(PolygonObstacle(tuple((float(x), float(y)) for x, y in vertices)))
+        offset = thickness / 2.0 + _DOOR_APPROACH_M
+        door_points = np.array(
+            [[c, line + d] for c in centres for d in (-offset, 0.0, offset)], dtype=float
+        )[:, axes]
+        if not len(keep_clear):
+            return WallDraw(tuple(pieces), door_points)
+        gaps = obstacle_geometry(tuple(pieces)).signed_distance(keep_clear)
+        if gaps.min() >= robot_gap:
+            return WallDraw(tuple(pieces), door_points)
+    raise RuntimeError(
+        f"scenario {scenario.name}: could not draw random_wall clear of the given starts and "
+        f"goals in {_WALL_TRIES} tries"
+    )
 
 
 def sample_starts_goals(

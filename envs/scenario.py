@@ -30,6 +30,26 @@ border:
   starts and goals drawn after it keep the usual clearances from it. Not available with
   ``mode = "circle"``. Checked on loading: the largest circle and box fit in the empty arena
   with the clearance.
+- ``[random_wall]`` (optional): a wall across the whole arena with doors, drawn anew at every
+  reset, after the fixed obstacles and before ``[random_obstacles]`` (see
+  :func:`envs.sampling.sample_wall`); every key is optional:
+
+  - ``probability`` (default 1.0): the chance that an episode has the wall;
+  - ``orientations`` (default ``["horizontal", "vertical"]``): a horizontal wall runs along x
+    (from the west wall to the east wall), a vertical one along y; drawn uniformly;
+  - ``position_range = [min, max]`` (fractions of the arena side across the wall, default
+    ``[0.3, 0.7]``): where its centre line lies, uniform;
+  - ``thickness_range = [min, max]`` (m, default ``[0.2, 0.2]``): uniform; a thick wall's
+    door is a corridor as long as the wall is thick;
+  - ``doors = [min, max]`` (integers >= 1, or one integer; default 1): how many, uniform; the
+    wall is cut into as many equal sections, one door in each;
+  - ``door_width_range = [min, max]`` (m, default ``[1.0, 1.0]``): each door's width, uniform;
+    its centre is uniform over the section, keeping :data:`DOOR_POST_M` of wall at both ends.
+
+  Random obstacles keep ``robot_radius + sampling.obstacle_clearance`` from each door's centre
+  and from the points 0.5 m in front of and behind it, so they never close a door. Only with
+  ``mode = "random"``. Checked on loading: a door fits its section, and the thickest wall leaves
+  at least :data:`WALL_ROOM_M` on both sides.
 - ``[sampling]``: where the robots start and go. ``obstacle_clearance`` and ``wall_clearance``
   (gap between the robot's edge and the obstacle / wall, m, default 0.3 each) apply to every
   mode. The modes:
@@ -93,6 +113,7 @@ _TOP_KEYS = {
     "goal_tolerance_m",
     "obstacles",
     "random_obstacles",
+    "random_wall",
     "sampling",
     "reward",
 }
@@ -129,6 +150,20 @@ _RANDOM_OBSTACLE_DEFAULTS: dict[str, Any] = {
     "clearance": 0.3,
     "max_tries": 1000,
 }
+
+WALL_ORIENTATIONS = ("horizontal", "vertical")
+_RANDOM_WALL_DEFAULTS: dict[str, Any] = {
+    "probability": 1.0,
+    "orientations": list(WALL_ORIENTATIONS),
+    "position_range": [0.3, 0.7],
+    "thickness_range": [0.2, 0.2],
+    "doors": 1,
+    "door_width_range": [1.0, 1.0],
+}
+DOOR_POST_M = 0.3
+"""m, the least wall kept between a door and the end of its section."""
+WALL_ROOM_M = 1.0
+"""m, the least room that the thickest random wall leaves on each side (to the arena wall)."""
 
 
 @dataclass(frozen=True)
@@ -169,6 +204,28 @@ class RandomObstacleConfig:
     side_range: tuple[float, float]
     clearance: float
     max_tries: int
+
+
+@dataclass(frozen=True)
+class RandomWallConfig:
+    """A wall with doors drawn at every reset (the ``[random_wall]`` table, module docstring).
+
+    Attributes:
+        probability: chance in [0, 1] that an episode has the wall.
+        orientations: "horizontal" (runs along x) and/or "vertical" (along y), drawn uniformly.
+        position_range: (min, max) of the centre line, fractions in (0, 1) of the arena side
+            across the wall, uniform.
+        thickness_range: (min, max) wall thickness, m, uniform.
+        doors: (min, max) doors per wall, inclusive, uniform; one per equal section.
+        door_width_range: (min, max) door width, m, uniform.
+    """
+
+    probability: float
+    orientations: tuple[str, ...]
+    position_range: tuple[float, float]
+    thickness_range: tuple[float, float]
+    doors: tuple[int, int]
+    door_width_range: tuple[float, float]
 
 
 Region = tuple[tuple[float, float], tuple[float, float]]
@@ -217,6 +274,7 @@ class Scenario:
     goal_tolerance_m: float
     obstacles: tuple[Obstacle, ...]
     random_obstacles: RandomObstacleConfig | None
+    random_wall: RandomWallConfig | None
     sampling: SamplingConfig
     reward: RewardConfig
     raw: dict[str, Any] = field(repr=False, compare=False)
@@ -374,6 +432,15 @@ def _validate(raw: dict[str, Any]) -> Scenario:
                 "circle layout is drawn after the obstacles and could land on one)"
             )
 
+    random_wall = None
+    if "random_wall" in raw:
+        random_wall = _random_wall(raw["random_wall"], arena)
+        if sampling.mode != "random":
+            raise ValueError(
+                f"field 'random_wall': only available with sampling.mode = 'random', not "
+                f"{sampling.mode!r} (the wall could land on a fixed or circle position)"
+            )
+
     reward_raw = raw.get("reward", {})
     if not isinstance(reward_raw, Mapping):
         raise ValueError("field 'reward': expected a table")
@@ -389,6 +456,7 @@ def _validate(raw: dict[str, Any]) -> Scenario:
         goal_tolerance_m=tolerance,
         obstacles=obstacles,
         random_obstacles=random_obstacles,
+        random_wall=random_wall,
         sampling=sampling,
         reward=reward,
         raw=copy.deepcopy(raw),
@@ -472,14 +540,7 @@ def _random_obstacles(raw: Any, arena: tuple[float, float]) -> RandomObstacleCon
     if "count" not in raw:
         raise ValueError("field 'random_obstacles.count': missing")
     merged = {**_RANDOM_OBSTACLE_DEFAULTS, **raw}
-    count = merged["count"]
-    bounds = count if isinstance(count, list) else [count, count]
-    is_int = [isinstance(v, int) and not isinstance(v, bool) for v in bounds]
-    if len(bounds) != 2 or not all(is_int) or not 0 <= bounds[0] <= bounds[1]:
-        raise ValueError(
-            "field 'random_obstacles.count': expected an integer >= 0 or [min, max] with "
-            f"integers 0 <= min <= max, got {count!r}"
-        )
+    bounds = _int_range(merged, "count", where, 0)
     types = merged["types"]
     known = isinstance(types, list) and all(t in RANDOM_OBSTACLE_TYPES for t in types)
     if not known or not types or len(set(types)) != len(types):
@@ -517,12 +578,88 @@ def _random_obstacles(raw: Any, arena: tuple[float, float]) -> RandomObstacleCon
             f"clearance {clearance} m does not fit in the arena {list(arena)}"
         )
     return RandomObstacleConfig(
-        count=(bounds[0], bounds[1]),
+        count=bounds,
         types=tuple(types),
         radius_range=radius_range,
         side_range=side_range,
         clearance=float(clearance),
         max_tries=tries,
+    )
+
+
+def _int_range(merged: Mapping[str, Any], key: str, where: str, least: int) -> tuple[int, int]:
+    """``[min, max]`` (or one integer) of integers ``least <= min <= max``."""
+    value = merged[key]
+    bounds = value if isinstance(value, list) else [value, value]
+    is_int = [isinstance(v, int) and not isinstance(v, bool) for v in bounds]
+    if len(bounds) != 2 or not all(is_int) or not least <= bounds[0] <= bounds[1]:
+        raise ValueError(
+            f"field '{where}{key}': expected an integer >= {least} or [min, max] with integers "
+            f"{least} <= min <= max, got {value!r}"
+        )
+    return bounds[0], bounds[1]
+
+
+def _random_wall(raw: Any, arena: tuple[float, float]) -> RandomWallConfig:
+    """Validated ``[random_wall]`` table."""
+    where = "random_wall."
+    if not isinstance(raw, Mapping):
+        raise ValueError(f"field 'random_wall': expected a table, got {raw!r}")
+    unknown = sorted(set(raw) - set(_RANDOM_WALL_DEFAULTS))
+    if unknown:
+        raise ValueError(
+            f"field 'random_wall': unknown key(s) {unknown}; valid keys: "
+            f"{sorted(_RANDOM_WALL_DEFAULTS)}"
+        )
+    merged = {**_RANDOM_WALL_DEFAULTS, **raw}
+    probability = merged["probability"]
+    if (
+        isinstance(probability, bool)
+        or not isinstance(probability, int | float)
+        or not 0.0 <= probability <= 1.0
+    ):
+        raise ValueError(
+            f"field 'random_wall.probability': expected a number in [0, 1], got {probability!r}"
+        )
+    orientations = merged["orientations"]
+    known = isinstance(orientations, list) and all(o in WALL_ORIENTATIONS for o in orientations)
+    if not known or not orientations or len(set(orientations)) != len(orientations):
+        raise ValueError(
+            f"field 'random_wall.orientations': expected distinct names out of "
+            f"{list(WALL_ORIENTATIONS)}, at least one, got {orientations!r}"
+        )
+    position = _value_range(merged, "position_range", where)
+    if position[1] >= 1.0:
+        raise ValueError(
+            f"field 'random_wall.position_range': expected fractions of the arena side in "
+            f"(0, 1), got {merged['position_range']!r}"
+        )
+    thickness = _value_range(merged, "thickness_range", where)
+    doors = _int_range(merged, "doors", where, 1)
+    width = _value_range(merged, "door_width_range", where)
+    for orientation in orientations:
+        length, across = arena if orientation == "horizontal" else arena[::-1]
+        room = min(position[0], 1.0 - position[1]) * across - thickness[1] / 2.0
+        if room < WALL_ROOM_M:
+            raise ValueError(
+                f"field 'random_wall.thickness_range': a {orientation} wall {thickness[1]} m "
+                f"thick within position_range {list(position)} leaves {room:.2f} m to the arena "
+                f"wall, less than {WALL_ROOM_M} m"
+            )
+        section = length / doors[1]
+        if width[1] + 2.0 * DOOR_POST_M > section:
+            raise ValueError(
+                f"field 'random_wall.door_width_range': a {width[1]} m door with "
+                f"{DOOR_POST_M} m of wall at both ends does not fit the {section:.2f} m "
+                f"section of a {orientation} wall with {doors[1]} doors"
+            )
+    return RandomWallConfig(
+        probability=float(probability),
+        orientations=tuple(orientations),
+        position_range=position,
+        thickness_range=thickness,
+        doors=doors,
+        door_width_range=width,
     )
 
 

@@ -120,7 +120,7 @@ def _pymunk_gap(obstacles: tuple, k: int, spacing: float) -> float:
 def test_training_scenarios_are_built_in_but_not_evaluated():
     from models.experiments.cli import DEFAULT_SCENARIOS
 
-    training = {"train_4", "train_4_clutter", "train_4_lab_reward", "train_8"}
+    training = {"train_4", "train_4_clutter", "train_4_lab_reward", "train_4_passages", "train_8"}
     assert training <= set(available_scenarios())
     assert not training & set(DEFAULT_SCENARIOS)
     train_4, train_8 = load_scenario("train_4"), load_scenario("train_8")

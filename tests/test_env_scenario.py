@@ -44,6 +44,7 @@ BUILTIN = [
     "train_4",
     "train_4_clutter",
     "train_4_lab_reward",
+    "train_4_passages",
     "train_8",
 ]
 
