@@ -111,6 +111,14 @@ def test_the_random_wall_has_its_doors_and_they_stay_open() -> None:
     assert 20 <= with_wall <= 38  # three episodes in four
 
 
+def test_the_passage_training_scene_fits_its_arena_on_every_seed() -> None:
+    from envs.sampling import sample_episode
+
+    scenario = load_scenario("train_4_passages")
+    for seed in range(600):  # three training runs of 200 episodes
+        sample_episode(scenario, np.random.default_rng(seed))
+
+
 def test_the_random_wall_is_drawn_from_the_seed_only() -> None:
     from envs.sampling import sample_episode, sample_wall
 
