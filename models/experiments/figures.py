@@ -12,6 +12,8 @@ Each figure is regenerated from files in the repository (no training):
 * ``joint_empty_8.gif``: one ``empty_8`` round of the shipped joint policy through its filter;
 * ``crowd_16.gif``: the shipped joint policy through its filter in ``circle_crossing_16``
   (go-to-goal through the filter deadlocks there: a GIF of robots that wait);
+* ``joint_doorway_4.gif``: one ``doorway_4`` round of the shipped joint policy through its
+  filter (four robots crossing a wall through one 1 m door);
 * ``solvers.png``: solve time per QP backend, from ``docs/bench/solvers.json`` (the JSON of
   ``cbfqp bench solvers --json docs/bench/solvers.json``).
 
@@ -39,6 +41,7 @@ FIGURES = (
     "trajectories_td3-joint+cbf.png",
     "joint_empty_8.gif",
     "crowd_16.gif",
+    "joint_doorway_4.gif",
     "solvers.png",
 )
 """The files :func:`make_figures` always writes (plus one trajectory plot per trained
@@ -152,6 +155,7 @@ def make_figures(
         written.append(plot_core(core, path, title=title))
     written.append(_gif(joint, "empty_8", 0, env_kwargs, out / "joint_empty_8.gif"))
     written.append(_gif(joint, "circle_crossing_16", 0, env_kwargs, out / "crowd_16.gif"))
+    written.append(_gif(joint, "doorway_4", 0, env_kwargs, out / "joint_doorway_4.gif"))
     written.append(_solvers(bench_json, out / "solvers.png"))
     return written
 
