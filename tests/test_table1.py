@@ -399,6 +399,12 @@ def test_command_lines_parse_back_to_the_same_configs(tmp_path):
     assert "--critic-action nominal" in train_command(job)
     default = table1_jobs(_tiny(tmp_path, methods=("rl_cbf_refine",), seeds=(0,)))[0]
     assert default.train_config().critic_action == "executed"
+    # an unfiltered method keeps its own (there is no filter to tell the two actions apart)
+    mixed = _tiny(tmp_path, methods=("rl", "rl_cbf_refine"), seeds=(0,), critic_action="nominal")
+    unfiltered, filtered = table1_jobs(mixed)
+    assert unfiltered.train_config().critic_action == "executed"
+    assert "--critic-action" not in train_command(unfiltered)
+    assert filtered.train_config().critic_action == "nominal"
     assert default.train_config().td3.pre_activation_weight == 0.0
     # so does the pre-activation penalty, a field of the nested TD3 config
     penalised = _tiny(tmp_path, methods=("rl_cbf_joint",), seeds=(0,), pre_activation_weight=0.01)

@@ -151,8 +151,9 @@ class Table1Config:
     layer: Literal["cascade", "single", "lean"] | None = None
     """safety layer of the filtered methods (None: the TrainConfig default)"""
     critic_action: Literal["nominal", "executed"] | None = None
-    """training override: the action the critic learns on (None: each method's default,
-    models.rl.train.CRITIC_ACTIONS)"""
+    """training override of the filtered methods' jobs: the action the critic learns on (None:
+    each method's default, models.rl.train.CRITIC_ACTIONS; an unfiltered method's nominal and
+    executed actions are the same)"""
     pre_activation_weight: float | None = None
     """training override: TD3Config.pre_activation_weight, the penalty on the actor's squared
     pre-tanh outputs (None: the TrainConfig default, no penalty)"""

@@ -46,9 +46,14 @@ __all__ = [
 
 _TRAINING_OVERRIDES = (
     "max_episode_steps", "random_steps", "batch_size", "update_every", "checkpoint_every",
-    "layer", "critic_action",
+    "layer",
 )  # fmt: skip
 """Table1Config fields passed on to every job's TrainConfig when set."""
+
+_FILTERED_OVERRIDES = ("critic_action",)
+"""Table1Config fields passed on to the filtered methods' jobs only, when set: without a filter
+the nominal and the executed action are the same, so an unfiltered run keeps its default and
+stays the run of a sweep without the override."""
 
 _JOINT_OVERRIDES = ("r_c_weight", "joint_proximity_weight")
 """Table1Config fields passed on to the rl_cbf_joint jobs' TrainConfig only, when set."""
@@ -170,6 +175,14 @@ def _training_overrides(config: Table1Config, method: str) -> dict[str, Any]:
         from models.rl.td3 import TD3Config
 
         overrides["td3"] = TD3Config(pre_activation_weight=config.pre_activation_weight)
+    from models.rl.train import FILTERED
+
+    if method in FILTERED:
+        overrides |= {
+            name: getattr(config, name)
+            for name in _FILTERED_OVERRIDES
+            if getattr(config, name) is not None
+        }
     if method == "rl_cbf_joint":
         overrides |= {
             name: getattr(config, name)
