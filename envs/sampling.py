@@ -195,9 +195,8 @@ def sample_wall(
         RuntimeError: no wall clear of the ``keep_clear`` points in 1000 draws.
     """
     config = scenario.random_wall
-    none = WallDraw((), np.zeros((0, 2)))
     if config is None or rng.random() >= config.probability:
-        return none
+        return WallDraw((), np.zeros((0, 2)))
     robot_gap = scenario.robot_radius + scenario.sampling.obstacle_clearance
     keep_clear = np.zeros((0, 2)) if keep_clear is None else np.asarray(keep_clear, dtype=float)
     for _ in range(_WALL_TRIES):
@@ -219,17 +218,17 @@ def sample_wall(
         axes = slice(None) if horizontal else slice(None, None, -1)  # (along, across) -> (x, y)
         pieces = []
         for start, end in zip(edges[::2], edges[1::2], strict=True):
-            centre, size = np.array([(start + end) / 2.0, line]), (end - start, thickness)
-            vertices = box_vertices(centre[axes], np.array(size)[axes], 0.0)
+            middle, size = np.array([(start + end) / 2.0, line]), np.array([end - start, thickness])
+            vertices = box_vertices(middle[axes], size[axes], 0.0)
             pieces.append(PolygonObstacle(tuple((float(x), float(y)) for x, y in vertices)))
         offset = thickness / 2.0 + _DOOR_APPROACH_M
         door_points = np.array(
             [[c, line + d] for c in centres for d in (-offset, 0.0, offset)], dtype=float
         )[:, axes]
-        if not len(keep_clear):
-            return WallDraw(tuple(pieces), door_points)
-        gaps = obstacle_geometry(tuple(pieces)).signed_distance(keep_clear)
-        if gaps.min() >= robot_gap:
+        clear = not len(keep_clear) or (
+            obstacle_geometry(tuple(pieces)).signed_distance(keep_clear).min() >= robot_gap
+        )
+        if clear:
             return WallDraw(tuple(pieces), door_points)
     raise RuntimeError(
         f"scenario {scenario.name}: could not draw random_wall clear of the given starts and "
