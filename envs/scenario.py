@@ -541,13 +541,7 @@ def _random_obstacles(raw: Any, arena: tuple[float, float]) -> RandomObstacleCon
         raise ValueError("field 'random_obstacles.count': missing")
     merged = {**_RANDOM_OBSTACLE_DEFAULTS, **raw}
     bounds = _int_range(merged, "count", where, 0)
-    types = merged["types"]
-    known = isinstance(types, list) and all(t in RANDOM_OBSTACLE_TYPES for t in types)
-    if not known or not types or len(set(types)) != len(types):
-        raise ValueError(
-            f"field 'random_obstacles.types': expected distinct names out of "
-            f"{list(RANDOM_OBSTACLE_TYPES)}, at least one, got {types!r}"
-        )
+    types = _distinct_names(merged, "types", where, RANDOM_OBSTACLE_TYPES)
     radius_range = _value_range(merged, "radius_range", where)
     side_range = _value_range(merged, "side_range", where)
     clearance = merged["clearance"]
@@ -600,6 +594,20 @@ def _int_range(merged: Mapping[str, Any], key: str, where: str, least: int) -> t
     return bounds[0], bounds[1]
 
 
+def _distinct_names(
+    merged: Mapping[str, Any], key: str, where: str, allowed: tuple[str, ...]
+) -> list[str]:
+    """A non-empty list of distinct names out of ``allowed``."""
+    names = merged[key]
+    known = isinstance(names, list) and all(n in allowed for n in names)
+    if not known or not names or len(set(names)) != len(names):
+        raise ValueError(
+            f"field '{where}{key}': expected distinct names out of {list(allowed)}, at least "
+            f"one, got {names!r}"
+        )
+    return names
+
+
 def _random_wall(raw: Any, arena: tuple[float, float]) -> RandomWallConfig:
     """Validated ``[random_wall]`` table."""
     where = "random_wall."
@@ -621,13 +629,7 @@ def _random_wall(raw: Any, arena: tuple[float, float]) -> RandomWallConfig:
         raise ValueError(
             f"field 'random_wall.probability': expected a number in [0, 1], got {probability!r}"
         )
-    orientations = merged["orientations"]
-    known = isinstance(orientations, list) and all(o in WALL_ORIENTATIONS for o in orientations)
-    if not known or not orientations or len(set(orientations)) != len(orientations):
-        raise ValueError(
-            f"field 'random_wall.orientations': expected distinct names out of "
-            f"{list(WALL_ORIENTATIONS)}, at least one, got {orientations!r}"
-        )
+    orientations = _distinct_names(merged, "orientations", where, WALL_ORIENTATIONS)
     position = _value_range(merged, "position_range", where)
     if position[1] >= 1.0:
         raise ValueError(
