@@ -27,9 +27,9 @@ def test_a_filter_flipping_the_turn_every_step_is_an_oscillation():
 
 def test_without_a_filter_the_policy_flipping_its_turn_is_an_oscillation():
     actions = np.stack([np.full(T, 0.3), np.where(np.arange(T) % 4 < 2, 0.8, -0.8)], axis=1)
-    assert classify_timeout(actions, None, filtered=False) == "oscillation"
-    assert classify_timeout(np.tile([0.5, 0.6], (T, 1)), None, filtered=False) == "wandering"
-    assert classify_timeout(np.tile([0.0, 0.6], (T, 1)), None, filtered=False) == "deadlock"
+    assert classify_timeout(actions, None) == "oscillation"
+    assert classify_timeout(np.tile([0.5, 0.6], (T, 1)), None) == "wandering"
+    assert classify_timeout(np.tile([0.0, 0.6], (T, 1)), None) == "deadlock"
 
 
 def test_a_robot_driving_a_steady_arc_is_wandering():

@@ -62,12 +62,10 @@ def _window_steps() -> int:
     return max(1, round(WINDOW_S / DT))
 
 
-def classify_timeout(
-    actions: np.ndarray, intervention: np.ndarray | None, filtered: bool = True
-) -> str:
+def classify_timeout(actions: np.ndarray, intervention: np.ndarray | None) -> str:
     """``"deadlock"``, ``"oscillation"`` or ``"wandering"`` (module docstring) of one timed-out
     robot, from its executed actions ``[T, 2]`` (m/s, rad/s) and ``|a* - a|`` per step ``[T]``
-    (``filtered=False``: no filter ran, ``intervention`` is not read)."""
+    (None: no filter ran)."""
     window = _window_steps()
     actions = np.asarray(actions)[-window:]
     if np.mean(np.abs(actions[:, 0])) < STUCK_SPEED:
@@ -77,7 +75,7 @@ def classify_timeout(
     flips = int(np.count_nonzero(np.diff(sides)))
     seconds = len(actions) * DT
     if flips >= FLIPS_PER_S * seconds and (
-        not filtered or np.mean(np.asarray(intervention)[-window:] > INTERVENED) >= 0.5
+        intervention is None or np.mean(np.asarray(intervention)[-window:] > INTERVENED) >= 0.5
     ):
         return "oscillation"
     return "wandering"
@@ -129,7 +127,7 @@ def failure_modes(folder: str | Path) -> list[dict[str, Any]]:
                 else:
                     k = robot["robot"]
                     changed = None if intervention is None else intervention[:, k]
-                    kind = classify_timeout(actions[:, k], changed, filtered)
+                    kind = classify_timeout(actions[:, k], changed)
                     timeouts[kind] += 1
                     if kind == "deadlock" and nominal is not None:
                         held_by[deadlock_holder(nominal[:, k])] += 1

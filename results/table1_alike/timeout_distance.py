@@ -14,8 +14,7 @@ import sys
 import numpy as np
 import torch
 
-import envs
-from envs.scenario import load_scenario
+from models.experiments.evaluation import make_env, run_episode
 from models.experiments.methods import policy_method
 
 SEEDS = range(20)
@@ -26,21 +25,14 @@ def main() -> None:
     path, scenes = sys.argv[1], sys.argv[2:] or ["sparse_4", "dense_4", "empty_8"]
     method = policy_method(path)
     for scene in scenes:
-        scenario = load_scenario(scene)
         distances = []
         for seed in SEEDS:
-            env = envs.MultiRobotNavGymEnv(scenario, **method.env_kwargs)
-            env = env if method.env_wrapper is None else method.env_wrapper(env)
-            obs, info = env.reset(seed=seed)
-            method.policy.reset(env)
-            done = False
-            while not done:
-                obs, _, terminated, truncated, info = env.step(method.policy.act(obs))
-                done = terminated or truncated
+            env = make_env(scene, method.env_wrapper, **method.env_kwargs)
+            outcome = run_episode(env, method.policy, seed)
             core = env.unwrapped.core
             left = np.linalg.norm(core.positions - core.goals, axis=1)
-            timed_out = ~(np.asarray(info["arrived"]) | np.asarray(info["collided"]))
-            distances += left[timed_out].tolist()
+            distances += [float(left[r.robot]) for r in outcome.robots if r.timeout]
+            env.close()
         d = np.asarray(distances)
         quartiles = np.percentile(d, [25, 50, 75]).round(2).tolist() if len(d) else None
         print(json.dumps({
