@@ -14,8 +14,7 @@ import sys
 import numpy as np
 import torch
 
-import envs
-from envs.scenario import load_scenario
+from models.experiments.evaluation import make_env
 from models.experiments.methods import policy_method
 
 WALL_WEST_M, WALL_EAST_M, DOOR_Y_M, ROBOT_RADIUS_M = 4.9, 5.1, 5.0, 0.2
@@ -25,12 +24,10 @@ def main() -> None:
     torch.set_num_threads(1)
     path, seeds = sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 20
     method = policy_method(path)
-    scenario = load_scenario("doorway_4")
     counts = {"home": 0, "west": 0, "door": 0, "east": 0}
     crossing_s, west_stop_m, west_start_m, home_start_m = [], [], [], []
     for seed in range(seeds):
-        env = envs.MultiRobotNavGymEnv(scenario, **method.env_kwargs)
-        env = env if method.env_wrapper is None else method.env_wrapper(env)
+        env = make_env("doorway_4", method.env_wrapper, **method.env_kwargs)
         obs, info = env.reset(seed=seed)
         method.policy.reset(env)
         core = env.unwrapped.core
