@@ -5,10 +5,12 @@ and the paper's authors' lab code's (0.5 m), beside the paper's figures.
 
 Reads ``results/table1_alike/<method>/train_4_lab_reward/seed<N>/evaluation.json`` (0.2 m) and
 ``results/lab_tolerance/<method>/seed<N>/results.json`` (0.5 m, written by the commands in
-``README.md`` here) and writes ``table.md`` and ``table.json`` here. The 0.5 m scenes are the
-paper's three scenes with only ``goal_tolerance_m`` changed, so each seed draws the same layout
-at both tolerances; a robot has arrived (and stops, staying an obstacle for the others) as soon as
-its centre is within the tolerance of its goal. Cells: success % / collision %, mean ± sample std
+``README.md`` here), and the same for the unfiltered ``rl`` trained on the cluttered scene
+(``results/table1_alike_clutter/rl/...`` and ``results/lab_tolerance/rl_clutter/``); writes
+``table.md`` and ``table.json`` here. The 0.5 m scenes are the paper's three scenes with only
+``goal_tolerance_m`` changed, so each seed draws the same layout at both tolerances; a robot has
+arrived (and stops, staying an obstacle for the others) as soon as its centre is within the
+tolerance of its goal. Cells: success % / collision %, mean ± sample std
 over training seeds 0, 1, 2.
 """
 
@@ -18,8 +20,16 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-ALIKE = HERE.parent / "table1_alike"
-METHODS = ("rl", "fdmca", "mnds", "rl_cbf_refine", "rl_cbf_joint")
+# row: (method of the paper's table, the 0.2 m runs' folder, the 0.5 m evaluations' folder)
+ROWS = {
+    method: (method, HERE.parent / "table1_alike" / method / "train_4_lab_reward", HERE / method)
+    for method in ("rl", "fdmca", "mnds", "rl_cbf_refine", "rl_cbf_joint")
+}
+ROWS["rl, train_4_clutter_lab_reward"] = (
+    "rl",
+    HERE.parent / "table1_alike_clutter" / "rl" / "train_4_clutter_lab_reward",
+    HERE / "rl_clutter",
+)
 SCENES = ("sparse_4", "dense_4", "empty_8")
 SEEDS = (0, 1, 2)
 SUFFIX = "_lab_tolerance"  # the 0.5 m scenes' names: <scene>_lab_tolerance
@@ -57,11 +67,10 @@ def _text(cell: dict[str, list[float]]) -> str:
 
 def main() -> None:
     table: dict[str, dict[str, dict[str, object]]] = {}
-    for method in METHODS:
-        runs = ALIKE / method / "train_4_lab_reward"
+    for row, (method, runs, evaluations) in ROWS.items():
         strict = [_rates(runs / f"seed{n}" / "evaluation.json", "") for n in SEEDS]
-        loose = [_rates(HERE / method / f"seed{n}" / "results.json", SUFFIX) for n in SEEDS]
-        table[method] = {
+        loose = [_rates(evaluations / f"seed{n}" / "results.json", SUFFIX) for n in SEEDS]
+        table[row] = {
             scene: {
                 "paper": dict(zip(("success", "collision"), PAPER[method][i], strict=True)),
                 "tolerance_0.2_m": _cell([r[scene] for r in strict]),
