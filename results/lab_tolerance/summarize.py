@@ -5,9 +5,9 @@ and the paper's authors' lab code's (0.5 m), beside the paper's figures.
 
 Reads ``results/table1_alike/<method>/train_4_lab_reward/seed<N>/evaluation.json`` (0.2 m) and
 ``results/lab_tolerance/<method>/seed<N>/results.json`` (0.5 m, written by the commands in
-``README.md`` here), and the same for the unfiltered ``rl`` trained on the cluttered scene
-(``results/table1_alike_clutter/rl/...`` and ``results/lab_tolerance/rl_clutter/``); writes
-``table.md`` and ``table.json`` here. The 0.5 m scenes are the paper's three scenes with only
+``README.md`` here), and the same for the unfiltered learners trained on the cluttered scene
+(``results/table1_alike_clutter/<method>/...``, ``results/lab_tolerance/<method>_clutter/``);
+writes ``table.md`` and ``table.json`` here. The 0.5 m scenes are the paper's three scenes with only
 ``goal_tolerance_m`` changed, so each seed draws the same layout at both tolerances; a robot has
 arrived (and stops, staying an obstacle for the others) as soon as its centre is within the
 tolerance of its goal. Cells: success % / collision %, mean ± sample std
@@ -25,11 +25,12 @@ ROWS = {
     method: (method, HERE.parent / "table1_alike" / method / "train_4_lab_reward", HERE / method)
     for method in ("rl", "fdmca", "mnds", "rl_cbf_refine", "rl_cbf_joint")
 }
-ROWS["rl, train_4_clutter_lab_reward"] = (
-    "rl",
-    HERE.parent / "table1_alike_clutter" / "rl" / "train_4_clutter_lab_reward",
-    HERE / "rl_clutter",
-)
+for method in ("rl", "fdmca", "mnds"):
+    ROWS[f"{method}, train_4_clutter_lab_reward"] = (
+        method,
+        HERE.parent / "table1_alike_clutter" / method / "train_4_clutter_lab_reward",
+        HERE / f"{method}_clutter",
+    )
 SCENES = ("sparse_4", "dense_4", "empty_8")
 SEEDS = (0, 1, 2)
 SUFFIX = "_lab_tolerance"  # the 0.5 m scenes' names: <scene>_lab_tolerance
