@@ -17,7 +17,7 @@ over training seeds 0, 1, 2.
 import json
 from pathlib import Path
 
-import numpy as np
+from models.experiments.table1.stats import stat
 
 HERE = Path(__file__).resolve().parent
 # row: (method of the paper's table, the 0.2 m runs' folder, the 0.5 m evaluations' folder)
@@ -56,9 +56,11 @@ def _rates(path: Path, suffix: str) -> dict[str, tuple[float, float]]:
 
 
 def _cell(values: list[tuple[float, float]]) -> dict[str, list[float]]:
-    a = np.asarray(values)
-    mean, std = a.mean(axis=0).tolist(), a.std(axis=0, ddof=1).tolist()
-    return {"success": [mean[0], std[0]], "collision": [mean[1], std[1]]}
+    success, collision = stat([v[0] for v in values]), stat([v[1] for v in values])
+    return {
+        "success": [success["mean"], success["std"]],
+        "collision": [collision["mean"], collision["std"]],
+    }
 
 
 def _text(cell: dict[str, list[float]]) -> str:
